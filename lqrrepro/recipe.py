@@ -1,0 +1,444 @@
+"""Recipes: every parameter of a reproduction, loaded from TOML into frozen dataclasses.
+
+A recipe file (``recipes/paper.toml``) is the single source of every environment constant, LQR
+setting, learning hyper-parameter, run length and seed. Code never hard-codes a value a recipe
+holds. The loader is strict: an unknown key, a missing key or a wrong type is a
+:class:`RecipeError` that names the key and the file.
+
+Overrides use dotted paths, ``--set flyer.obstacle=false`` or ``--set dqn.epsilon=0.1``; the value
+is parsed as TOML (so ``[1, 2]``, ``true`` and ``0.5`` work) and falls back to a plain string.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import tomllib
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from lqrrepro.errors import LqrreproError
+
+RECIPES_DIR = Path(__file__).resolve().parent.parent / "recipes"
+PACKAGED_RECIPES_DIR = Path(__file__).resolve().parent / "data" / "recipes"
+TASK_NAMES = ("pendulum", "cartpole", "flyer")
+
+
+class RecipeError(LqrreproError):
+    """A recipe file or override is malformed."""
+
+
+# --------------------------------------------------------------------------------------------
+# Task sections. Each physics field is a GRL constant (grl-facts.md section 1).
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class LqrConfig:
+    """The LQR of a task: linearisation at the goal and the quadratic cost."""
+
+    Q: tuple[float, ...]
+    "diagonal of the state cost, obs coordinates"
+    R: tuple[float, ...]
+    "diagonal of the action cost (0 allowed: DARE then falls back to GRL's iteration)"
+    jacobian_step: float = 0.001
+    "total central-difference step (+-jacobian_step/2 per coordinate)"
+    dare_tolerance: float = 1e-3
+    "fallback DARE iteration stops when sum|dX| drops below this (GRL's EPS)"
+    dare_max_iterations: int = 1000
+    "fallback DARE iteration cap"
+
+
+@dataclass(frozen=True)
+class CaptureConfig:
+    """The capture box around the goal, in obs coordinates relative to the goal."""
+
+    half_width: tuple[float, ...]
+    "|obs - goal| <= half_width in every dimension means the LQR is in control"
+
+
+@dataclass(frozen=True)
+class ProtocolConfig:
+    """Task-specific learning protocol (paper Table 3, decisions.md)."""
+
+    gamma: float
+    "discount per control step"
+    reward_scale: float
+    "factor on the reward in the learning targets (returns are reported unscaled)"
+    ou_sigma: tuple[float, ...]
+    "DDPG Ornstein-Uhlenbeck noise std per action dimension, in action units"
+    ddpg_target_interval: int
+    "minibatch updates between DDPG soft target updates"
+    threshold: float
+    "rise-time threshold on the test return (this project's choice)"
+    learning_episodes: int = 0
+    "run length in learning episodes (0: use learning_steps)"
+    learning_steps: int = 0
+    "run length in learning steps (0: use learning_episodes)"
+    discrete_steps: tuple[int, ...] = (3,)
+    "points per action dimension of the uniform discretisation {min, ..., max}"
+
+
+@dataclass(frozen=True)
+class PendulumConfig:
+    """Pendulum swing-up (GRL dynamics/pendulum, task/pendulum/swingup)."""
+
+    control_step: float
+    integration_steps: int
+    steps_per_episode: int
+    inertia: float
+    "J, kg m^2"
+    mass: float
+    "m, kg"
+    gravity: float
+    "g, m/s^2"
+    length: float
+    "l, m"
+    damping: float
+    "b, N m s/rad"
+    torque_constant: float
+    "K, N m/A"
+    resistance: float
+    "R, Ohm"
+    action_max: tuple[float, ...]
+    "|u| <= action_max, V"
+    reward_state_weights: tuple[float, ...]
+    "reward = -w0*angle_err^2 - w1*omega^2 - ..."
+    reward_action_weights: tuple[float, ...]
+    velocity_range: float
+    "obs velocity range +-velocity_range (normalisation of the network input)"
+    lqr: LqrConfig
+    capture: CaptureConfig
+    protocol: ProtocolConfig
+
+
+@dataclass(frozen=True)
+class CartPoleConfig:
+    """Cart-pole swing-up (GRL dynamics/cart_pole, task/cart_pole/swingup)."""
+
+    control_step: float
+    integration_steps: int
+    steps_per_episode: int
+    gravity: float
+    cart_mass: float
+    pole_mass: float
+    half_length: float
+    "l, half the pole length, m"
+    end_stop: float
+    "|x| beyond which the cart is stopped (no penalty, no termination)"
+    correct_dynamics: bool
+    "false: GRL's centripetal term with theta in place of theta-dot (the paper's runs)"
+    action_max: tuple[float, ...]
+    reward_state_weights: tuple[float, ...]
+    "reward = -(w . [x, angle_err, x_dot, omega]^2)"
+    position_range: float
+    velocity_range: float
+    angular_velocity_range: float
+    lqr: LqrConfig
+    capture: CaptureConfig
+    protocol: ProtocolConfig
+
+
+@dataclass(frozen=True)
+class FlyerConfig:
+    """2d flyer with obstacle (GRL dynamics/flyer2d, task/flyer2d/regulator)."""
+
+    control_step: float
+    integration_steps: int
+    steps_per_episode: int
+    mass: float
+    gravity: float
+    arm_length: float
+    "l, m (the inertia is m*l^2/3)"
+    thrust_offset: float
+    "thrust per side is thrust_offset + action, N"
+    action_max: tuple[float, ...]
+    wall: float
+    "walls at |x| = wall and |y| = wall stop outward motion"
+    area: float
+    "leaving |x| < area, |y| < area ends the episode (non-absorbing)"
+    obstacle: bool
+    obstacle_low: tuple[float, float]
+    "obstacle slab lower corner (x, y), strict inequalities"
+    obstacle_high: tuple[float, float]
+    start: tuple[float, ...]
+    "mean learning start and exact test start [x, y, theta, x_dot, y_dot, theta_dot]"
+    start_stddev: tuple[float, ...]
+    "std of the learning start"
+    reward_state_weights: tuple[float, ...]
+    "q of GRL's regulator reward (the 0.5 factor is part of the reward, not of q)"
+    reward_action_weights: tuple[float, ...]
+    velocity_range: float
+    angular_velocity_range: float
+    lqr: LqrConfig
+    capture: CaptureConfig
+    protocol: ProtocolConfig
+
+
+TaskConfig = PendulumConfig | CartPoleConfig | FlyerConfig
+
+
+# --------------------------------------------------------------------------------------------
+# Algorithm sections.
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class NetworkConfig:
+    hidden: tuple[int, ...] = (400, 300)
+    "hidden layer widths (ReLU)"
+
+
+@dataclass(frozen=True)
+class ReplayConfig:
+    capacity: int = 0
+    "0: unbounded (the paper's infinity); otherwise a circular buffer of this size"
+    batch_size: int = 16
+    updates_per_step: int = 4
+    "minibatch updates per environment step"
+
+
+@dataclass(frozen=True)
+class DqnConfig:
+    learning_rate: float = 1e-3
+    target_interval: int = 1000
+    "minibatch updates between hard target copies"
+    warmup_transitions: int = 1
+    "transitions in memory before the first update"
+    epsilon: float = 0.05
+
+
+@dataclass(frozen=True)
+class DdpgConfig:
+    critic_learning_rate: float = 1e-3
+    actor_learning_rate: float = 1e-4
+    tau: float = 0.01
+    "soft target update factor"
+    warmup_transitions: int = 1000
+    ou_theta: float = 0.15
+    epsilon: float = 0.05
+    "epsilon-greedy choice between mu(s) and LQR(s) in DDPG-LQR-IA"
+
+
+@dataclass(frozen=True)
+class AdamConfig:
+    beta1: float = 0.9
+    beta2: float = 0.999
+    eps: float = 1e-8
+
+
+@dataclass(frozen=True)
+class EmbeddingConfig:
+    capture_terminal_absorbing: bool = True
+    "true: an episode ending inside the capture box is terminal absorbing (paper); false: GRL's bootstrap"
+    abstract_neutral_action: float = 0.0
+    "cartesian part of the abstract LQR action in the Q input"
+
+
+@dataclass(frozen=True)
+class LearnedDynamicsConfig:
+    memory: int = 10_000
+    "most recent learning transitions kept for the LLR"
+    neighbors: int = 64
+    locality: float = 0.5
+    "w_i = sqrt(exp(-locality * d_i^2 / h^2))"
+    ridge: float = 1e-5
+    "Tikhonov regularisation"
+    intercept: bool = True
+    "true: the paper's equation (intercept column fitted with the slope); false: GRL's Jacobian"
+
+
+@dataclass(frozen=True)
+class ProtocolShared:
+    test_interval: int = 10
+    "a greedy test episode after every test_interval learning episodes"
+    trace_every: int = 10
+    "keep the full trace of every trace_every-th test episode (and always the last)"
+    checkpoint_interval_s: float = 300.0
+
+
+@dataclass(frozen=True)
+class SweepConfig:
+    variants: tuple[str, ...]
+    envs: tuple[str, ...]
+    seeds: int
+    "seeds 0 .. seeds-1"
+    max_attempts: int = 3
+
+
+@dataclass(frozen=True)
+class Recipe:
+    name: str
+    sweep: SweepConfig
+    pendulum: PendulumConfig
+    cartpole: CartPoleConfig
+    flyer: FlyerConfig
+    network: NetworkConfig = field(default_factory=NetworkConfig)
+    replay: ReplayConfig = field(default_factory=ReplayConfig)
+    adam: AdamConfig = field(default_factory=AdamConfig)
+    dqn: DqnConfig = field(default_factory=DqnConfig)
+    ddpg: DdpgConfig = field(default_factory=DdpgConfig)
+    embedding: EmbeddingConfig = field(default_factory=EmbeddingConfig)
+    learned_dynamics: LearnedDynamicsConfig = field(default_factory=LearnedDynamicsConfig)
+    protocol: ProtocolShared = field(default_factory=ProtocolShared)
+    source: str = ""
+    "the file the recipe was read from (not part of the content hash)"
+
+    def task(self, env: str) -> TaskConfig:
+        """The config section of task ``env`` (one of TASK_NAMES)."""
+        if env not in TASK_NAMES:
+            raise RecipeError(f"unknown task {env!r}; valid: {', '.join(TASK_NAMES)}")
+        return getattr(self, env)
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d.pop("source")
+        return d
+
+    def run_content(self, variant: str, env: str) -> dict[str, Any]:
+        """The recipe content that affects a run of (variant, env): the shared sections and that task."""
+        d = self.to_dict()
+        content = {k: v for k, v in d.items() if k not in (*TASK_NAMES, "sweep", "name")}
+        content["task"] = d[env]
+        content["variant"] = variant
+        content["env"] = env
+        return content
+
+    def run_key(self, variant: str, env: str, seed: int) -> str:
+        """A stable hash of everything that decides a run's result (not the recipe's name)."""
+        content = self.run_content(variant, env)
+        content["seed"] = seed
+        blob = json.dumps(content, sort_keys=True, separators=(",", ":"))
+        return hashlib.sha256(blob.encode()).hexdigest()[:24]
+
+    def cohort_key(self, variant: str, env: str) -> str:
+        """Runs with the same cohort key may be trained together in one lockstep cohort."""
+        blob = json.dumps(self.run_content(variant, env), sort_keys=True, separators=(",", ":"))
+        return hashlib.sha256(blob.encode()).hexdigest()[:24]
+
+    def replace(self, overrides: dict[str, Any]) -> Recipe:
+        """A copy with dotted-path overrides applied and validated."""
+        raw = self.to_dict()
+        for path, value in overrides.items():
+            _set_path(raw, path, value, self.source or "<recipe>")
+        recipe = _build(Recipe, raw, self.source or "<recipe>", "")
+        return dataclasses.replace(recipe, source=self.source)
+
+
+# --------------------------------------------------------------------------------------------
+# Loading.
+# --------------------------------------------------------------------------------------------
+
+
+def resolve_recipe_path(name_or_path: str | Path) -> Path:
+    """A recipe by file path, or by name (``paper``) in the project's or the package's recipes/."""
+    p = Path(name_or_path)
+    if p.is_file():
+        return p
+    for base in (RECIPES_DIR, PACKAGED_RECIPES_DIR):
+        for candidate in (base / p.name, base / f"{p.name}.toml"):
+            if candidate.is_file():
+                return candidate
+    raise RecipeError(f"recipe {str(name_or_path)!r} not found (a .toml file path, or a name in recipes/)")
+
+
+def load_recipe(name_or_path: str | Path = "paper", overrides: list[str] | None = None) -> Recipe:
+    """Load and validate a recipe, then apply ``key=value`` overrides."""
+    path = resolve_recipe_path(name_or_path)
+    try:
+        raw = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as e:
+        raise RecipeError(f"recipe {path}: not valid TOML: {e}") from None
+    except OSError as e:
+        raise RecipeError(f"recipe {path}: cannot read: {e.strerror}") from None
+    for item in overrides or []:
+        key, value = parse_override(item)
+        _set_path(raw, key, value, str(path))
+    recipe = _build(Recipe, raw, str(path), "")
+    return dataclasses.replace(recipe, source=str(path))
+
+
+def parse_override(item: str) -> tuple[str, Any]:
+    """``'a.b=1'`` -> ``('a.b', 1)``; the value is TOML, else a plain string."""
+    if "=" not in item:
+        raise RecipeError(f"override {item!r} is not of the form path.to.key=value")
+    key, text = item.split("=", 1)
+    key = key.strip()
+    try:
+        value = tomllib.loads(f"v = {text.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = text.strip()
+    return key, value
+
+
+def _set_path(raw: dict[str, Any], path: str, value: Any, source: str) -> None:
+    parts = path.split(".")
+    node = raw
+    for i, part in enumerate(parts[:-1]):
+        nxt = node.get(part)
+        if nxt is None:
+            nxt = node[part] = {}
+        if not isinstance(nxt, dict):
+            raise RecipeError(f"{source}: override {path!r}: {'.'.join(parts[: i + 1])} is not a table")
+        node = nxt
+    node[parts[-1]] = value
+
+
+def _build(cls: type, raw: Any, source: str, prefix: str) -> Any:
+    where = prefix.rstrip(".") or "top level"
+    if not isinstance(raw, dict):
+        raise RecipeError(f"{source}: {where} must be a table, found {type(raw).__name__}")
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls) if f.name != "source"}
+    for key in raw:
+        if key not in fields:
+            raise RecipeError(
+                f"{source}: unknown key {prefix}{key!r}; valid keys here: {', '.join(sorted(fields))}"
+            )
+    values: dict[str, Any] = {}
+    for name, f in fields.items():
+        key = f"{prefix}{name}"
+        if name not in raw:
+            if f.default is not dataclasses.MISSING or f.default_factory is not dataclasses.MISSING:
+                continue
+            raise RecipeError(f"{source}: missing key {key!r}")
+        values[name] = _coerce(hints[name], raw[name], source, key)
+    return cls(**values)
+
+
+def _coerce(tp: Any, value: Any, source: str, key: str) -> Any:
+    if dataclasses.is_dataclass(tp):
+        return _build(tp, value, source, f"{key}.")
+    origin = typing.get_origin(tp)
+    if origin is tuple:
+        args = typing.get_args(tp)
+        if not isinstance(value, list | tuple):
+            raise RecipeError(f"{source}: {key} must be a list, found {value!r}")
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_coerce(args[0], v, source, f"{key}[{i}]") for i, v in enumerate(value))
+        if len(value) != len(args):
+            raise RecipeError(f"{source}: {key} must have {len(args)} entries, found {len(value)}")
+        return tuple(_coerce(a, v, source, f"{key}[{i}]") for i, (a, v) in enumerate(zip(args, value)))
+    if origin in (typing.Union, types.UnionType):
+        raise RecipeError(f"{source}: {key}: union types are not supported in recipes")
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise RecipeError(f"{source}: {key} must be true or false, found {value!r}")
+        return value
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise RecipeError(f"{source}: {key} must be an integer, found {value!r}")
+        return value
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise RecipeError(f"{source}: {key} must be a number, found {value!r}")
+        return float(value)
+    if tp is str:
+        if not isinstance(value, str):
+            raise RecipeError(f"{source}: {key} must be a string, found {value!r}")
+        return value
+    raise RecipeError(f"{source}: {key}: unsupported type {tp}")
