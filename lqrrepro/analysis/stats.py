@@ -1,0 +1,368 @@
+"""The statistics of Table 1: rise time, end performance, mean +- 95 % CI over seeds, and the bold rule.
+
+Everything here is a pure function over numpy arrays or pandas frames; nothing reads the database.
+The definitions are those of ``shared/reference/decisions.md`` ("Statistics and outputs"):
+
+Rise time of a run
+    The learning time of the *first* of ``consecutive = 3`` consecutive test episodes whose returns all
+    *strictly* exceed the task's threshold (a return equal to the threshold does not count). A run that
+    never rises is *censored*: its rise time is its run length (the learning time the run was given), and
+    it is flagged, so that a cell mean containing censored runs is a lower bound and the table can say so.
+
+End performance of a run
+    The mean return over the last 10 % of its test episodes. When the count is not a multiple of 10 the
+    number of episodes used is ``ceil(0.1 * count)`` (at least one): 91 test episodes use the last 10,
+    95 use the last 10, 9 use the last 1. Rounding up never averages over fewer than 10 % of them.
+
+Cell value
+    Mean and 95 % confidence half-width over the seeds of one (variant, env), Student t with n - 1
+    degrees of freedom: ``t.ppf(0.975, n - 1) * s / sqrt(n)``, with ``s`` the sample standard deviation
+    (``ddof = 1``). With one seed the half-width is NaN (undefined).
+
+Bold
+    Within each algorithm family (the DQN rows, the DDPG rows) and each (env, metric): the row with the best
+    mean (lowest rise time, highest end performance) and every row whose mean lies inside the best row's
+    95 % confidence interval, ``|mean - best_mean| <= best_ci`` (rule ``"ci"``, the paper's). The
+    alternative rule ``"welch"`` bolds the best row and every row whose two-sided Welch t-test against it
+    gives p >= 0.05. Bold is decided on unrounded values.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from typing import Literal, NamedTuple
+
+import numpy as np
+import pandas as pd
+from scipy import stats as sps
+
+from lqrrepro.errors import LqrreproError
+
+PAPER_VARIANTS: tuple[str, ...] = (
+    "DQN",
+    "DQN-LQR",
+    "DQN-LQR-A",
+    "DQN-LQR-IA",
+    "DQN-LQR-LD",
+    "DQN-LQR-A-LD",
+    "DQN-LQR-IA-LD",
+    "DDPG",
+    "DDPG-LQR",
+    "DDPG-LQR-IA",
+    "DDPG-LQR-LD",
+    "DDPG-LQR-IA-LD",
+)
+"the twelve variants in the order of the paper's Table 1"
+
+PAPER_ENVS: tuple[str, ...] = ("pendulum", "cartpole", "flyer")
+"the tasks in the order of the paper's Table 1 columns"
+
+METRICS: tuple[str, ...] = ("rise", "end")
+"rise: rise time in learning seconds (lower is better); end: end performance (higher is better)"
+
+CONFIDENCE = 0.95
+END_FRACTION = 0.1
+CONSECUTIVE = 3
+
+BoldRule = Literal["ci", "welch"]
+
+
+class AnalysisError(LqrreproError):
+    """The data cannot give the statistic asked for (missing runs, too few seeds, bad columns)."""
+
+
+def family(variant: str) -> str:
+    """The algorithm family of a variant name: ``"DQN-LQR-IA"`` -> ``"DQN"``."""
+    return variant.split("-", 1)[0]
+
+
+def higher_is_better(metric: str) -> bool:
+    """End performance is a return (higher is better); rise time is a time (lower is better)."""
+    if metric not in METRICS:
+        raise AnalysisError(f"unknown metric {metric!r}; valid: {', '.join(METRICS)}")
+    return metric == "end"
+
+
+# --------------------------------------------------------------------------------------------
+# Per run.
+# --------------------------------------------------------------------------------------------
+
+
+class RiseTime(NamedTuple):
+    time: float
+    "learning time (s) of the first of the consecutive episodes above the threshold, or the run length"
+    censored: bool
+    "True when the run never rose (time is then the run length, a lower bound)"
+
+
+def rise_time(
+    learning_time: np.ndarray,
+    returns: np.ndarray,
+    threshold: float,
+    run_length: float,
+    consecutive: int = CONSECUTIVE,
+) -> RiseTime:
+    """Rise time of one run from its test episodes, in test order.
+
+    Parameters
+    ----------
+    learning_time : (T,) array_like
+        learning time (s) at each test episode, in test order
+    returns : (T,) array_like
+        the test returns, same order
+    threshold : float
+        a return must be strictly greater than this to count
+    run_length : float
+        the rise time reported for a run that never rises (censored)
+    consecutive : int
+        how many test episodes in a row must exceed the threshold
+
+    >>> rise_time([0, 10, 20, 30, 40], [-5, 1, 2, -1, 3], 0.0, 50.0)
+    RiseTime(time=50.0, censored=True)
+    >>> rise_time([0, 10, 20, 30], [1, 1, 1, 1], 0.0, 50.0)
+    RiseTime(time=0.0, censored=False)
+    """
+    times = np.asarray(learning_time, dtype=float)
+    above = np.asarray(returns, dtype=float) > threshold
+    if times.shape != above.shape or times.ndim != 1:
+        raise AnalysisError(
+            f"learning_time and returns must be 1-d of equal length, found {times.shape} and {above.shape}"
+        )
+    if consecutive < 1:
+        raise AnalysisError(f"consecutive must be >= 1, found {consecutive}")
+    run = 0
+    for i, ok in enumerate(above):
+        run = run + 1 if ok else 0
+        if run == consecutive:
+            return RiseTime(float(times[i - consecutive + 1]), False)
+    return RiseTime(float(run_length), True)
+
+
+def end_count(n_tests: int, fraction: float = END_FRACTION) -> int:
+    """How many of ``n_tests`` test episodes make up "the last 10 %": ``ceil(fraction * n)``, at least 1.
+
+    >>> [end_count(n) for n in (1, 9, 10, 11, 91, 100)]
+    [1, 1, 1, 2, 10, 10]
+    """
+    if n_tests < 1:
+        raise AnalysisError("end performance needs at least one test episode, found none")
+    # round() first so that 0.1 * 100 = 10.000000000000002 does not become 11
+    return max(1, math.ceil(round(fraction * n_tests, 9)))
+
+
+def end_performance(returns: np.ndarray, fraction: float = END_FRACTION) -> float:
+    """Mean of the last ``end_count(len(returns))`` test returns (in test order).
+
+    >>> end_performance([0.0] * 9 + [1.0, 2.0])  # 11 episodes: the last 2
+    1.5
+    """
+    r = np.asarray(returns, dtype=float)
+    return float(r[-end_count(r.size, fraction) :].mean())
+
+
+# --------------------------------------------------------------------------------------------
+# Over seeds.
+# --------------------------------------------------------------------------------------------
+
+
+class MeanCi(NamedTuple):
+    mean: float
+    ci: float
+    "95 % Student-t half-width (NaN for n < 2)"
+    n: int
+
+
+def t_quantile(n: int, confidence: float = CONFIDENCE) -> float:
+    """The two-sided Student-t quantile for a ``confidence`` interval of a mean of ``n`` values."""
+    if n < 2:
+        return math.nan
+    return float(sps.t.ppf(0.5 + confidence / 2, n - 1))
+
+
+def mean_ci(values: np.ndarray, confidence: float = CONFIDENCE) -> MeanCi:
+    """Mean and Student-t half-width ``t_{n-1} * s / sqrt(n)`` (``s`` with ddof 1) of ``values``."""
+    v = np.asarray(values, dtype=float)
+    n = int(v.size)
+    if n == 0:
+        return MeanCi(math.nan, math.nan, 0)
+    mean = float(v.mean())
+    if n < 2:
+        return MeanCi(mean, math.nan, n)
+    return MeanCi(mean, t_quantile(n, confidence) * float(v.std(ddof=1)) / math.sqrt(n), n)
+
+
+def std_from_ci(ci: float, n: int, confidence: float = CONFIDENCE) -> float:
+    """Invert :func:`mean_ci`: the sample standard deviation giving half-width ``ci`` over ``n`` values."""
+    return ci * math.sqrt(n) / t_quantile(n, confidence)
+
+
+def welch_p(mean1: float, ci1: float, n1: int, mean2: float, ci2: float, n2: int) -> float:
+    """Two-sided Welch t-test p-value from summary statistics (mean, 95 % half-width, n) of two cells.
+
+    The standard deviations are recovered from the half-widths (:func:`std_from_ci`), so this is exactly
+    ``scipy.stats.ttest_ind(a, b, equal_var=False)`` on the raw values, and it works on a published
+    table that only gives mean +- CI. Two zero-variance cells give p = 1 when their means are equal and
+    p = 0 otherwise; a cell with n < 2 gives NaN.
+    """
+    if n1 < 2 or n2 < 2 or any(map(math.isnan, (mean1, ci1, mean2, ci2))):
+        return math.nan
+    s1, s2 = std_from_ci(ci1, n1), std_from_ci(ci2, n2)
+    if s1 == 0 and s2 == 0:
+        return 1.0 if mean1 == mean2 else 0.0
+    res = sps.ttest_ind_from_stats(mean1, s1, n1, mean2, s2, n2, equal_var=False)
+    return float(res.pvalue)
+
+
+# --------------------------------------------------------------------------------------------
+# Frames.
+# --------------------------------------------------------------------------------------------
+
+EPISODE_COLUMNS = ("run_id", "variant", "env", "seed", "test_index", "learning_time", "return")
+RUN_COLUMNS = (
+    "run_id",
+    "variant",
+    "env",
+    "seed",
+    "n_tests",
+    "rise",
+    "censored",
+    "end",
+    "final_learning_time",
+)
+CELL_COLUMNS = ("variant", "env", "metric", "mean", "ci", "n", "n_censored")
+
+
+def _require(frame: pd.DataFrame, columns: tuple[str, ...], what: str) -> None:
+    missing = [c for c in columns if c not in frame.columns]
+    if missing:
+        raise AnalysisError(
+            f"{what} frame lacks column(s) {', '.join(missing)}; has {', '.join(frame.columns)}"
+        )
+
+
+def run_summaries(
+    episodes: pd.DataFrame,
+    thresholds: Mapping[str, float],
+    run_lengths: Mapping[str, float],
+    consecutive: int = CONSECUTIVE,
+    fraction: float = END_FRACTION,
+) -> pd.DataFrame:
+    """One row per run: its rise time (censored or not) and end performance.
+
+    ``episodes`` has one row per test episode (columns ``EPISODE_COLUMNS``); ``thresholds`` and
+    ``run_lengths`` map each env to its rise threshold and run length in learning seconds. Returns a frame
+    with columns ``RUN_COLUMNS`` sorted by variant, env and seed.
+    """
+    _require(episodes, EPISODE_COLUMNS, "test-episode")
+    rows: list[dict[str, object]] = []
+    for run_id, g in episodes.groupby("run_id", sort=True):
+        g = g.sort_values("test_index")
+        env = str(g["env"].iloc[0])
+        if env not in thresholds or env not in run_lengths:
+            raise AnalysisError(f"no threshold or run length for env {env!r} (run {run_id})")
+        rt = rise_time(
+            g["learning_time"].to_numpy(),
+            g["return"].to_numpy(),
+            thresholds[env],
+            run_lengths[env],
+            consecutive,
+        )
+        rows.append(
+            {
+                "run_id": run_id,
+                "variant": str(g["variant"].iloc[0]),
+                "env": env,
+                "seed": int(g["seed"].iloc[0]),
+                "n_tests": len(g),
+                "rise": rt.time,
+                "censored": rt.censored,
+                "end": end_performance(g["return"].to_numpy(), fraction),
+                "final_learning_time": float(g["learning_time"].iloc[-1]),
+            }
+        )
+    out = pd.DataFrame(rows, columns=list(RUN_COLUMNS))
+    return out.sort_values(["variant", "env", "seed"], kind="stable").reset_index(drop=True)
+
+
+def cell_summaries(runs: pd.DataFrame, confidence: float = CONFIDENCE) -> pd.DataFrame:
+    """One row per (variant, env, metric): mean, 95 % half-width, n seeds, and how many runs were censored.
+
+    ``runs`` is the output of :func:`run_summaries`. ``n_censored`` counts censored rise times (always 0
+    for the ``end`` metric).
+    """
+    _require(runs, ("variant", "env", "rise", "censored", "end"), "run")
+    rows: list[dict[str, object]] = []
+    for (variant, env), g in runs.groupby(["variant", "env"], sort=True):
+        for metric in METRICS:
+            m = mean_ci(g[metric].to_numpy(), confidence)
+            rows.append(
+                {
+                    "variant": variant,
+                    "env": env,
+                    "metric": metric,
+                    "mean": m.mean,
+                    "ci": m.ci,
+                    "n": m.n,
+                    "n_censored": int(g["censored"].sum()) if metric == "rise" else 0,
+                }
+            )
+    return pd.DataFrame(rows, columns=list(CELL_COLUMNS))
+
+
+def bold_cells(cells: pd.DataFrame, rule: BoldRule = "ci") -> pd.Series:
+    """Which cells are bold: a boolean Series aligned with ``cells`` (variant, env, metric, mean, ci, n).
+
+    Within each (family, env, metric) the best mean is bold, and so is every row that is equivalent to
+    it: rule ``"ci"``, ``|mean - best| <= best_ci``; rule ``"welch"``, Welch p >= 0.05 against the best
+    row (from the summary statistics, see :func:`welch_p`). A row with NaN mean is never bold.
+    """
+    if rule not in ("ci", "welch"):
+        raise AnalysisError(f"unknown bold rule {rule!r}; valid: ci, welch")
+    _require(cells, ("variant", "env", "metric", "mean", "ci"), "cell")
+    bold = pd.Series(False, index=cells.index)
+    fam = cells["variant"].map(family)
+    for (_f, _env, metric), g in cells.groupby([fam, cells["env"], cells["metric"]], sort=False):
+        g = g[g["mean"].notna()]
+        if g.empty:
+            continue
+        best = g["mean"].idxmax() if higher_is_better(str(metric)) else g["mean"].idxmin()
+        b = g.loc[best]
+        for idx, row in g.iterrows():
+            if idx == best:
+                bold[idx] = True
+            elif rule == "ci":
+                bold[idx] = bool(abs(row["mean"] - b["mean"]) <= b["ci"])  # NaN ci -> False
+            else:
+                if "n" not in cells.columns:
+                    raise AnalysisError("the welch bold rule needs an n column (seeds per cell)")
+                p = welch_p(row["mean"], row["ci"], int(row["n"]), b["mean"], b["ci"], int(b["n"]))
+                bold[idx] = bool(p >= 0.05)  # NaN p -> False
+    return bold
+
+
+def published_cells(published: pd.DataFrame, n: int = 20) -> pd.DataFrame:
+    """The paper's table (``published-table1.csv``, wide) as a long cell frame like :func:`cell_summaries`.
+
+    Adds ``bold_paper`` (the paper's own bold marks). ``n`` is the paper's number of runs per cell.
+    """
+    _require(published, ("variant", "env", "rise_mean_s", "rise_ci_s", "end_mean", "end_ci"), "published")
+    rows: list[dict[str, object]] = []
+    for _, r in published.iterrows():
+        for metric, mean, ci, bold in (
+            ("rise", "rise_mean_s", "rise_ci_s", "rise_bold"),
+            ("end", "end_mean", "end_ci", "end_bold"),
+        ):
+            rows.append(
+                {
+                    "variant": r["variant"],
+                    "env": r["env"],
+                    "metric": metric,
+                    "mean": float(r[mean]),
+                    "ci": float(r[ci]),
+                    "n": n,
+                    "n_censored": 0,
+                    "bold_paper": bool(r[bold]) if bold in published.columns else False,
+                }
+            )
+    return pd.DataFrame(rows)
