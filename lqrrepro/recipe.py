@@ -177,6 +177,8 @@ class FlyerConfig:
     lqr: LqrConfig
     capture: CaptureConfig
     protocol: ProtocolConfig
+    position_range: float = 1.0
+    "obs x, y normalisation range +-position_range (the network sees x / position_range)"
 
 
 TaskConfig = PendulumConfig | CartPoleConfig | FlyerConfig
