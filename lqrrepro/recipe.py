@@ -51,6 +51,8 @@ class LqrConfig:
     "fallback DARE iteration stops when sum|dX| drops below this (GRL's EPS)"
     dare_max_iterations: int = 1000
     "fallback DARE iteration cap"
+    dare_method: str = "scipy"
+    "'scipy': solve_discrete_are, GRL's iteration where it fails or R is singular; 'iteration': GRL's always"
 
 
 @dataclass(frozen=True)
@@ -399,7 +401,7 @@ def _build(cls: type, raw: Any, source: str, prefix: str) -> Any:
     for key in raw:
         if key not in fields:
             raise RecipeError(
-                f"{source}: unknown key {prefix}{key!r}; valid keys here: {', '.join(sorted(fields))}"
+                f"{source}: unknown key {prefix + key!r}; valid keys here: {', '.join(sorted(fields))}"
             )
     values: dict[str, Any] = {}
     for name, f in fields.items():
@@ -424,7 +426,8 @@ def _coerce(tp: Any, value: Any, source: str, key: str) -> Any:
             return tuple(_coerce(args[0], v, source, f"{key}[{i}]") for i, v in enumerate(value))
         if len(value) != len(args):
             raise RecipeError(f"{source}: {key} must have {len(args)} entries, found {len(value)}")
-        return tuple(_coerce(a, v, source, f"{key}[{i}]") for i, (a, v) in enumerate(zip(args, value)))
+        pairs = enumerate(zip(args, value, strict=True))
+        return tuple(_coerce(a, v, source, f"{key}[{i}]") for i, (a, v) in pairs)
     if origin in (typing.Union, types.UnionType):
         raise RecipeError(f"{source}: {key}: union types are not supported in recipes")
     if tp is bool:

@@ -1,0 +1,58 @@
+"""``lqrrepro rollout``: one test episode of a fixed controller (zero action or known-model LQR)."""
+
+from __future__ import annotations
+
+import json
+
+import typer
+
+from lqrrepro.cli import app
+from lqrrepro.control.rollout import CONTROLLERS, run_test_episode
+from lqrrepro.errors import LqrreproError
+from lqrrepro.recipe import TASK_NAMES, load_recipe
+
+
+@app.command()
+def rollout(
+    env: str = typer.Argument(..., help=f"task: {', '.join(TASK_NAMES)}"),
+    controller: str = typer.Option("lqr", "--controller", help=f"controller: {', '.join(CONTROLLERS)}"),
+    overrides: list[str] = typer.Option(  # noqa: B008
+        [], "--set", help="recipe override path.to.key=value (repeatable)"
+    ),
+    recipe: str = typer.Option("paper", "--recipe", help="recipe name or .toml path"),
+    as_json: bool = typer.Option(False, "--json", help="print one JSON object"),
+) -> None:
+    """Run one test episode from the task's test start with a fixed controller; print return and steps.
+
+    The LQR is the known-model one at the goal (central-difference A, B of one control step, DARE,
+    feedforward), its action clipped to the action range.
+
+    Example:
+
+    \b
+    lqrrepro rollout pendulum --controller zero
+    lqrrepro rollout flyer --controller lqr --set flyer.obstacle=false --json
+    """
+    if env not in TASK_NAMES:
+        raise LqrreproError(f"unknown environment {env!r}; valid: {', '.join(TASK_NAMES)}")
+    if controller not in CONTROLLERS:
+        raise LqrreproError(f"unknown controller {controller!r}; valid: {', '.join(CONTROLLERS)}")
+    result = run_test_episode(load_recipe(recipe, overrides), env, controller)
+    if as_json:
+        out: dict[str, object] = {
+            "env": result.env,
+            "controller": result.controller,
+            "return": result.return_,
+            "steps": result.steps,
+        }
+        if result.lqr is not None:
+            out["A"] = result.lqr.A.tolist()
+            out["B"] = result.lqr.B.tolist()
+            out["gain"] = result.lqr.K.tolist()
+            out["feedforward"] = result.lqr.u_ff.tolist()
+        typer.echo(json.dumps(out))
+        return
+    typer.echo(f"{result.env} {result.controller}: return {result.return_:.10g} in {result.steps} steps")
+    if result.lqr is not None:
+        typer.echo(f"gain K = {result.lqr.K.tolist()}  (DARE: {result.lqr.method})")
+        typer.echo(f"feedforward u_ff = {result.lqr.u_ff.tolist()}")
