@@ -134,7 +134,8 @@ class FlyerTask(Task):
         r = np.asarray(self.config.reward_action_weights)
         scored = np.array(state, dtype=np.float64)
         scored[:, 2] = np.fmod(state[:, 2], np.pi)
-        return -0.5 * (scored**2 @ q) - 0.5 * (np.asarray(action) ** 2 @ r)
+        # elementwise sums, not BLAS: a seed's reward must not depend on the batch it is in
+        return -0.5 * np.sum(q * scored**2, axis=1) - 0.5 * np.sum(r * np.asarray(action) ** 2, axis=1)
 
     def left_area(self, state: np.ndarray) -> np.ndarray:
         """(S,) bool: |x| >= area or |y| >= area."""
