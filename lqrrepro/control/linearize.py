@@ -77,6 +77,6 @@ def linearize(f: BatchedModel, x0: np.ndarray, u0: np.ndarray, step: float) -> L
     points = np.concatenate([x0, u0])[None, :] + np.concatenate([E, -E])  # (2p, p): +h/2 rows, then -h/2
     out = np.asarray(f(points[:, :n], points[:, n:]), dtype=float)
     if out.shape != (2 * p, n):
-        raise LqrreproError(f"linearize: f must return (S, n) = ({2 * p}, {n}), found {out.shape}")
+        raise LqrreproError(f"linearize: f(obs, action) shape: expected ({2 * p}, {n}), found {out.shape}")
     J = ((out[:p] - out[p:]) / step).T  # (n, p)
     return Linearization(A=J[:, :n].copy(), B=J[:, n:].copy())
