@@ -1,0 +1,51 @@
+"""The experiment database (SQLite or PostgreSQL): runs, leases, results and provenance.
+
+``Store`` owns every SQL statement of the project; ``frames`` reads results as pandas frames.
+"""
+
+from lqrrepro.store.errors import (
+    BadDatabaseUrl,
+    DatabaseUnavailable,
+    NetworkFilesystem,
+    SchemaTooNew,
+    StoreError,
+    UnknownSelection,
+)
+from lqrrepro.store.models import SCHEMA_VERSION, RunState
+from lqrrepro.store.store import (
+    Claim,
+    ClaimedRun,
+    FailedRun,
+    Provenance,
+    QueueResult,
+    RetryResult,
+    RunFilter,
+    RunningRun,
+    RunSpec,
+    StatusReport,
+    Store,
+    WriteReport,
+)
+
+__all__ = [
+    "SCHEMA_VERSION",
+    "BadDatabaseUrl",
+    "Claim",
+    "ClaimedRun",
+    "DatabaseUnavailable",
+    "FailedRun",
+    "NetworkFilesystem",
+    "Provenance",
+    "QueueResult",
+    "RetryResult",
+    "RunFilter",
+    "RunSpec",
+    "RunState",
+    "RunningRun",
+    "SchemaTooNew",
+    "StatusReport",
+    "Store",
+    "StoreError",
+    "UnknownSelection",
+    "WriteReport",
+]

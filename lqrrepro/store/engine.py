@@ -1,0 +1,248 @@
+"""Opening a database: URL checks, SQLite settings, schema creation and the session scope.
+
+SQLite is configured for several writer processes on one machine: WAL, ``busy_timeout`` of 30 s,
+``synchronous=NORMAL``, and every transaction started with ``BEGIN IMMEDIATE`` so that a reader never
+has to upgrade to a writer lock mid-transaction (the upgrade is what fails with "database is locked"
+regardless of the busy timeout). A SQLite file on a network filesystem is refused.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+from sqlalchemy import Engine, create_engine, event, inspect, select, text
+from sqlalchemy.engine import URL, make_url
+from sqlalchemy.exc import ArgumentError, IntegrityError, NoSuchModuleError, OperationalError, SQLAlchemyError
+from sqlalchemy.orm import Session, sessionmaker
+from sqlalchemy.pool import NullPool
+
+from lqrrepro import __version__
+from lqrrepro.store.errors import (
+    BadDatabaseUrl,
+    DatabaseUnavailable,
+    NetworkFilesystem,
+    SchemaTooNew,
+    StoreError,
+)
+from lqrrepro.store.models import SCHEMA_VERSION, Base, SchemaVersionModel
+
+SQLITE_BUSY_TIMEOUT_MS = 30_000
+NETWORK_FS_TYPES = frozenset(
+    {
+        "nfs",
+        "nfs4",
+        "cifs",
+        "smb",
+        "smb2",
+        "smb3",
+        "smbfs",
+        "fuse.sshfs",
+        "sshfs",
+        "afs",
+        "ceph",
+        "glusterfs",
+        "fuse.glusterfs",
+        "lustre",
+        "gpfs",
+        "beegfs",
+        "fuse.s3fs",
+        "davfs",
+        "fuse.rclone",
+    }
+)
+_SCHEMA_LOCK_KEY = 0x6C717272  # "lqrr": the PostgreSQL advisory lock that serialises schema creation
+
+
+def parse_url(url: str) -> URL:
+    """``--db`` as a SQLAlchemy URL; only SQLite and PostgreSQL are accepted."""
+    try:
+        u = make_url(url)
+    except ArgumentError:
+        raise BadDatabaseUrl(
+            f"--db {url!r} is not a database URL; use sqlite:///PATH.db or "
+            "postgresql+psycopg://USER@HOST:PORT/DBNAME"
+        ) from None
+    if u.get_backend_name() not in ("sqlite", "postgresql"):
+        raise BadDatabaseUrl(
+            f"--db {url!r}: backend {u.get_backend_name()!r} is not supported; use sqlite:///PATH.db or "
+            "postgresql+psycopg://USER@HOST:PORT/DBNAME"
+        )
+    if u.get_backend_name() == "sqlite" and u.database in (None, "", ":memory:"):
+        raise BadDatabaseUrl(f"--db {url!r}: an in-memory SQLite database cannot be shared; give a file path")
+    return u
+
+
+def display_url(u: URL) -> str:
+    return u.render_as_string(hide_password=True)
+
+
+def filesystem_type(path: Path, mounts_file: str = "/proc/mounts") -> str | None:
+    """The type of the filesystem holding ``path`` (longest matching mount point), or None if unknown."""
+    try:
+        lines = Path(mounts_file).read_text().splitlines()
+    except OSError:
+        return None
+    target = str(path.resolve())
+    best, best_type = "", None
+    for line in lines:
+        fields = line.split()
+        if len(fields) < 3:
+            continue
+        mount = fields[1].replace("\\040", " ")
+        inside = target == mount or target.startswith(mount.rstrip("/") + "/")
+        if inside and len(mount) >= len(best):
+            best, best_type = mount, fields[2]
+    return best_type
+
+
+def check_local_filesystem(db_file: Path, mounts_file: str = "/proc/mounts") -> None:
+    """Refuse a SQLite file on a network filesystem, where file locks are not reliable."""
+    fs = filesystem_type(db_file.parent, mounts_file)
+    if fs is not None and (fs in NETWORK_FS_TYPES or fs.split(".")[0] in ("nfs", "cifs", "smb")):
+        raise NetworkFilesystem(
+            f"SQLite database {db_file} is on a network filesystem ({fs}), where its locks are unreliable; "
+            "use a local file, or PostgreSQL to share a queue: --db postgresql+psycopg://USER@HOST/DBNAME"
+        )
+
+
+def make_engine(u: URL) -> Engine:
+    """An engine for ``u`` with the SQLite settings above; no connection is made yet."""
+    try:
+        if u.get_backend_name() == "sqlite":
+            engine = create_engine(
+                u, connect_args={"timeout": SQLITE_BUSY_TIMEOUT_MS / 1000}, poolclass=NullPool
+            )
+            _configure_sqlite(engine)
+        else:
+            engine = create_engine(u, connect_args={"connect_timeout": 10}, pool_pre_ping=True, pool_size=2)
+    except (ArgumentError, NoSuchModuleError, ImportError) as e:
+        raise BadDatabaseUrl(f"--db {display_url(u)}: {_one_line(e)}") from None
+    return engine
+
+
+def _configure_sqlite(engine: Engine) -> None:
+    @event.listens_for(engine, "connect")
+    def _connect(dbapi_connection: Any, _record: Any) -> None:
+        # Leave transaction control to the "begin" hook below (pysqlite's own BEGIN is DEFERRED).
+        dbapi_connection.isolation_level = None
+        cur = dbapi_connection.cursor()
+        cur.execute(f"PRAGMA busy_timeout = {SQLITE_BUSY_TIMEOUT_MS}")
+        for _ in range(50):
+            try:
+                cur.execute("PRAGMA journal_mode = WAL")
+                break
+            except Exception as e:  # the first switch to WAL needs a moment alone with the file
+                if "locked" not in str(e):
+                    raise
+                time.sleep(0.1)
+        cur.execute("PRAGMA synchronous = NORMAL")
+        cur.execute("PRAGMA foreign_keys = ON")
+        cur.close()
+
+    @event.listens_for(engine, "begin")
+    def _begin(conn: Any) -> None:
+        mode = conn.get_execution_options().get("sqlite_begin", "IMMEDIATE")
+        conn.exec_driver_sql(f"BEGIN {mode}")
+
+
+def _one_line(e: BaseException) -> str:
+    orig = getattr(e, "orig", None)
+    msg = str(orig if orig is not None else e).strip()
+    return msg.splitlines()[0] if msg else type(e).__name__
+
+
+def translate(e: SQLAlchemyError, where: str) -> StoreError:
+    """A SQLAlchemy error as a one-line domain error."""
+    msg = _one_line(e)
+    if isinstance(e, OperationalError):
+        if "locked" in msg:
+            return DatabaseUnavailable(
+                f"database {where} stayed locked for {SQLITE_BUSY_TIMEOUT_MS // 1000} s ({msg}); "
+                "too many writers for SQLite: use PostgreSQL (--db postgresql+psycopg://...)"
+            )
+        return DatabaseUnavailable(f"cannot use database {where}: {msg}")
+    return StoreError(f"database {where}: {msg}")
+
+
+@contextmanager
+def session_scope(factory: sessionmaker[Session], where: str) -> Iterator[Session]:
+    """Yield a session; commit on success, roll back on error, always close (Optuna style)."""
+    session = factory()
+    try:
+        yield session
+        session.commit()
+    except SQLAlchemyError as e:
+        session.rollback()
+        raise translate(e, where) from e
+    except BaseException:
+        session.rollback()
+        raise
+    finally:
+        session.close()
+
+
+def sqlite_path(u: URL) -> Path | None:
+    return Path(u.database).expanduser() if u.get_backend_name() == "sqlite" and u.database else None
+
+
+def prepare_database(u: URL, engine: Engine, *, create: bool) -> None:
+    """Check the schema version and, if ``create``, create the tables (safe under concurrent starts).
+
+    Nothing is written when the database is refused: a newer schema is detected before any DDL.
+    """
+    where = display_url(u)
+    path = sqlite_path(u)
+    if path is not None:
+        if not path.exists() and not create:
+            raise DatabaseUnavailable(f"no database at {path}; queue runs first: lqrrepro --db {where} queue")
+        if not path.parent.is_dir():
+            raise DatabaseUnavailable(
+                f"cannot create database {path}: directory {path.parent} does not exist"
+            )
+        check_local_filesystem(path)
+    for attempt in range(5):
+        try:
+            with engine.begin() as conn:
+                if engine.dialect.name == "postgresql":
+                    conn.execute(text("SELECT pg_advisory_xact_lock(:k)"), {"k": _SCHEMA_LOCK_KEY})
+                insp = inspect(conn)
+                has_version = insp.has_table(SchemaVersionModel.__tablename__)
+                if has_version:
+                    version = conn.execute(select(SchemaVersionModel.version)).scalar()
+                    if version is not None and version > SCHEMA_VERSION:
+                        raise SchemaTooNew(
+                            f"database {where} has schema version {version}, newer than this lqrrepro "
+                            f"{__version__} understands ({SCHEMA_VERSION}); upgrade lqrrepro "
+                            "(pip install -U lqrrepro) or use another --db"
+                        )
+                    if version is not None:
+                        return
+                if not create:
+                    raise DatabaseUnavailable(
+                        f"database {where} has no lqrrepro tables; queue runs first: "
+                        f"lqrrepro --db {where} queue"
+                    )
+                Base.metadata.create_all(conn)
+                conn.execute(
+                    SchemaVersionModel.__table__.insert().values(
+                        schema_version_id=1, version=SCHEMA_VERSION, created_by=__version__
+                    )
+                )
+            return
+        except (IntegrityError, OperationalError) as e:
+            # Another process created the schema between our check and our CREATE: look again.
+            if attempt == 4 or "already exists" not in str(e) and "UNIQUE" not in str(e).upper():
+                raise translate(e, where) from e
+            time.sleep(0.05 * (attempt + 1))
+        except SQLAlchemyError as e:
+            raise translate(e, where) from e
+
+
+def process_identity() -> tuple[str, str]:
+    """(worker, host) of this process: the pid and the host name."""
+    return str(os.getpid()), os.uname().nodename

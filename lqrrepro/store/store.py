@@ -1,0 +1,754 @@
+"""The experiment database: queueing, claims, leases, fenced writes, status. Every SQL statement lives here.
+
+Concurrency model
+-----------------
+* A **claim** is one statement: an ``UPDATE ... RETURNING`` over up to S claimable runs of one cohort
+  (queued, or running with an expired lease and attempts left). On SQLite the transaction is
+  ``BEGIN IMMEDIATE`` (one writer at a time); on PostgreSQL the sub-selects use
+  ``FOR UPDATE SKIP LOCKED`` so concurrent claims pass each other by. Expiry is judged by the database's
+  clock. Each claim gets a fresh random lease token.
+* Every later write names the token, and its first statement is a conditional ``UPDATE`` of the run
+  ``WHERE run_id = ? AND lease_token = ? AND state = 'running'``. If that touches no row the lease was
+  lost (expired and reclaimed, or cancelled) and the write changes nothing; the method reports it in its
+  return value.
+* Test-episode rows are upserted on ``(run_id, test_index)``: a run resumed from a checkpoint re-writes
+  the episodes after the checkpoint instead of duplicating them.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import secrets
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+from sqlalchemy import (
+    ColumnElement,
+    and_,
+    func,
+    literal_column,
+    or_,
+    select,
+    update,
+)
+from sqlalchemy.dialects import postgresql, sqlite
+from sqlalchemy.engine import URL
+from sqlalchemy.orm import Session, sessionmaker
+
+from lqrrepro.store.engine import display_url, make_engine, parse_url, prepare_database, session_scope
+from lqrrepro.store.models import (
+    AttemptModel,
+    DiagnosticModel,
+    RunModel,
+    RunState,
+    TestEpisodeModel,
+    TraceModel,
+)
+
+ERROR_TAIL_CHARS = 4000
+_CHUNK = 500
+
+
+class RecordLike(Protocol):
+    """What the store needs of a learner's TestRecord."""
+
+    seed: int
+    test_index: int
+    learning_episodes: int
+    learning_steps: int
+    learning_time: float
+    return_: float
+    steps: int
+    jerk: float
+    wall_time: float
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One run to queue."""
+
+    run_key: str
+    cohort_key: str
+    recipe_name: str
+    recipe_content: str
+    variant: str
+    env: str
+    seed: int
+    max_attempts: int
+
+
+@dataclass(frozen=True)
+class QueueResult:
+    queued: int
+    "new rows"
+    existing: dict[str, int]
+    "runs of the selection already in the database, by state"
+
+
+@dataclass(frozen=True)
+class Provenance:
+    """Where and with what an attempt runs (recorded per run in ``attempts``)."""
+
+    lqrrepro_version: str
+    python_version: str
+    device: str
+    git_commit: str | None = None
+    git_dirty: bool | None = None
+    torch_version: str | None = None
+    numpy_version: str | None = None
+
+
+@dataclass(frozen=True)
+class ClaimedRun:
+    run_id: int
+    run_key: str
+    seed: int
+    attempt: int
+    "the run's attempt number of this claim (1 for the first)"
+    reclaimed: bool
+    "the previous holder's lease had expired"
+
+
+@dataclass(frozen=True)
+class Claim:
+    """A cohort claimed by one worker: runs of one recipe content, variant and task."""
+
+    token: str
+    cohort_key: str
+    recipe_name: str
+    recipe_content: str
+    variant: str
+    env: str
+    runs: tuple[ClaimedRun, ...]
+
+
+@dataclass(frozen=True)
+class RunFilter:
+    """A selection of runs for status, retry and cancel; empty fields select everything."""
+
+    recipe_name: str | None = None
+    variants: tuple[str, ...] = ()
+    envs: tuple[str, ...] = ()
+    seeds: tuple[int, ...] = ()
+
+    def clause(self) -> ColumnElement[bool]:
+        parts: list[ColumnElement[bool]] = []
+        if self.recipe_name:
+            parts.append(RunModel.recipe_name == self.recipe_name)
+        if self.variants:
+            parts.append(RunModel.variant.in_(self.variants))
+        if self.envs:
+            parts.append(RunModel.env.in_(self.envs))
+        if self.seeds:
+            parts.append(RunModel.seed.in_(self.seeds))
+        return and_(True, *parts)
+
+
+@dataclass(frozen=True)
+class RunningRun:
+    run_id: int
+    variant: str
+    env: str
+    seed: int
+    attempts: int
+    worker: str
+    host: str
+    learning_time: float | None
+    test_index: int | None
+    heartbeat_age_s: float | None
+    lease_left_s: float | None
+
+
+@dataclass(frozen=True)
+class FailedRun:
+    run_id: int
+    variant: str
+    env: str
+    seed: int
+    attempts: int
+    max_attempts: int
+    error_line: str
+
+
+@dataclass(frozen=True)
+class StatusReport:
+    counts: dict[tuple[str, str], dict[str, int]]
+    "(variant, env) -> state -> runs"
+    running: list[RunningRun]
+    failed: list[FailedRun]
+
+    def totals(self) -> dict[str, int]:
+        out = {s.value: 0 for s in RunState}
+        for by_state in self.counts.values():
+            for state, n in by_state.items():
+                out[state] += n
+        return out
+
+
+@dataclass(frozen=True)
+class RetryResult:
+    requeued: int
+    exhausted: int
+    "runs of the selection that used all their attempts (not requeued)"
+
+
+@dataclass
+class WriteReport:
+    """The outcome of a fenced batch write: which runs accepted it, which had lost their lease."""
+
+    accepted: set[int] = field(default_factory=set)
+    rejected: set[int] = field(default_factory=set)
+
+
+def _json(value: Any) -> str:
+    return json.dumps(value, default=_json_default, separators=(",", ":"))
+
+
+def _json_default(o: Any) -> Any:
+    if hasattr(o, "tolist"):  # numpy arrays and scalars, torch tensors
+        return o.tolist()
+    if hasattr(o, "item"):
+        return o.item()
+    raise TypeError(f"cannot store a {type(o).__name__} as JSON")
+
+
+def _float(x: Any) -> float | None:
+    if x is None:
+        return None
+    v = float(x)
+    return None if math.isnan(v) else v
+
+
+def _first_line(text: str | None) -> str:
+    lines = [ln for ln in (text or "").strip().splitlines() if ln.strip()]
+    return lines[-1].strip() if lines else ""
+
+
+class Store:
+    """One experiment database (SQLite file or PostgreSQL database)."""
+
+    def __init__(self, url: URL) -> None:
+        self._url = url
+        self.url = display_url(url)
+        self.engine = make_engine(url)
+        self.dialect = self.engine.dialect.name
+        self._sessions = sessionmaker(self.engine, expire_on_commit=False)
+        self._read_sessions = sessionmaker(
+            self.engine.execution_options(sqlite_begin="DEFERRED"), expire_on_commit=False
+        )
+
+    @classmethod
+    def open(cls, url: str, *, create: bool = True) -> Store:
+        """Open ``url``; with ``create`` make the schema if absent. Refuses a newer schema, a bad URL,
+        an unreachable server and a SQLite file on a network filesystem, each with a one-line error."""
+        u = parse_url(url)
+        store = cls(u)
+        try:
+            prepare_database(u, store.engine, create=create)
+        except BaseException:
+            store.close()
+            raise
+        return store
+
+    def close(self) -> None:
+        self.engine.dispose()
+
+    def __enter__(self) -> Store:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def session(self, *, write: bool = True) -> Any:
+        return session_scope(self._sessions if write else self._read_sessions, self.url)
+
+    # ----------------------------------------------------------------------------------------
+    # Clock and dialect helpers.
+
+    def _now(self) -> ColumnElement[float]:
+        """Unix seconds on the database's clock."""
+        if self.dialect == "sqlite":
+            return literal_column("((julianday('now') - 2440587.5) * 86400.0)")
+        return literal_column("CAST(EXTRACT(EPOCH FROM clock_timestamp()) AS DOUBLE PRECISION)")
+
+    def now(self) -> float:
+        with self.session(write=False) as s:
+            return float(s.execute(select(self._now())).scalar_one())
+
+    def _insert(self, model: Any) -> Any:
+        return (sqlite.insert if self.dialect == "sqlite" else postgresql.insert)(model)
+
+    def _upsert(self, s: Session, model: Any, rows: list[dict[str, Any]], keys: list[str]) -> None:
+        if not rows:
+            return
+        stmt = self._insert(model.__table__)  # keys are column names ("return", not return_)
+        cols = [c for c in rows[0] if c not in keys]
+        stmt = stmt.on_conflict_do_update(
+            index_elements=keys, set_={c: getattr(stmt.excluded, c) for c in cols}
+        )
+        s.execute(stmt, rows)
+
+    def _fence(self, s: Session, token: str, run_id: int, **values: Any) -> int | None:
+        """Touch run ``run_id`` if ``token`` still holds it; its attempt number, else None."""
+        values.setdefault("heartbeat_at", self._now())
+        stmt = (
+            update(RunModel)
+            .where(
+                RunModel.run_id == run_id,
+                RunModel.lease_token == token,
+                RunModel.state == RunState.running,
+            )
+            .values(**values)
+            .returning(RunModel.attempts)
+        )
+        return s.execute(stmt).scalar_one_or_none()
+
+    # ----------------------------------------------------------------------------------------
+    # Queue.
+
+    def queue(self, specs: Sequence[RunSpec]) -> QueueResult:
+        """Insert the runs that are not in the database yet; report the others by state."""
+        existing: dict[str, int] = {}
+        queued = 0
+        with self.session() as s:
+            known: set[str] = set()
+            keys = [sp.run_key for sp in specs]
+            for i in range(0, len(keys), _CHUNK):
+                chunk = keys[i : i + _CHUNK]
+                for key, state in s.execute(
+                    select(RunModel.run_key, RunModel.state).where(RunModel.run_key.in_(chunk))
+                ):
+                    known.add(key)
+                    existing[state.value] = existing.get(state.value, 0) + 1
+            now = s.execute(select(self._now())).scalar_one()
+            rows = [
+                {
+                    "run_key": sp.run_key,
+                    "cohort_key": sp.cohort_key,
+                    "recipe_name": sp.recipe_name,
+                    "recipe_content": sp.recipe_content,
+                    "variant": sp.variant,
+                    "env": sp.env,
+                    "seed": sp.seed,
+                    "state": RunState.queued,
+                    "attempts": 0,
+                    "max_attempts": sp.max_attempts,
+                    "created_at": now,
+                }
+                for sp in specs
+                if sp.run_key not in known
+            ]
+            for i in range(0, len(rows), _CHUNK):
+                chunk_rows = rows[i : i + _CHUNK]
+                stmt = self._insert(RunModel).on_conflict_do_nothing(index_elements=["run_key"])
+                s.execute(stmt, chunk_rows)
+            queued = len(rows)
+        return QueueResult(queued=queued, existing=existing)
+
+    # ----------------------------------------------------------------------------------------
+    # Claims and leases.
+
+    def _claimable(self) -> ColumnElement[bool]:
+        return or_(
+            RunModel.state == RunState.queued,
+            and_(
+                RunModel.state == RunState.running,
+                RunModel.lease_expires < self._now(),
+                RunModel.attempts < RunModel.max_attempts,
+            ),
+        )
+
+    def claim(
+        self,
+        *,
+        worker: str,
+        host: str,
+        cohort_size: int,
+        lease_s: float,
+        provenance: Provenance,
+    ) -> Claim | None:
+        """Atomically claim up to ``cohort_size`` runs of one cohort; None if nothing is claimable."""
+        token = secrets.token_hex(16)
+        pg = self.dialect == "postgresql"
+        with self.session() as s:
+            self._fail_exhausted(s)
+            pick = select(RunModel.cohort_key).where(self._claimable()).order_by(RunModel.run_id).limit(1)
+            if pg:
+                pick = pick.with_for_update(skip_locked=True)
+            targets = (
+                select(RunModel.run_id)
+                .where(self._claimable(), RunModel.cohort_key == pick.scalar_subquery())
+                .order_by(RunModel.run_id)
+                .limit(cohort_size)
+            )
+            if pg:
+                targets = targets.with_for_update(skip_locked=True)
+            now = self._now()
+            stmt = (
+                update(RunModel)
+                .where(RunModel.run_id.in_(targets))
+                .values(
+                    state=RunState.running,
+                    lease_token=token,
+                    lease_expires=now + lease_s,
+                    heartbeat_at=now,
+                    attempts=RunModel.attempts + 1,
+                    worker=worker,
+                    host=host,
+                    started_at=now,
+                    finished_at=None,
+                )
+                .returning(
+                    RunModel.run_id,
+                    RunModel.run_key,
+                    RunModel.seed,
+                    RunModel.attempts,
+                    RunModel.cohort_key,
+                    RunModel.recipe_name,
+                    RunModel.recipe_content,
+                    RunModel.variant,
+                    RunModel.env,
+                )
+            )
+            rows = sorted(s.execute(stmt).all(), key=lambda r: r.seed)
+            if not rows:
+                return None
+            ids = [r.run_id for r in rows]
+            # The holders of reclaimed runs lost them: close their attempts.
+            lost = set(
+                s.execute(
+                    update(AttemptModel)
+                    .where(AttemptModel.run_id.in_(ids), AttemptModel.outcome == "running")
+                    .values(outcome="lost", finished_at=now)
+                    .returning(AttemptModel.run_id)
+                ).scalars()
+            )
+            started = s.execute(select(now)).scalar_one()
+            s.execute(
+                AttemptModel.__table__.insert(),
+                [
+                    {
+                        "run_id": r.run_id,
+                        "attempt": r.attempts,
+                        "lease_token": token,
+                        "outcome": "running",
+                        "worker": worker,
+                        "host": host,
+                        "device": provenance.device,
+                        "cohort_size": len(rows),
+                        "resumed": False,
+                        "lqrrepro_version": provenance.lqrrepro_version,
+                        "git_commit": provenance.git_commit,
+                        "git_dirty": provenance.git_dirty,
+                        "python_version": provenance.python_version,
+                        "torch_version": provenance.torch_version,
+                        "numpy_version": provenance.numpy_version,
+                        "started_at": started,
+                    }
+                    for r in rows
+                ],
+            )
+            first = rows[0]
+            return Claim(
+                token=token,
+                cohort_key=first.cohort_key,
+                recipe_name=first.recipe_name,
+                recipe_content=first.recipe_content,
+                variant=first.variant,
+                env=first.env,
+                runs=tuple(
+                    ClaimedRun(r.run_id, r.run_key, r.seed, r.attempts, r.run_id in lost) for r in rows
+                ),
+            )
+
+    def _fail_exhausted(self, s: Session) -> None:
+        """Runs whose holder stopped heartbeating on their last allowed attempt end as failed."""
+        now = self._now()
+        ids = list(
+            s.execute(
+                update(RunModel)
+                .where(
+                    RunModel.state == RunState.running,
+                    RunModel.lease_expires < now,
+                    RunModel.attempts >= RunModel.max_attempts,
+                )
+                .values(
+                    state=RunState.failed,
+                    finished_at=now,
+                    last_error=literal_column("'lease expired on the last allowed attempt (worker '")
+                    + func.coalesce(RunModel.worker, "?")
+                    + literal_column("' on '")
+                    + func.coalesce(RunModel.host, "?")
+                    + literal_column("' stopped heartbeating)'"),
+                )
+                .returning(RunModel.run_id)
+            ).scalars()
+        )
+        if ids:
+            s.execute(
+                update(AttemptModel)
+                .where(AttemptModel.run_id.in_(ids), AttemptModel.outcome == "running")
+                .values(outcome="lost", finished_at=now)
+            )
+
+    def heartbeat(self, token: str, lease_s: float) -> set[int]:
+        """Extend the lease of every run ``token`` still holds; the run ids still held."""
+        now = self._now()
+        with self.session() as s:
+            return set(
+                s.execute(
+                    update(RunModel)
+                    .where(RunModel.lease_token == token, RunModel.state == RunState.running)
+                    .values(lease_expires=now + lease_s, heartbeat_at=now)
+                    .returning(RunModel.run_id)
+                ).scalars()
+            )
+
+    def mark_resumed(self, token: str, run_ids: Iterable[int]) -> None:
+        """Record in provenance that these runs of the claim continued from a checkpoint."""
+        ids = list(run_ids)
+        if not ids:
+            return
+        with self.session() as s:
+            s.execute(
+                update(AttemptModel)
+                .where(AttemptModel.lease_token == token, AttemptModel.run_id.in_(ids))
+                .values(resumed=True)
+            )
+
+    # ----------------------------------------------------------------------------------------
+    # Fenced writes.
+
+    def write_records(self, token: str, records: Mapping[int, Sequence[RecordLike]]) -> WriteReport:
+        """Upsert test-episode records, ``{run_id: [records]}``, in one transaction, fenced per run."""
+        report = WriteReport()
+        with self.session() as s:
+            for run_id, recs in records.items():
+                if not recs:
+                    continue
+                last = max(recs, key=lambda r: r.test_index)
+                attempt = self._fence(
+                    s,
+                    token,
+                    run_id,
+                    test_index=int(last.test_index),
+                    learning_episodes=int(last.learning_episodes),
+                    learning_steps=int(last.learning_steps),
+                    learning_time=float(last.learning_time),
+                )
+                if attempt is None:
+                    report.rejected.add(run_id)
+                    continue
+                report.accepted.add(run_id)
+                rows = [
+                    {
+                        "run_id": run_id,
+                        "test_index": int(r.test_index),
+                        "learning_episodes": int(r.learning_episodes),
+                        "learning_steps": int(r.learning_steps),
+                        "learning_time": float(r.learning_time),
+                        "return": _float(r.return_),
+                        "steps": int(r.steps),
+                        "jerk": _float(r.jerk),
+                        "wall_time": _float(r.wall_time),
+                        "attempt": attempt,
+                    }
+                    for r in recs
+                ]
+                self._upsert(s, TestEpisodeModel, rows, ["run_id", "test_index"])
+        return report
+
+    def write_trace(self, token: str, run_id: int, test_index: int, trace: Mapping[str, Any]) -> bool:
+        """Store the trace of one test episode (fenced); False if the lease was lost."""
+        with self.session() as s:
+            if self._fence(s, token, run_id) is None:
+                return False
+            row = {"run_id": run_id, "test_index": int(test_index), "data": _json(dict(trace))}
+            self._upsert(s, TraceModel, [row], ["run_id", "test_index"])
+        return True
+
+    def write_diagnostics(self, token: str, run_id: int, diagnostics: Mapping[str, Any]) -> bool:
+        """Store the run's diagnostics (fenced, latest wins); False if the lease was lost."""
+        with self.session() as s:
+            attempt = self._fence(s, token, run_id)
+            if attempt is None:
+                return False
+            now = s.execute(select(self._now())).scalar_one()
+            row = {"run_id": run_id, "attempt": attempt, "data": _json(dict(diagnostics)), "written_at": now}
+            self._upsert(s, DiagnosticModel, [row], ["run_id"])
+        return True
+
+    def _finish(
+        self,
+        token: str,
+        run_ids: Iterable[int],
+        state: RunState,
+        outcome: str,
+        error: str | None = None,
+    ) -> WriteReport:
+        report = WriteReport()
+        now = self._now()
+        values: dict[str, Any] = {"state": state}
+        if state is RunState.queued:
+            values |= {
+                "attempts": RunModel.attempts - 1,
+                "lease_token": None,
+                "lease_expires": None,
+                "worker": None,
+                "host": None,
+            }
+        else:
+            values |= {"finished_at": now, "lease_expires": None}
+        if error is not None:
+            values["last_error"] = error[-ERROR_TAIL_CHARS:]
+        with self.session() as s:
+            for run_id in run_ids:
+                if self._fence(s, token, run_id, **values) is None:
+                    report.rejected.add(run_id)
+                    continue
+                report.accepted.add(run_id)
+            if report.accepted:
+                s.execute(
+                    update(AttemptModel)
+                    .where(AttemptModel.lease_token == token, AttemptModel.run_id.in_(report.accepted))
+                    .values(
+                        outcome=outcome,
+                        finished_at=now,
+                        error=None if error is None else error[-ERROR_TAIL_CHARS:],
+                    )
+                )
+        return report
+
+    def complete(self, token: str, run_ids: Iterable[int]) -> WriteReport:
+        """Mark runs done (fenced)."""
+        return self._finish(token, run_ids, RunState.done, "done")
+
+    def fail(self, token: str, run_ids: Iterable[int], error: str) -> WriteReport:
+        """Mark runs failed with the tail of ``error`` (fenced)."""
+        return self._finish(token, run_ids, RunState.failed, "failed", error)
+
+    def release(self, token: str, run_ids: Iterable[int]) -> WriteReport:
+        """Give runs back to the queue (fenced); the attempt does not count."""
+        return self._finish(token, run_ids, RunState.queued, "released")
+
+    # ----------------------------------------------------------------------------------------
+    # Status, retry, cancel.
+
+    def work_left(self) -> tuple[int, int]:
+        """(runs claimable now, runs running under a live lease)."""
+        with self.session(write=False) as s:
+            claimable = s.execute(select(func.count()).where(self._claimable())).scalar_one()
+            running = s.execute(
+                select(func.count()).where(
+                    RunModel.state == RunState.running, RunModel.lease_expires >= self._now()
+                )
+            ).scalar_one()
+        return int(claimable), int(running)
+
+    def counts(self, flt: RunFilter | None = None) -> dict[str, int]:
+        """Runs by state."""
+        out = {s.value: 0 for s in RunState}
+        with self.session(write=False) as s:
+            q = select(RunModel.state, func.count()).group_by(RunModel.state)
+            if flt is not None:
+                q = q.where(flt.clause())
+            for state, n in s.execute(q):
+                out[state.value] = int(n)
+        return out
+
+    def status(self, flt: RunFilter | None = None, *, max_failed: int = 50) -> StatusReport:
+        where = (flt or RunFilter()).clause()
+        with self.session(write=False) as s:
+            now = float(s.execute(select(self._now())).scalar_one())
+            counts: dict[tuple[str, str], dict[str, int]] = {}
+            for variant, env, state, n in s.execute(
+                select(RunModel.variant, RunModel.env, RunModel.state, func.count())
+                .where(where)
+                .group_by(RunModel.variant, RunModel.env, RunModel.state)
+            ):
+                counts.setdefault((variant, env), {})[state.value] = int(n)
+            running = [
+                RunningRun(
+                    run_id=r.run_id,
+                    variant=r.variant,
+                    env=r.env,
+                    seed=r.seed,
+                    attempts=r.attempts,
+                    worker=r.worker or "?",
+                    host=r.host or "?",
+                    learning_time=r.learning_time,
+                    test_index=r.test_index,
+                    heartbeat_age_s=None if r.heartbeat_at is None else now - r.heartbeat_at,
+                    lease_left_s=None if r.lease_expires is None else r.lease_expires - now,
+                )
+                for r in s.execute(
+                    select(RunModel)
+                    .where(where, RunModel.state == RunState.running)
+                    .order_by(RunModel.run_id)
+                ).scalars()
+            ]
+            failed = [
+                FailedRun(
+                    r.run_id, r.variant, r.env, r.seed, r.attempts, r.max_attempts, _first_line(r.last_error)
+                )
+                for r in s.execute(
+                    select(RunModel)
+                    .where(where, RunModel.state == RunState.failed)
+                    .order_by(RunModel.run_id)
+                    .limit(max_failed)
+                ).scalars()
+            ]
+        return StatusReport(counts=counts, running=running, failed=failed)
+
+    def retry(
+        self, flt: RunFilter, *, states: Sequence[RunState], max_attempts: int | None = None
+    ) -> RetryResult:
+        """Requeue runs in ``states`` that have attempts left (optionally raising their limit first)."""
+        with self.session() as s:
+            sel = and_(flt.clause(), RunModel.state.in_(states))
+            if max_attempts is not None:
+                s.execute(update(RunModel).where(sel).values(max_attempts=max_attempts))
+            requeued = s.execute(
+                update(RunModel)
+                .where(sel, RunModel.attempts < RunModel.max_attempts)
+                .values(state=RunState.queued, lease_token=None, lease_expires=None, worker=None, host=None)
+                .returning(RunModel.run_id)
+            ).all()
+            exhausted = s.execute(select(func.count()).where(sel)).scalar_one()
+        return RetryResult(requeued=len(requeued), exhausted=int(exhausted))
+
+    def cancel(self, flt: RunFilter) -> int:
+        """Cancel queued and running runs; a running run's worker loses its lease at its next write."""
+        now = self._now()
+        with self.session() as s:
+            ids = list(
+                s.execute(
+                    update(RunModel)
+                    .where(flt.clause(), RunModel.state.in_([RunState.queued, RunState.running]))
+                    .values(state=RunState.cancelled, finished_at=now, lease_expires=None)
+                    .returning(RunModel.run_id)
+                ).scalars()
+            )
+            if ids:
+                s.execute(
+                    update(AttemptModel)
+                    .where(AttemptModel.run_id.in_(ids), AttemptModel.outcome == "running")
+                    .values(outcome="cancelled", finished_at=now)
+                )
+        return len(ids)
+
+    # ----------------------------------------------------------------------------------------
+    # Reads for frames and tests.
+
+    def attempts(self, run_id: int | None = None) -> list[dict[str, Any]]:
+        """Provenance rows, oldest first."""
+        with self.session(write=False) as s:
+            q = select(AttemptModel).order_by(AttemptModel.attempt_id)
+            if run_id is not None:
+                q = q.where(AttemptModel.run_id == run_id)
+            return [
+                {c.key: getattr(a, c.key) for c in AttemptModel.__mapper__.column_attrs}
+                for a in s.execute(q).scalars()
+            ]
