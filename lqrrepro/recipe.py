@@ -143,6 +143,8 @@ class CartPoleConfig:
     lqr: LqrConfig
     capture: CaptureConfig
     protocol: ProtocolConfig
+    reward_action_weights: tuple[float, ...] = (0.0,)
+    "reward -= w * F^2; GRL's swing-up has none (0), the paper's D = 1/15 would be 0.0666..."
 
 
 @dataclass(frozen=True)

@@ -310,7 +310,7 @@ def test_cartpole_reward_is_on_the_next_state(cartpole):
     assert result.reward[0] == pytest.approx(
         -2 * x**2 - 0.1 * x_dot**2 - a**2 - 0.1 * theta_dot**2, rel=1e-14
     )
-    assert cartpole.reward(np.array([[1.0, 5.0, 2.0, 3.0]]))[0] == pytest.approx(
+    assert cartpole.reward(np.array([[1.0, 5.0, 2.0, 3.0]]), np.array([[15.0]]))[0] == pytest.approx(
         -2 - 0.4 - (5.0 - 2 * PI) ** 2 - 0.9, rel=1e-14
     )
 
@@ -469,3 +469,10 @@ def test_unknown_task_names_the_valid_ones(recipe):
 def test_bad_shapes_are_reported(pendulum):
     with pytest.raises(ValueError, match=r"action must have shape \(S, 1\); found \(2,\)"):
         pendulum.step(pendulum.test_start(2), np.zeros(2))
+
+
+def test_cartpole_paper_action_cost_switch(recipe):
+    paper_text = make_task(recipe.replace({"cartpole.reward_action_weights": [1 / 15]}), "cartpole")
+    state = np.array([[0.5, 2.0, 1.0, -2.0]])
+    grl = make_task(recipe, "cartpole").reward(state, np.array([[15.0]]))
+    assert paper_text.reward(state, np.array([[15.0]]))[0] == pytest.approx(grl[0] - 15.0, rel=1e-14)

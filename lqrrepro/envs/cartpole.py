@@ -42,9 +42,10 @@ Evaluated on the **next** state (GRL's ``potential(next)``, ``shaping: 0``):
     a' = fmod(|theta'|, 2 pi), minus 2 pi if a' > pi        (angle error in (-pi, pi])
     r  = -2 x'^2 - 0.1 x_dot'^2 - a'^2 - 0.1 theta_dot'^2
 
-(weights ``reward_state_weights`` in the order [x, angle, x_dot, theta_dot]). No action cost and no
-end-stop penalty (GRL's DDPG config: ``action_penalty: 0``, ``end_stop_penalty: 0``). Within the ranges
-the minimum is -2 (2.4)^2 - 0.1 (10)^2 - pi^2 - 0.1 (5 pi)^2 = -56.06; the maximum is 0.
+(weights ``reward_state_weights`` in the order [x, angle, x_dot, theta_dot]). No action cost
+(``reward_action_weights = [0]``; a non-zero w adds -w F^2) and no end-stop penalty (GRL's DDPG config:
+``action_penalty: 0``, ``end_stop_penalty: 0``). Within the ranges the minimum is
+-2 (2.4)^2 - 0.1 (10)^2 - pi^2 - 0.1 (5 pi)^2 = -56.06; the maximum is 0.
 
 ## Starting State
 Hanging at rest, ``[0, pi, 0, 0]``, for learning and test episodes (GRL's ``randomization: 0``).
@@ -60,6 +61,8 @@ No termination: reaching the end stops neither ends the episode nor costs anythi
   numbers came from (GRL's own returns are reproduced only with it). ``cartpole.correct_dynamics = true``
   uses theta_dot, Barto's model.
 - End stops as described above (Barto's task fails at |x| > 2.4 instead).
+- No action cost in the reward, although the paper prints D = 1/15 as the cost matrix
+  (``cartpole.reward_action_weights = [0.0666666666666667]`` adds it).
 """
 
 from __future__ import annotations
@@ -116,15 +119,17 @@ class CartPoleTask(Task):
         x_ddot = np.where(pushing_out, 0.0, x_ddot)
         return np.stack([dx_dt, theta_dot, x_ddot, theta_ddot], axis=1)
 
-    def reward(self, next_state: np.ndarray) -> np.ndarray:
-        """(S,) GRL's swing-up reward on the next state (no action cost)."""
+    def reward(self, next_state: np.ndarray, action: np.ndarray) -> np.ndarray:
+        """(S,) GRL's swing-up reward on the next state; action cost ``reward_action_weights`` (GRL: 0)."""
         w_x, w_angle, w_x_dot, w_theta_dot = self.config.reward_state_weights
+        (w_force,) = self.config.reward_action_weights
         error = angle_error(next_state[:, 1])
         return (
             -w_x * next_state[:, 0] ** 2
             - w_x_dot * next_state[:, 2] ** 2
             - w_angle * error**2
             - w_theta_dot * next_state[:, 3] ** 2
+            - w_force * action[:, 0] ** 2
         )
 
     def step(self, state: np.ndarray, action: np.ndarray) -> StepResult:
@@ -132,7 +137,8 @@ class CartPoleTask(Task):
         state = _check_batch("state", state, self.state_dim)
         action = _check_batch("action", action, self.action_dim)
         next_state = self.integrate(state, action)
-        return StepResult(next_state, self.reward(next_state), np.zeros(state.shape[0], dtype=bool))
+        reward = self.reward(next_state, action)
+        return StepResult(next_state, reward, np.zeros(state.shape[0], dtype=bool))
 
     def learning_start(self, rngs: Sequence[np.random.Generator]) -> np.ndarray:
         """(S, 4) hanging at rest; deterministic, the generators are not drawn from."""
