@@ -1,0 +1,297 @@
+"""The paper's figures from our runs: Figure 3 (learning curves) and Figures 1-2 (2d-flyer state evolution).
+
+The curve statistics (:func:`learning_curves`) are pure frame functions; the ``figure_*`` functions build
+matplotlib ``Figure`` objects (Agg, no pyplot state) and return them, so tests can inspect panels and
+lines; :func:`save_figure` writes PDF and PNG. Every variant has one colour (:data:`VARIANT_COLORS`) in
+every figure.
+
+Learning curves
+    Per run, the test returns in test order are smoothed by a trailing moving average over 10 test
+    episodes (fewer at the start), then interpolated linearly onto a common grid of learning times (the
+    union of the runs' test times, thinned to at most ``max_points``; for the fixed-length pendulum and
+    cart-pole episodes these are the test times themselves). A run contributes only inside its own time
+    span (no extrapolation). At each grid time: the mean over seeds and the 95 % Student-t interval
+    (``stats.mean_ci``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+import pandas as pd
+from matplotlib.axes import Axes
+from matplotlib.figure import Figure
+
+from lqrrepro.analysis.stats import PAPER_ENVS, PAPER_VARIANTS, AnalysisError, family, t_quantile
+from lqrrepro.analysis.table import ENV_TITLES
+
+MOVING_AVERAGE = 10
+"test episodes in the moving-average window of the learning curves (the paper's Figure 3)"
+
+COLUMN_WIDTH_IN = 3.5
+"one column of a two-column paper, inches"
+TEXT_WIDTH_IN = 7.0
+"the full text width of a two-column paper, inches"
+
+VARIANT_COLORS: dict[str, str] = {
+    "DQN": "#000000",
+    "DQN-LQR": "#1f77b4",
+    "DQN-LQR-A": "#2ca02c",
+    "DQN-LQR-IA": "#d62728",
+    "DQN-LQR-LD": "#9467bd",
+    "DQN-LQR-A-LD": "#8c564b",
+    "DQN-LQR-IA-LD": "#e377c2",
+    "DDPG": "#7f7f7f",
+    "DDPG-LQR": "#17becf",
+    "DDPG-LQR-IA": "#ff7f0e",
+    "DDPG-LQR-LD": "#bcbd22",
+    "DDPG-LQR-IA-LD": "#393b79",
+}
+"one colour per variant, used in every figure"
+
+FLYER_STATE_LABELS = (
+    "$x$ (m)",
+    "$y$ (m)",
+    r"$\theta$ (rad)",
+    r"$\dot x$ (m/s)",
+    r"$\dot y$ (m/s)",
+    r"$\dot\theta$ (rad/s)",
+)
+FLYER_ACTION_LABELS = ("$a_L$ (N)", "$a_R$ (N)")
+QUANTITY_COLORS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f")
+"colours of the state / action components in the state-evolution panels (same in every panel)"
+
+_RC = {
+    "font.size": 7,
+    "axes.titlesize": 7,
+    "axes.labelsize": 7,
+    "legend.fontsize": 6,
+    "xtick.labelsize": 6,
+    "ytick.labelsize": 6,
+    "lines.linewidth": 1.0,
+}
+
+
+def variant_color(variant: str) -> str:
+    """The variant's colour (a stable grey for names outside the twelve)."""
+    return VARIANT_COLORS.get(variant, "#999999")
+
+
+# --------------------------------------------------------------------------------------------
+# Curve statistics.
+# --------------------------------------------------------------------------------------------
+
+
+def moving_average(values: np.ndarray, window: int = MOVING_AVERAGE) -> np.ndarray:
+    """Trailing mean over the last ``window`` values (fewer at the start).
+
+    >>> moving_average(np.array([0.0, 2.0, 4.0, 6.0]), 2).tolist()
+    [0.0, 1.0, 3.0, 5.0]
+    """
+    v = np.asarray(values, dtype=float)
+    if window < 1:
+        raise AnalysisError(f"moving-average window must be >= 1, found {window}")
+    c = np.cumsum(np.insert(v, 0, 0.0))
+    i = np.arange(1, v.size + 1)
+    lo = np.maximum(0, i - window)
+    return (c[i] - c[lo]) / (i - lo)
+
+
+def _grid(times: Sequence[np.ndarray], max_points: int) -> np.ndarray:
+    union = np.unique(np.concatenate([t for t in times if t.size]))
+    if union.size <= max_points:
+        return union
+    return np.linspace(union[0], union[-1], max_points)
+
+
+def learning_curves(
+    episodes: pd.DataFrame,
+    window: int = MOVING_AVERAGE,
+    max_points: int = 400,
+) -> pd.DataFrame:
+    """Mean and 95 % CI over seeds of the smoothed test return against learning time.
+
+    ``episodes`` has columns run_id, variant, env, test_index, learning_time, return. Returns a frame with
+    columns variant, env, time, mean, lo, hi, n (seeds contributing at that time); lo = hi = mean where
+    n < 2.
+    """
+    parts: list[pd.DataFrame] = []
+    for (variant, env), g in episodes.groupby(["variant", "env"], sort=False):
+        runs = []
+        for _, r in g.groupby("run_id", sort=True):
+            r = r.sort_values("test_index")
+            smooth = moving_average(r["return"].to_numpy(float), window)
+            runs.append((r["learning_time"].to_numpy(float), smooth))
+        grid = _grid([t for t, _ in runs], max_points)
+        ys = np.full((len(runs), grid.size), np.nan)
+        for k, (t, y) in enumerate(runs):
+            inside = (grid >= t[0]) & (grid <= t[-1])
+            ys[k, inside] = np.interp(grid[inside], t, y)
+        n = np.sum(~np.isnan(ys), axis=0)
+        filled = np.where(np.isnan(ys), 0.0, ys)
+        mean = filled.sum(axis=0) / np.maximum(n, 1)
+        dev2 = np.where(np.isnan(ys), 0.0, (ys - mean) ** 2).sum(axis=0)
+        sd = np.sqrt(dev2 / np.maximum(n - 1, 1))
+        tq = np.array([t_quantile(int(k)) if k >= 2 else 0.0 for k in n])
+        half = tq * sd / np.sqrt(np.maximum(n, 1))
+        frame = pd.DataFrame({"variant": variant, "env": env, "time": grid, "mean": mean, "n": n})
+        frame["lo"], frame["hi"] = mean - half, mean + half
+        parts.append(frame.loc[n > 0, ["variant", "env", "time", "mean", "lo", "hi", "n"]])
+    if not parts:
+        return pd.DataFrame(columns=["variant", "env", "time", "mean", "lo", "hi", "n"])
+    return pd.concat(parts, ignore_index=True)
+
+
+# --------------------------------------------------------------------------------------------
+# Figure 3.
+# --------------------------------------------------------------------------------------------
+
+
+def _ordered(names: Sequence[str], order: Sequence[str]) -> list[str]:
+    pos = {v: i for i, v in enumerate(order)}
+    return sorted(dict.fromkeys(names), key=lambda v: (pos.get(v, len(pos)), v))
+
+
+def figure_learning_curves(
+    curves: pd.DataFrame,
+    thresholds: Mapping[str, float],
+    envs: Sequence[str] | None = None,
+    variants: Sequence[str] | None = None,
+) -> Figure:
+    """Figure 3: one row per task, DQN family left and DDPG family right (only families present).
+
+    Each panel: per variant the mean (line, labelled with the variant) and 95 % CI (shaded); a dotted
+    horizontal line at the task's rise threshold (labelled ``threshold``). x: learning time (s), y: test
+    return (10-episode moving average).
+    """
+    envs = [e for e in (envs or PAPER_ENVS) if e in set(curves["env"])] or list(dict.fromkeys(curves["env"]))
+    variants = _ordered(variants or list(curves["variant"].unique()), PAPER_VARIANTS)
+    families = list(dict.fromkeys(family(v) for v in variants if v in set(curves["variant"])))
+    if not envs or not families:
+        raise AnalysisError("no learning-curve data to plot (no finished test episodes in the selection)")
+    with style():
+        fig = Figure(figsize=(TEXT_WIDTH_IN, 1.9 * len(envs) + 0.4), layout="constrained")
+        axes = fig.subplots(len(envs), len(families), squeeze=False)
+        for i, env in enumerate(envs):
+            for j, fam in enumerate(families):
+                ax: Axes = axes[i][j]
+                for v in variants:
+                    if family(v) != fam:
+                        continue
+                    c = curves[(curves["variant"] == v) & (curves["env"] == env)]
+                    if c.empty:
+                        continue
+                    color = variant_color(v)
+                    ax.fill_between(c["time"], c["lo"], c["hi"], color=color, alpha=0.2, linewidth=0)
+                    ax.plot(c["time"], c["mean"], color=color, label=v)
+                if env in thresholds:
+                    ax.axhline(thresholds[env], color="0.3", linestyle=":", linewidth=0.8, label="threshold")
+                ax.set_title(f"{ENV_TITLES.get(env, env)}, {fam}")
+                ax.set_xlabel("learning time (s)")
+                ax.set_ylabel("test return")
+                ax.grid(True, linewidth=0.3, alpha=0.5)
+                if i == 0:
+                    ax.legend(loc="lower right", ncol=2, frameon=False)
+    return fig
+
+
+# --------------------------------------------------------------------------------------------
+# Figures 1 and 2.
+# --------------------------------------------------------------------------------------------
+
+
+def trace_arrays(trace: pd.DataFrame | Mapping[str, Sequence]) -> tuple[np.ndarray, np.ndarray]:
+    """``(obs (T, n), action (T, m))`` from one episode's trace.
+
+    Accepts the learner's dict (``{"obs": [[...], ...], "action": [[...], ...]}``) or the long frame of
+    ``store.frames.traces`` for one episode (columns ``obs_0 .. obs_{n-1}``, ``action_0 ..``).
+    """
+    if isinstance(trace, pd.DataFrame):
+        t = trace.sort_values("step") if "step" in trace.columns else trace
+
+        def cols(prefix: str) -> np.ndarray:
+            width = len(prefix) + 1
+            names = [c for c in t.columns if str(c).startswith(prefix + "_") and str(c)[width:].isdigit()]
+            names.sort(key=lambda c: int(str(c)[width:]))
+            if not names and prefix in t.columns:
+                return t[[prefix]].to_numpy(float)
+            return t[names].dropna(how="all").to_numpy(float)
+
+        obs, action = cols("obs"), cols("action")
+    else:
+        if "obs" not in trace or "action" not in trace:
+            raise AnalysisError(f"a trace needs 'obs' and 'action'; found {', '.join(map(str, trace))}")
+        obs, action = np.asarray(trace["obs"], dtype=float), np.asarray(trace["action"], dtype=float)
+    if obs.ndim == 1:
+        obs = obs[:, None]
+    if action.ndim == 1:
+        action = action[:, None]
+    if obs.size == 0 or action.size == 0:
+        raise AnalysisError("the trace has no obs or no action steps")
+    return obs, action
+
+
+def figure_state_evolution(
+    traces: Mapping[str, tuple[np.ndarray, np.ndarray]],
+    control_step: float,
+    state_labels: Sequence[str] = FLYER_STATE_LABELS,
+    action_labels: Sequence[str] = FLYER_ACTION_LABELS,
+    title: str = "2d flyer",
+) -> Figure:
+    """Figures 1-2: one panel per variant (in the given order), states solid and actions dashed.
+
+    ``traces`` maps a variant to ``(obs (T, n), action (T, m))`` of one test episode. The x axis is time
+    within the episode (s), ``step * control_step``; the panel title names the variant in its colour.
+    Every state and action component keeps its colour across panels.
+    """
+    if not traces:
+        raise AnalysisError("no traces to plot")
+    with style():
+        fig = Figure(figsize=(TEXT_WIDTH_IN, 2.4), layout="constrained")
+        axes = fig.subplots(1, len(traces), squeeze=False, sharey=True)[0]
+        for ax, (variant, (obs, action)) in zip(axes, traces.items(), strict=True):
+            t_obs = np.arange(obs.shape[0]) * control_step
+            t_act = np.arange(action.shape[0]) * control_step
+            for k in range(obs.shape[1]):
+                label = state_labels[k] if k < len(state_labels) else f"state {k}"
+                ax.plot(t_obs, obs[:, k], color=QUANTITY_COLORS[k % len(QUANTITY_COLORS)], label=label)
+            for k in range(action.shape[1]):
+                label = action_labels[k] if k < len(action_labels) else f"action {k}"
+                c = QUANTITY_COLORS[(obs.shape[1] + k) % len(QUANTITY_COLORS)]
+                ax.plot(t_act, action[:, k], color=c, linestyle="--", label=label)
+            ax.set_title(f"{title}, {variant}", color=variant_color(variant))
+            ax.set_xlabel("time in episode (s)")
+            ax.grid(True, linewidth=0.3, alpha=0.5)
+        axes[0].set_ylabel("state (solid), action (dashed)")
+        axes[-1].legend(loc="upper right", ncol=2, frameon=False)
+    return fig
+
+
+def last_test_trace(traces: pd.DataFrame, variant: str, env: str, seed: int) -> pd.DataFrame:
+    """The trace rows of the last stored test episode of (variant, env, seed) (long frame of ``traces``)."""
+    g = traces[(traces["variant"] == variant) & (traces["env"] == env) & (traces["seed"] == seed)]
+    if g.empty:
+        raise AnalysisError(
+            f"no stored trace for {variant} on {env}, seed {seed}; finish that run or pick another --seed"
+        )
+    last = g["test_index"].max()
+    return g[g["test_index"] == last]
+
+
+# --------------------------------------------------------------------------------------------
+# Output.
+# --------------------------------------------------------------------------------------------
+
+
+class style:
+    """Temporarily apply the figures' font sizes (matplotlib rcParams), as a context manager."""
+
+    def __enter__(self) -> None:
+        import matplotlib as mpl
+
+        self._ctx = mpl.rc_context(_RC)
+        self._ctx.__enter__()
+
+    def __exit__(self, *exc: object) -> None:
+        self._ctx.__exit__(*exc)

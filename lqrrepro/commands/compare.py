@@ -1,0 +1,51 @@
+"""``lqrrepro compare``: our Table 1 against the published one, cell by cell and claim by claim."""
+
+from __future__ import annotations
+
+from importlib import resources
+
+import pandas as pd
+import typer
+
+from lqrrepro.analysis.compare import compare as compare_tables
+from lqrrepro.analysis.compare import render_comparison
+from lqrrepro.analysis.stats import published_cells
+from lqrrepro.analysis.table import table_cells, table_spec
+from lqrrepro.cli import app, db_url
+from lqrrepro.commands.table import check_choice, recipe_episodes
+from lqrrepro.recipe import load_recipe
+
+
+def read_published() -> pd.DataFrame:
+    """The paper's Table 1 (``lqrrepro/data/published-table1.csv``, package data)."""
+    with resources.files("lqrrepro").joinpath("data/published-table1.csv").open() as f:
+        return pd.read_csv(f)
+
+
+@app.command()
+def compare(
+    ctx: typer.Context,
+    recipe: str = typer.Option("paper", "--recipe", help="recipe name or .toml path"),
+    fmt: str = typer.Option("markdown", "--format", help="output format: latex or markdown"),
+    allow_partial: bool = typer.Option(
+        False, "--allow-partial", help="compare cells with fewer seeds than the recipe asks for"
+    ),
+) -> None:
+    """Compare our Table 1 with the published one; decide each of the paper's claims on both.
+
+    Every cell: consistent when |ours - paper| <= sqrt(ci_ours^2 + ci_paper^2). Ranks: Kendall's tau of the
+    variants within each family, task and metric. Claims: Welch tests and CI overlap at 95 % from mean,
+    CI and n (the procedure is in lqrrepro/analysis/compare.py).
+
+    Example:
+
+    \b
+    lqrrepro compare --format latex > paper/comparison.tex
+    lqrrepro compare --recipe demo --allow-partial
+    """
+    check_choice("format", fmt, ("latex", "markdown"))
+    r = load_recipe(recipe)
+    spec = table_spec(r)
+    ours = table_cells(recipe_episodes(db_url(ctx), r, spec), spec, allow_partial=allow_partial)
+    result = compare_tables(ours, published_cells(read_published()))
+    typer.echo(render_comparison(result, fmt), nl=False)

@@ -1,0 +1,71 @@
+"""``lqrrepro table``: Table 1 of the paper from the finished runs in the database."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import pandas as pd
+import typer
+
+from lqrrepro.analysis.stats import BoldRule
+from lqrrepro.analysis.table import FORMATS, TableSpec, render_table, table_cells, table_spec
+from lqrrepro.cli import app, db_url
+from lqrrepro.errors import LqrreproError
+from lqrrepro.recipe import Recipe, load_recipe
+
+
+def _selection(recipe: Recipe, spec: TableSpec) -> dict[str, Any]:
+    return {"recipe": recipe.name, "variants": spec.variants, "envs": spec.envs}
+
+
+def recipe_run_ids(url: str, recipe: Recipe, spec: TableSpec) -> set[int]:
+    """The finished runs of the recipe: same recipe name *and* content (run key), seeds 0..seeds-1."""
+    from lqrrepro.store.frames import runs_frame
+
+    runs = runs_frame(url, **_selection(recipe, spec), states=("done",))
+    keys = {recipe.run_key(v, e, s) for v in spec.variants for e in spec.envs for s in range(spec.seeds)}
+    return {int(i) for i in runs.loc[runs["run_key"].isin(keys), "run_id"]}
+
+
+def recipe_episodes(url: str, recipe: Recipe, spec: TableSpec) -> pd.DataFrame:
+    """The test episodes of the recipe's finished runs (see :func:`recipe_run_ids`)."""
+    from lqrrepro.store.frames import test_episodes_frame
+
+    run_ids = recipe_run_ids(url, recipe, spec)
+    episodes = test_episodes_frame(url, **_selection(recipe, spec), states=("done",))
+    return episodes[episodes["run_id"].isin(run_ids)]
+
+
+def check_choice(name: str, value: str, valid: tuple[str, ...]) -> None:
+    if value not in valid:
+        raise LqrreproError(f"unknown {name} {value!r}; valid: {', '.join(valid)}")
+
+
+@app.command()
+def table(
+    ctx: typer.Context,
+    recipe: str = typer.Option("paper", "--recipe", help="recipe name or .toml path"),
+    fmt: str = typer.Option("latex", "--format", help=f"output format: {', '.join(FORMATS)}"),
+    bold: str = typer.Option("ci", "--bold", help="bold rule: ci (inside the best row's CI) or welch"),
+    allow_partial: bool = typer.Option(
+        False, "--allow-partial", help="show cells with fewer seeds than the recipe asks for (with their n)"
+    ),
+) -> None:
+    """Print Table 1 (rise time and end performance, mean +- 95 % CI over seeds) to stdout.
+
+    Only finished runs of the recipe (same name and content) count. A cell with fewer seeds than the
+    recipe asks for is refused unless --allow-partial.
+
+    Example:
+
+    \b
+    lqrrepro table > paper/results.tex
+    lqrrepro table --recipe demo --format markdown --allow-partial
+    """
+    check_choice("format", fmt, FORMATS)
+    check_choice("bold rule", bold, ("ci", "welch"))
+    rule: BoldRule = "ci" if bold == "ci" else "welch"
+    r = load_recipe(recipe)
+    spec = table_spec(r)
+    cells = table_cells(recipe_episodes(db_url(ctx), r, spec), spec, allow_partial=allow_partial, bold=rule)
+    typer.echo(render_table(cells, spec, fmt, rule), nl=False)
