@@ -476,3 +476,12 @@ def test_cartpole_paper_action_cost_switch(recipe):
     state = np.array([[0.5, 2.0, 1.0, -2.0]])
     grl = make_task(recipe, "cartpole").reward(state, np.array([[15.0]]))
     assert paper_text.reward(state, np.array([[15.0]]))[0] == pytest.approx(grl[0] - 15.0, rel=1e-14)
+
+
+@pytest.mark.parametrize("module", ["base", "pendulum", "cartpole", "flyer", "gym"])
+def test_docstring_examples(module):
+    import doctest
+    import importlib
+
+    result = doctest.testmod(importlib.import_module(f"lqrrepro.envs.{module}"))
+    assert result.failed == 0

@@ -55,6 +55,21 @@ Hanging at rest, ``[0, pi, 0, 0]``, for learning and test episodes (GRL's ``rand
 
 No termination: reaching the end stops neither ends the episode nor costs anything.
 
+## Arguments
+Every constant comes from the recipe section ``[cartpole]`` (``CartPoleConfig``);
+``correct_dynamics = true`` selects Barto's centripetal term:
+
+>>> from lqrrepro.envs import make_task
+>>> from lqrrepro.recipe import load_recipe
+>>> task = make_task(load_recipe("paper"), "cartpole")
+>>> task.observe(task.test_start(1))
+array([[0., 0., 0., 0.]])
+>>> round(float(task.step(task.test_start(1), np.zeros((1, 1))).reward[0]), 4)
+-9.8696
+
+## Version History
+- v0: GRL's paper-time code (c883b9e6, 2019-10-21), ``end_stop: 1``, ``shaping: 0``.
+
 ## Deviations from the textbook model
 - **Centripetal term.** GRL reads ``dtheta = state[3 - 2*end_stop]``, which with end stops is the angle
   theta, not the angular velocity: the term is m_p l theta^2 sin(theta). This is the model the paper's

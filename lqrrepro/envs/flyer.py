@@ -63,6 +63,24 @@ maximum is 0 at the origin, level, with a = 0; inside the area the minimum is -0
    like a timeout (``terminal = 1``): the learner bootstraps from the last state.
 2. Truncation: 400 steps (``steps_per_episode``; GRL's ``timeout: 20`` s). Counted by the caller.
 
+## Arguments
+Every constant comes from the recipe section ``[flyer]`` (``FlyerConfig``); ``obstacle = false`` removes
+the slab:
+
+>>> from lqrrepro.envs import make_task
+>>> from lqrrepro.recipe import load_recipe
+>>> task = make_task(load_recipe("paper"), "flyer")
+>>> task.learning_start([np.random.default_rng(123)])
+array([[-0.49891214, -0.43677867,  0.12879253,  0.        ,  0.        ,
+         0.        ]])
+>>> task.test_start(1)
+array([[-0.4, -0.4,  0. ,  0. ,  0. ,  0. ]])
+>>> round(float(task.step(task.test_start(1), np.zeros((1, 2))).reward[0]), 2)
+-0.16
+
+## Version History
+- v0: GRL's paper-time code (c883b9e6, 2019-10-21; obstacle and non-absorbing exit from d4f267d7).
+
 ## Deviations from the textbook model
 - Leaving the area ends the episode without being absorbing (GRL since d4f267d7).
 - ``fmod(theta, pi)`` in the reward makes the angle cost zero upside down (theta = +-pi) and depends on the

@@ -46,6 +46,20 @@ Hanging at rest, ``[pi, 0]``, for learning and test episodes alike (GRL's ``rand
 
 There is no termination; ``terminated`` is always false.
 
+## Arguments
+Every constant comes from the recipe section ``[pendulum]`` (``PendulumConfig``):
+
+>>> from lqrrepro.envs import make_task
+>>> from lqrrepro.recipe import load_recipe
+>>> task = make_task(load_recipe("paper"), "pendulum")
+>>> task.observe(task.test_start(1))
+array([[0., 0.]])
+>>> round(float(task.step(task.test_start(1), np.zeros((1, 1))).reward[0]), 3)
+-49.348
+
+## Version History
+- v0: GRL's paper-time code (c883b9e6, 2019-10-21).
+
 ## Deviations from the textbook model
 None in the dynamics. GRL scores the next state (Gymnasium's pendulum scores the previous one), and the
 action cost is on the clipped voltage.
