@@ -1,0 +1,76 @@
+"""Test helpers shared by the analysis tests: synthetic runs with known statistics, written through the
+store's own API (queue, claim, fenced record and trace writes, complete), and a pdflatex check."""
+
+from __future__ import annotations
+
+import os
+import platform
+import shutil
+import subprocess
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
+
+import pytest
+
+from lqrrepro.learn.sink import TestRecord
+from lqrrepro.recipe import Recipe
+from lqrrepro.store import sweep
+from lqrrepro.store.store import Provenance, Store
+
+PUBLISHED_CSV = Path(__file__).resolve().parent.parent / "lqrrepro" / "data" / "published-table1.csv"
+
+Returns = Callable[[str, str, int], Sequence[tuple[float, float]]]
+"(variant, env, seed) -> [(learning_time, return), ...] in test order"
+Trace = Callable[[str, str, int], Mapping[str, list]]
+
+
+def fill_store(url: str, recipe: Recipe, returns: Returns, trace: Trace | None = None) -> int:
+    """Queue the recipe's sweep and complete every run with the given test returns; return runs written."""
+    provenance = Provenance(lqrrepro_version="test", python_version=platform.python_version(), device="cpu")
+    written = 0
+    with Store.open(url) as store:
+        store.queue(sweep.expand(recipe, sweep.select(recipe)))
+        while True:
+            claim = store.claim(
+                worker="test", host="test", cohort_size=64, lease_s=600, provenance=provenance
+            )
+            if claim is None:
+                break
+            records = {}
+            for run in claim.runs:
+                points = returns(claim.variant, claim.env, run.seed)
+                records[run.run_id] = [
+                    TestRecord(run.seed, i, 10 * (i + 1), int(t * 100), t, r, 100, 0.0, 1.0)
+                    for i, (t, r) in enumerate(points)
+                ]
+                if trace is not None:
+                    data = trace(claim.variant, claim.env, run.seed)
+                    store.write_trace(claim.token, run.run_id, len(points) - 1, data)
+            store.write_records(claim.token, records)
+            store.complete(claim.token, [r.run_id for r in claim.runs])
+            written += len(claim.runs)
+    return written
+
+
+def compile_latex(body: str, tmp_path: Path, preamble: str = "\\usepackage{booktabs}") -> Path:
+    """Compile ``body`` in a plain ``article`` with pdflatex; skip without pdflatex unless CI is set."""
+    if shutil.which("pdflatex") is None:
+        if os.environ.get("CI"):
+            pytest.fail("CI is set but pdflatex is missing: .ci/run installs texlive-latex-base")
+        pytest.skip("pdflatex not installed (apt-get install texlive-latex-base texlive-latex-recommended)")
+    (tmp_path / "body.tex").write_text(body)
+    doc = tmp_path / "doc.tex"
+    doc.write_text(
+        f"\\documentclass{{article}}\n{preamble}\n\\begin{{document}}\n\\input{{body}}\n\\end{{document}}\n"
+    )
+    res = subprocess.run(
+        ["pdflatex", "-interaction=nonstopmode", "-halt-on-error", doc.name],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert res.returncode == 0, res.stdout[-3000:]
+    pdf = tmp_path / "doc.pdf"
+    assert pdf.stat().st_size > 1000
+    return pdf

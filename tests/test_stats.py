@@ -1,0 +1,206 @@
+"""Statistics of Table 1 against hand-computed values and scipy.stats."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pandas as pd
+import pytest
+from analysis_helpers import PUBLISHED_CSV
+from scipy import stats as sps
+
+from lqrrepro.analysis.stats import (
+    AnalysisError,
+    bold_cells,
+    cell_summaries,
+    end_count,
+    end_performance,
+    mean_ci,
+    published_cells,
+    rise_time,
+    run_summaries,
+    std_from_ci,
+    welch_p,
+)
+
+T = [0.0, 30.0, 60.0, 90.0, 120.0, 150.0, 180.0]
+
+
+# ---------------------------------------------------------------------------------------------
+# Rise time.
+
+
+def test_rise_at_the_first_test_episode() -> None:
+    assert rise_time(T, [-1, -1, -1, -9, -9, -9, -9], threshold=-5, run_length=210) == (0.0, False)
+
+
+def test_dip_below_after_two_above_restarts_the_count() -> None:
+    # above, above, dip, then three above from t=90: rise at 90, not at 0
+    r = rise_time(T, [-1, -1, -9, -1, -1, -1, -9], threshold=-5, run_length=210)
+    assert r.time == 90.0 and not r.censored
+
+
+def test_never_rises_is_censored_at_the_run_length() -> None:
+    r = rise_time(T, [-9, -1, -1, -9, -1, -1, -9], threshold=-5, run_length=210)
+    assert r.time == 210.0 and r.censored
+
+
+def test_a_tie_at_the_threshold_does_not_count() -> None:
+    # strictly greater: -5 equals the threshold, so the first run of three above starts at t=30
+    r = rise_time(T, [-5, -4, -4, -4, -9, -9, -9], threshold=-5, run_length=210)
+    assert r.time == 30.0
+    assert rise_time(T[:3], [-5, -5, -5], threshold=-5, run_length=210).censored
+
+
+def test_rise_needs_three_in_a_row_even_at_the_end() -> None:
+    assert rise_time(T, [-9, -9, -9, -9, -9, -1, -1], threshold=-5, run_length=210).censored
+    assert rise_time(T, [-9, -9, -9, -9, -1, -1, -1], threshold=-5, run_length=210).time == 120.0
+
+
+def test_rise_rejects_mismatched_lengths() -> None:
+    with pytest.raises(AnalysisError, match="equal length"):
+        rise_time([0.0, 1.0], [1.0], threshold=0, run_length=2)
+
+
+# ---------------------------------------------------------------------------------------------
+# End performance.
+
+
+@pytest.mark.parametrize(("n", "k"), [(1, 1), (5, 1), (10, 1), (11, 2), (19, 2), (20, 2), (91, 10), (95, 10)])
+def test_end_count_rounds_up(n: int, k: int) -> None:
+    assert end_count(n) == k
+
+
+def test_end_performance_over_the_last_ten_percent_when_not_a_multiple_of_ten() -> None:
+    # 23 test episodes -> ceil(2.3) = 3: the mean of the last three
+    returns = np.arange(23, dtype=float)  # 0 .. 22
+    assert end_performance(returns) == pytest.approx((20 + 21 + 22) / 3)
+    # 91 episodes (the paper's pendulum: 910 learning episodes, a test after every 10) -> last 10
+    returns = np.concatenate([np.zeros(81), np.full(10, -700.0)])
+    assert end_performance(returns) == -700.0
+
+
+# ---------------------------------------------------------------------------------------------
+# Mean and CI, Welch.
+
+
+def test_mean_ci_matches_scipy_t_interval() -> None:
+    v = np.array([350.0, 310.0, 420.0, 280.0, 390.0])
+    m = mean_ci(v)
+    lo, hi = sps.t.interval(0.95, len(v) - 1, loc=v.mean(), scale=sps.sem(v))
+    assert m.mean == pytest.approx(350.0)
+    assert m.ci == pytest.approx((hi - lo) / 2)
+    # by hand: s = sqrt(sum (v - 350)^2 / 4) = sqrt(13000 / 4), t_{0.975, 4} = 2.7764451
+    assert m.ci == pytest.approx(2.7764451 * math.sqrt(13000 / 4) / math.sqrt(5), rel=1e-6)
+    assert m.n == 5
+
+
+def test_mean_ci_of_one_value_has_no_half_width() -> None:
+    m = mean_ci(np.array([3.0]))
+    assert m.mean == 3.0 and math.isnan(m.ci) and m.n == 1
+
+
+def test_welch_from_summary_stats_equals_ttest_on_the_raw_values() -> None:
+    rng = np.random.default_rng(1)
+    a, b = rng.normal(0, 1, 12), rng.normal(0.8, 2.5, 20)
+    ma, mb = mean_ci(a), mean_ci(b)
+    p = welch_p(ma.mean, ma.ci, ma.n, mb.mean, mb.ci, mb.n)
+    assert p == pytest.approx(sps.ttest_ind(a, b, equal_var=False).pvalue, rel=1e-9)
+    assert std_from_ci(ma.ci, ma.n) == pytest.approx(a.std(ddof=1))
+
+
+# ---------------------------------------------------------------------------------------------
+# Frames.
+
+
+def _episodes(rows: list[tuple[int, str, str, int, list[float]]], dt: float = 10.0) -> pd.DataFrame:
+    out = []
+    for run_id, variant, env, seed, returns in rows:
+        for i, r in enumerate(returns):
+            out.append((run_id, variant, env, seed, i, i * dt, r))
+    return pd.DataFrame(
+        out, columns=["run_id", "variant", "env", "seed", "test_index", "learning_time", "return"]
+    )
+
+
+def test_run_and_cell_summaries_by_hand() -> None:
+    eps = _episodes(
+        [
+            (1, "DQN", "pendulum", 0, [-2000, -900, -800, -700, -600]),  # rises at t=10, end = -600
+            (2, "DQN", "pendulum", 1, [-2000, -2000, -900, -800, -700]),  # rises at t=20, end = -700
+            (3, "DQN", "pendulum", 2, [-2000, -900, -2000, -900, -800]),  # never: censored at 100, end -800
+        ]
+    )
+    runs = run_summaries(eps, {"pendulum": -1000.0}, {"pendulum": 100.0})
+    assert runs["rise"].tolist() == [10.0, 20.0, 100.0]
+    assert runs["censored"].tolist() == [False, False, True]
+    assert runs["end"].tolist() == [-600.0, -700.0, -800.0]
+    cells = cell_summaries(runs).set_index("metric")
+    t2 = sps.t.ppf(0.975, 2)
+    assert cells.loc["rise", "mean"] == pytest.approx(130 / 3)
+    assert cells.loc["rise", "ci"] == pytest.approx(t2 * np.std([10, 20, 100], ddof=1) / math.sqrt(3))
+    assert cells.loc["rise", "n_censored"] == 1
+    assert cells.loc["end", "mean"] == pytest.approx(-700.0)
+    assert cells.loc["end", "ci"] == pytest.approx(t2 * 100.0 / math.sqrt(3))
+    assert cells.loc["end", "n_censored"] == 0
+
+
+def test_run_summaries_sorts_by_test_index() -> None:
+    eps = _episodes([(1, "DQN", "flyer", 0, [-20, -5, -5, -5])]).iloc[::-1]
+    runs = run_summaries(eps, {"flyer": -10.0}, {"flyer": 50.0})
+    assert runs["rise"].iloc[0] == 10.0
+
+
+def test_run_summaries_names_a_missing_column() -> None:
+    with pytest.raises(AnalysisError, match="learning_time"):
+        run_summaries(pd.DataFrame({"run_id": [1]}), {}, {})
+
+
+# ---------------------------------------------------------------------------------------------
+# Bold.
+
+
+def test_the_ci_bold_rule_reproduces_the_papers_bold_cells() -> None:
+    cells = published_cells(pd.read_csv(PUBLISHED_CSV))
+    cells["bold"] = bold_cells(cells, "ci")
+    differ = cells[cells["bold"] != cells["bold_paper"]]
+    # decisions.md: the one borderline cell, cart-pole DDPG-LQR end performance -216 against the best
+    # -214 +- 2.4, is inside the interval here and not bold in the paper (rounding of the printed values)
+    assert [(r.variant, r.env, r.metric) for r in differ.itertuples()] == [("DDPG-LQR", "cartpole", "end")]
+    assert len(cells) == 72 and cells["bold"].sum() == cells["bold_paper"].sum() + 1
+
+
+def test_bold_rule_by_hand_and_welch_alternative() -> None:
+    cells = pd.DataFrame(
+        {
+            "variant": ["DQN", "DQN-LQR", "DQN-LQR-IA", "DDPG", "DDPG-LQR"],
+            "env": ["flyer"] * 5,
+            "metric": ["rise"] * 5,
+            "mean": [100.0, 108.0, 111.0, 500.0, 90.0],
+            "ci": [10.0, 1.0, 1.0, 5.0, 50.0],
+            "n": [20] * 5,
+        }
+    )
+    # DQN family: best (lowest) is DQN 100 +- 10 -> 108 inside, 111 outside. DDPG family: best is
+    # DDPG-LQR 90 +- 50
+    # -> 500 outside (families are separate: DQN's 100 does not compete with DDPG's 90)
+    assert bold_cells(cells, "ci").tolist() == [True, True, False, False, True]
+    # Welch: 111 +- 1 vs 100 +- 10 (n=20): t = 11 / sqrt((10/t)^2 + (1/t)^2) ~ 2.29 -> p ~ 0.033 < 0.05
+    p = welch_p(111, 1, 20, 100, 10, 20)
+    assert 0.02 < p < 0.05
+    assert bold_cells(cells, "welch").tolist() == [True, True, False, False, True]
+
+
+def test_bold_rule_end_performance_prefers_higher() -> None:
+    cells = pd.DataFrame(
+        {
+            "variant": ["DQN", "DQN-LQR"],
+            "env": ["pendulum"] * 2,
+            "metric": ["end"] * 2,
+            "mean": [-800.0, -700.0],
+            "ci": [1.0, 1.0],
+            "n": [5, 5],
+        }
+    )
+    assert bold_cells(cells).tolist() == [False, True]
