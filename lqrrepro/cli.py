@@ -16,6 +16,20 @@ from lqrrepro import __version__
 from lqrrepro.errors import LqrreproError
 
 DEFAULT_DB = "sqlite:///lqrrepro.db"
+_COMMAND_ORDER = (
+    "queue",
+    "work",
+    "status",
+    "retry",
+    "cancel",
+    "export",
+    "run",
+    "rollout",
+    "variants",
+    "table",
+    "compare",
+    "figures",
+)
 
 
 class _Group(TyperGroup):
@@ -27,7 +41,9 @@ class _Group(TyperGroup):
             raise typer.Exit(2) from None
 
     def list_commands(self, ctx: typer.Context) -> list[str]:
-        return list(self.commands)
+        # The order of a sweep: queue it, work it, watch it, then look at the results.
+        known = [c for c in _COMMAND_ORDER if c in self.commands]
+        return known + sorted(c for c in self.commands if c not in _COMMAND_ORDER)
 
 
 app = typer.Typer(
@@ -53,8 +69,12 @@ def _version(value: bool) -> None:
 @app.callback()
 def _main(
     ctx: typer.Context,
-    db: str = typer.Option(DEFAULT_DB, "--db", envvar="LQRREPRO_DB", help="database URL (SQLite or PostgreSQL)"),
-    version: bool = typer.Option(False, "--version", callback=_version, is_eager=True, help="print the version"),
+    db: str = typer.Option(
+        DEFAULT_DB, "--db", envvar="LQRREPRO_DB", help="database URL (SQLite or PostgreSQL)"
+    ),
+    version: bool = typer.Option(
+        False, "--version", callback=_version, is_eager=True, help="print the version"
+    ),
 ) -> None:
     ctx.obj = AppContext(db_url=db)
 
