@@ -74,3 +74,20 @@ def compile_latex(body: str, tmp_path: Path, preamble: str = "\\usepackage{bookt
     pdf = tmp_path / "doc.pdf"
     assert pdf.stat().st_size > 1000
     return pdf
+
+
+PAPER_TOML = Path(__file__).resolve().parent.parent / "recipes" / "paper.toml"
+
+
+def write_recipe(directory: Path, name: str, variants: Sequence[str], seeds: int) -> Path:
+    """``recipes/paper.toml`` with another name, variants and seed count (everything else as the paper)."""
+    import re
+
+    text = PAPER_TOML.read_text()
+    text = re.sub(r'(?m)^name = ".*"$', f'name = "{name}"', text, count=1)
+    quoted = ", ".join(f'"{v}"' for v in variants)
+    text = re.sub(r"(?ms)^variants = \[.*?\]$", f"variants = [{quoted}]", text, count=1)
+    text = re.sub(r"(?m)^seeds = \d+$", f"seeds = {seeds}", text, count=1)
+    path = directory / f"{name}.toml"
+    path.write_text(text)
+    return path
