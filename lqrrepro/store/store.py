@@ -506,17 +506,17 @@ class Store:
                 ).scalars()
             )
 
-    def mark_resumed(self, token: str, run_ids: Iterable[int]) -> None:
-        """Record in provenance that these runs of the claim continued from a checkpoint."""
-        ids = list(run_ids)
-        if not ids:
-            return
+    def mark_resumed(self, token: str, resumed: Mapping[int, bool]) -> None:
+        """Record in provenance whether each run of the claim continued from a checkpoint."""
         with self.session() as s:
-            s.execute(
-                update(AttemptModel)
-                .where(AttemptModel.lease_token == token, AttemptModel.run_id.in_(ids))
-                .values(resumed=True)
-            )
+            for flag in (True, False):
+                ids = [run_id for run_id, r in resumed.items() if bool(r) is flag]
+                if ids:
+                    s.execute(
+                        update(AttemptModel)
+                        .where(AttemptModel.lease_token == token, AttemptModel.run_id.in_(ids))
+                        .values(resumed=flag)
+                    )
 
     # ----------------------------------------------------------------------------------------
     # Fenced writes.

@@ -10,6 +10,7 @@ import re
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+from lqrrepro.errors import LqrreproError
 from lqrrepro.recipe import TASK_NAMES, Recipe
 from lqrrepro.store.errors import UnknownSelection
 from lqrrepro.store.store import RunFilter, RunSpec
@@ -124,13 +125,38 @@ def select(
     )
 
 
+def known_variants() -> tuple[str, ...]:
+    """Every variant name lqrrepro knows: the paper recipe's sweep and the learner's registry."""
+    names: list[str] = []
+    try:
+        from lqrrepro.recipe import load_recipe
+
+        names.extend(load_recipe("paper").sweep.variants)
+    except LqrreproError:
+        pass
+    try:
+        from lqrrepro.learn.variants import VARIANTS
+
+        names.extend(VARIANTS)
+    except ImportError:
+        pass
+    return tuple(dict.fromkeys(names))
+
+
 def run_filter(
     recipe_name: str | None, variants: Sequence[str], envs: Sequence[str], seeds: str | None
 ) -> RunFilter:
-    """A :class:`RunFilter` from CLI filters without a recipe at hand (names are matched as given)."""
+    """A :class:`RunFilter` from CLI filters; variant and task names are checked against the known ones."""
+    known = {v.lower(): v for v in known_variants()}
+    canon = []
+    for name in variants:
+        v = known.get(name.strip().lower())
+        if v is None:
+            raise UnknownSelection(f"no variant {name!r}; known: {', '.join(known.values())}")
+        canon.append(v)
     return RunFilter(
         recipe_name=recipe_name,
-        variants=tuple(variants),
+        variants=tuple(canon),
         envs=canonical_envs(None, envs) if envs else (),
         seeds=parse_seeds(seeds) if seeds else (),
     )

@@ -1,0 +1,65 @@
+"""``lqrrepro queue``: put a recipe's sweep, or part of it, into the database."""
+
+from __future__ import annotations
+
+import typer
+
+from lqrrepro.cli import app, db_url
+from lqrrepro.errors import LqrreproError
+from lqrrepro.recipe import load_recipe
+from lqrrepro.store import Store, sweep
+
+
+@app.command()
+def queue(
+    ctx: typer.Context,
+    all_: bool = typer.Option(False, "--all", help="the recipe's whole sweep (variants x tasks x seeds)"),
+    recipe: str = typer.Option("paper", "--recipe", help="recipe file or name in recipes/"),
+    variant: list[str] = typer.Option([], "--variant", help="only this variant (repeatable)"),  # noqa: B008
+    env: list[str] = typer.Option([], "--env", help="only this task (repeatable)"),  # noqa: B008
+    seeds: str | None = typer.Option(None, "--seeds", help="seeds, e.g. 0-19 or 0,3,5-7"),
+    dry_run: bool = typer.Option(False, "--dry-run", help="show what would be queued and its compute"),
+    set_: list[str] = typer.Option([], "--set", help="recipe override path.to.key=value (repeatable)"),  # noqa: B008
+) -> None:
+    """Queue runs. Queueing is idempotent: runs already in the database are reported, not duplicated.
+
+    Example:
+
+    \b
+        lqrrepro queue --all
+        lqrrepro queue --recipe smoke --variant DQN --env pendulum --seeds 0-1
+        lqrrepro queue --all --dry-run
+    """
+    r = load_recipe(recipe, set_)
+    if not (all_ or variant or env or seeds):
+        raise LqrreproError(
+            f"nothing selected: pass --all for the whole sweep of recipe {r.name}, "
+            "or narrow it with --variant, --env, --seeds"
+        )
+    selection = sweep.select(r, variant, env, seeds)
+    specs = sweep.expand(r, selection)
+    shape = (
+        f"{len(selection.variants)} variants x {len(selection.envs)} tasks x "
+        f"{len(selection.seeds)} seeds = {len(specs)} runs"
+    )
+    if dry_run:
+        est = sweep.estimate(r, selection)
+        typer.echo(f"Would queue recipe {r.name} ({r.source}): {shape}")
+        for g in est.groups:
+            typer.echo(
+                f"  {g.variant:<15} {g.env:<9} seeds {sweep.format_seeds(g.seeds):<8} "
+                f"{len(g.seeds):>3} runs x {g.learning_steps:,} learning steps"
+            )
+        typer.echo(
+            f"Compute: {est.learning_steps:,} learning steps, {est.updates:,} minibatch updates; roughly "
+            f"{est.core_hours:,.1f} core-hours at {sweep.UPDATES_PER_CORE_SECOND:.0f} updates/s per core "
+            "(an upper bound on steps; cohorts of seeds train faster per run)"
+        )
+        return
+    with Store.open(db_url(ctx)) as store:
+        result = store.queue(specs)
+        where = store.url
+    existing = ", ".join(f"{n} {state}" for state, n in sorted(result.existing.items()))
+    typer.echo(f"Queued {result.queued} new runs of recipe {r.name} ({shape}) in {where}")
+    if existing:
+        typer.echo(f"Already in the database, left as they are: {existing}")

@@ -1,0 +1,38 @@
+"""``lqrrepro retry``: requeue failed (and cancelled) runs that have attempts left."""
+
+from __future__ import annotations
+
+import typer
+
+from lqrrepro.cli import app, db_url
+from lqrrepro.store import RunState, Store, sweep
+
+
+@app.command()
+def retry(
+    ctx: typer.Context,
+    failed: bool = typer.Option(False, "--failed", help="only failed runs (default: failed and cancelled)"),
+    recipe: str | None = typer.Option(None, "--recipe", help="only runs of the recipe with this name"),
+    variant: list[str] = typer.Option([], "--variant", help="only this variant (repeatable)"),  # noqa: B008
+    env: list[str] = typer.Option([], "--env", help="only this task (repeatable)"),  # noqa: B008
+    seeds: str | None = typer.Option(None, "--seeds", help="seeds, e.g. 0-19 or 0,3,5-7"),
+    max_attempts: int | None = typer.Option(None, "--max-attempts", help="raise the runs' attempt limit"),
+) -> None:
+    """Requeue runs, up to their recipe's max attempts.
+
+    Example:
+
+    \b
+        lqrrepro retry --failed --variant DDPG
+        lqrrepro retry --failed --max-attempts 5
+    """
+    flt = sweep.run_filter(recipe, variant, env, seeds)
+    states = [RunState.failed] if failed else [RunState.failed, RunState.cancelled]
+    with Store.open(db_url(ctx), create=False) as store:
+        result = store.retry(flt, states=states, max_attempts=max_attempts)
+    typer.echo(f"Requeued {result.requeued} runs")
+    if result.exhausted:
+        typer.echo(
+            f"{result.exhausted} runs have used all their attempts and stay as they are; "
+            "allow more with --max-attempts N"
+        )

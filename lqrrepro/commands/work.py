@@ -1,0 +1,138 @@
+"""``lqrrepro work``: a pool of worker processes that drains the queue."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+from rich.console import Console, Group
+from rich.live import Live
+from rich.progress_bar import ProgressBar
+from rich.table import Table
+from rich.text import Text
+
+from lqrrepro.cli import app, db_url
+from lqrrepro.store import sweep
+from lqrrepro.work import DEFAULT_LEASE_S, Pool, PoolEvent, WorkOptions
+
+
+def _duration(seconds: float) -> str:
+    s = int(seconds)
+    return f"{s // 3600}h{s // 60 % 60:02d}m" if s >= 3600 else f"{s // 60}m{s % 60:02d}s"
+
+
+def _event_line(ev: PoolEvent) -> str | None:
+    d = ev.data
+    w = f"worker {ev.worker} (pid {ev.pid})"
+    if ev.kind == "claimed":
+        extra = []
+        if d["reclaimed"]:
+            extra.append(f"reclaimed {d['reclaimed']}")
+        if d["checkpoints"]:
+            extra.append(f"resuming {d['checkpoints']} from checkpoints")
+        more = f" ({'; '.join(extra)})" if extra else ""
+        return (f"{w}: {d['variant']} {d['env']} seeds {sweep.format_seeds(d['seeds'])} "
+                f"(runs {d['run_ids']}){more}")  # fmt: skip
+    if ev.kind == "finished":
+        parts = [f"done {d['done']}"]
+        if d["released"]:
+            parts.append(f"released {d['released']} back to the queue")
+        if d["lost"]:
+            parts.append(f"lost {d['lost']} to another worker")
+        return f"{w}: " + ", ".join(parts)
+    if ev.kind == "failed":
+        return f"{w}: runs {d['run_ids']} failed: {d['error']}"
+    if ev.kind == "lost":
+        return f"{w}: lease lost on runs {d['run_ids']} (reclaimed or cancelled); their writes are discarded"
+    if ev.kind == "warning":
+        return f"{w}: warning: {d['message']}"
+    if ev.kind == "died":
+        why = d.get("error") or f"exit code {d.get('exitcode')}"
+        return f"{w} died ({why}); its runs are reclaimed when their lease expires"
+    if ev.kind == "stopping":
+        if d["count"] == 1:
+            return "stopping: workers checkpoint and release their runs (again to kill them now)"
+        return "killing workers; their runs are reclaimed when their lease expires"
+    return None
+
+
+@app.command()
+def work(
+    ctx: typer.Context,
+    jobs: int = typer.Option(1, "-j", "--jobs", help="worker processes (one torch thread each)"),
+    cohort: int = typer.Option(20, "--cohort", help="most runs (seeds) a worker trains in lockstep"),
+    device: str = typer.Option("cpu", "--device", help="torch device of the workers, e.g. cpu, cuda"),
+    checkpoint_dir: Path = typer.Option(  # noqa: B008
+        Path("checkpoints"), "--checkpoint-dir", help="per-run checkpoints; shared by all hosts of a queue"
+    ),
+    forever: bool = typer.Option(False, "--forever", help="wait for new runs instead of exiting when done"),
+    lease: float = typer.Option(
+        DEFAULT_LEASE_S, "--lease", help="seconds without a heartbeat before another worker may take a run"
+    ),
+    keep_checkpoints: bool = typer.Option(False, "--keep-checkpoints", help="keep checkpoints of done runs"),
+) -> None:
+    """Claim and train queued runs until none is left. Ctrl-C checkpoints and requeues what is running.
+
+    Example:
+
+    \b
+        lqrrepro work -j 8
+        lqrrepro --db postgresql+psycopg://lab@db/lqrrepro work -j 16 --checkpoint-dir /shared/ckpt
+    """
+    opts = WorkOptions(
+        url=db_url(ctx), jobs=jobs, cohort_size=cohort, device=device, checkpoint_dir=checkpoint_dir,
+        forever=forever, lease_s=lease, keep_checkpoints=keep_checkpoints,
+    )  # fmt: skip
+    pool = Pool(opts)
+    console = Console(stderr=True)
+    state: dict[str, object] = {"counts": pool.counts(), "stopped": False}
+
+    def render() -> Group:
+        counts: dict[str, int] = state["counts"]  # type: ignore[assignment]
+        total = sum(n for s, n in counts.items() if s != "cancelled")
+        done = counts["done"]
+        rate = pool.throughput(done)
+        left = counts["queued"] + counts["running"]
+        eta = _duration(left / rate * 3600) if rate > 0 else "-"
+        head = Table.grid(padding=(0, 2))
+        head.add_row(
+            ProgressBar(total=max(total, 1), completed=done, width=40),
+            Text(f"{done}/{total} runs done, {counts['failed']} failed, {counts['running']} running, "
+                 f"{counts['queued']} queued | {rate:.1f} runs/h | ETA {eta}"),
+        )  # fmt: skip
+        workers = Table(box=None, padding=(0, 2))
+        for col in ("worker", "pid", "state", "cohort", "learning time"):
+            workers.add_column(col)
+        for v in pool.views:
+            cohort_text = f"{v.variant} {v.env} seeds {sweep.format_seeds(v.seeds)}" if v.seeds else ""
+            lt = f"{v.learning_time:,.0f} s" if v.seeds else ""
+            workers.add_row(str(v.index), str(v.pid), v.state, cohort_text, lt)
+        return Group(head, workers)
+
+    live = Live(render(), console=console, auto_refresh=False) if console.is_terminal else None
+
+    def on_event(ev: PoolEvent) -> None:
+        if ev.kind == "stopping":
+            state["stopped"] = True
+        line = _event_line(ev)
+        if line is not None:
+            console.print(line, markup=False, highlight=False)
+
+    def on_tick() -> None:
+        state["counts"] = pool.counts()
+        if live is not None:
+            live.update(render(), refresh=True)
+
+    if live is not None:
+        with live:
+            pool.run(on_event, on_tick)
+    else:
+        pool.run(on_event, on_tick)
+    counts = pool.counts()
+    typer.echo(
+        f"{counts['done']} done, {counts['failed']} failed, {counts['queued']} queued, "
+        f"{counts['running']} running, {counts['cancelled']} cancelled"
+        + ("; failures: lqrrepro status" if counts["failed"] else "")
+    )
+    if state["stopped"]:
+        raise typer.Exit(130)

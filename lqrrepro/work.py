@@ -1,0 +1,440 @@
+"""The worker pool: a parent process and N worker processes that drain the run queue.
+
+Each worker (a ``spawn``-ed process, one torch thread) loops: claim a cohort (up to S runs of one recipe
+content, variant and task), train it with :func:`lqrrepro.learn.cohort.train_cohort` writing through a
+:class:`FencedSink`, then mark each run done, or failed with its error tail, or release it back to the
+queue when stopping. A heartbeat thread extends the cohort's lease; a lost lease (the run was
+reclaimed after an expiry, or cancelled) makes every later write of that run a no-op, and when all runs
+of the cohort are lost the worker abandons it.
+
+Stopping: the first SIGINT/SIGTERM of the parent sets a shared event; workers checkpoint
+(``should_stop``), release their runs (which go back to ``queued`` without using up an attempt) and
+exit. A second signal terminates them. A worker whose parent died stops the same way.
+
+The pool reports to its caller through :class:`PoolEvent` callbacks; it never prints.
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+import os
+import platform
+import queue as queue_mod
+import signal
+import subprocess
+import threading
+import time
+import traceback
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from lqrrepro import __version__
+from lqrrepro.recipe import Recipe, RecipeError
+from lqrrepro.store import Claim, Provenance, Store
+from lqrrepro.store.errors import StoreError
+
+DEFAULT_LEASE_S = 60.0
+
+
+@dataclass(frozen=True)
+class WorkOptions:
+    url: str
+    jobs: int = 1
+    cohort_size: int = 20
+    device: str = "cpu"
+    checkpoint_dir: Path = Path("checkpoints")
+    forever: bool = False
+    lease_s: float = DEFAULT_LEASE_S
+    "a run whose worker has not heartbeated for this long may be claimed by another"
+    poll_s: float = 2.0
+    "how often an idle worker looks for work"
+    keep_checkpoints: bool = False
+    "keep a run's checkpoint after it is done (they hold the replay memory: tens of MB each)"
+
+    @property
+    def heartbeat_s(self) -> float:
+        return max(0.2, self.lease_s / 4)
+
+
+@dataclass(frozen=True)
+class PoolEvent:
+    """Something a worker did. ``kind``: started, claimed, progress, finished, failed, lost, warning,
+    idle, exited (from the worker), died (the parent saw it exit abnormally)."""
+
+    worker: int
+    pid: int
+    kind: str
+    data: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class WorkerView:
+    """The parent's picture of one worker, kept up to date from its events."""
+
+    index: int
+    pid: int = 0
+    state: str = "starting"
+    variant: str = ""
+    env: str = ""
+    seeds: tuple[int, ...] = ()
+    learning_time: float = 0.0
+    run_time: float = 0.0
+    "seconds of learning time of a whole run (the progress bar's total)"
+    note: str = ""
+
+
+# ------------------------------------------------------------------------------------------------
+# Provenance
+# ------------------------------------------------------------------------------------------------
+
+
+def _git(root: Path, *args: str) -> str | None:
+    try:
+        out = subprocess.run(
+            ["git", "-C", str(root), *args], capture_output=True, text=True, timeout=10, check=True
+        )
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return out.stdout.strip()
+
+
+def provenance(device: str) -> Provenance:
+    """Versions and, when lqrrepro runs from a git checkout, its commit and dirty flag."""
+    import numpy
+    import torch
+
+    root = Path(__file__).resolve().parent.parent
+    commit = dirty = None
+    if (root / ".git").exists():
+        commit = _git(root, "rev-parse", "HEAD")
+        status = _git(root, "status", "--porcelain", "--untracked-files=no")
+        dirty = None if status is None else bool(status)
+    return Provenance(
+        lqrrepro_version=__version__,
+        python_version=platform.python_version(),
+        device=device,
+        git_commit=commit,
+        git_dirty=dirty,
+        torch_version=torch.__version__,
+        numpy_version=numpy.__version__,
+    )
+
+
+def recipe_from_content(content: str) -> Recipe:
+    """Rebuild the recipe a run was queued with from its stored JSON (validated like a file)."""
+    from lqrrepro.recipe import _build  # the recipe loader's validating builder
+
+    try:
+        raw = json.loads(content)
+    except json.JSONDecodeError as e:
+        raise RecipeError(f"stored recipe is not valid JSON: {e}") from None
+    return _build(Recipe, raw, "<database>", "")
+
+
+# ------------------------------------------------------------------------------------------------
+# The worker side
+# ------------------------------------------------------------------------------------------------
+
+
+class FencedSink:
+    """The learner's :class:`~lqrrepro.learn.sink.Sink`, writing to the store under the claim's token.
+
+    Writes of a run whose lease was lost are discarded by the store and reported once through
+    ``on_lost``; the sink then drops that run's later writes without asking the database.
+    """
+
+    def __init__(self, store: Store, claim: Claim, on_lost: Callable[[set[int]], None]) -> None:
+        self.store = store
+        self.token = claim.token
+        self.run_of_seed = {r.seed: r.run_id for r in claim.runs}
+        self.lost: set[int] = set()
+        self._on_lost = on_lost
+        self._lock = threading.Lock()
+
+    def _lose(self, run_ids: set[int]) -> None:
+        new = run_ids - self.lost
+        if new:
+            with self._lock:
+                self.lost |= new
+            self._on_lost(new)
+
+    def write_records(self, records: Sequence[Any]) -> None:
+        by_run: dict[int, list[Any]] = {}
+        for r in records:
+            run_id = self.run_of_seed[r.seed]
+            if run_id not in self.lost:
+                by_run.setdefault(run_id, []).append(r)
+        if by_run:
+            self._lose(self.store.write_records(self.token, by_run).rejected)
+
+    def write_diagnostics(self, seed: int, diag: dict[str, Any]) -> None:
+        run_id = self.run_of_seed[seed]
+        if run_id not in self.lost and not self.store.write_diagnostics(self.token, run_id, diag):
+            self._lose({run_id})
+
+    def write_trace(self, seed: int, test_index: int, trace: dict[str, list]) -> None:
+        run_id = self.run_of_seed[seed]
+        if run_id not in self.lost and not self.store.write_trace(self.token, run_id, test_index, trace):
+            self._lose({run_id})
+
+
+class _Worker:
+    def __init__(self, index: int, opts: WorkOptions, events: Any, stop: Any) -> None:
+        self.index = index
+        self.opts = opts
+        self.events = events
+        self.stop = stop
+        self.pid = os.getpid()
+        self.parent = os.getppid()
+        self.local_stop = threading.Event()
+        self.host = platform.node()
+        self.name = f"{self.host}:{self.pid}"
+
+    def emit(self, kind: str, **data: Any) -> None:
+        try:
+            self.events.put(PoolEvent(self.index, self.pid, kind, data))
+        except (OSError, ValueError):  # the parent is gone
+            self.local_stop.set()
+
+    def stopping(self) -> bool:
+        if os.getppid() != self.parent:
+            self.local_stop.set()
+        return self.local_stop.is_set() or self.stop.is_set()
+
+    def run(self) -> None:
+        import torch
+
+        torch.set_num_threads(1)
+        self.store = Store.open(self.opts.url)
+        self.prov = provenance(self.opts.device)
+        self.opts.checkpoint_dir.mkdir(parents=True, exist_ok=True)
+        self.emit("started")
+        try:
+            while not self.stopping():
+                claim = self.store.claim(
+                    worker=self.name,
+                    host=self.host,
+                    cohort_size=self.opts.cohort_size,
+                    lease_s=self.opts.lease_s,
+                    provenance=self.prov,
+                )
+                if claim is None:
+                    claimable, running = self.store.work_left()
+                    if claimable == 0 and running == 0 and not self.opts.forever:
+                        break
+                    self.emit("idle", claimable=claimable, running=running)
+                    self._sleep(self.opts.poll_s)
+                    continue
+                self.run_claim(claim)
+        finally:
+            self.store.close()
+            self.emit("exited")
+
+    def _sleep(self, seconds: float) -> None:
+        end = time.monotonic() + seconds
+        while time.monotonic() < end and not self.stopping():
+            time.sleep(0.1)
+
+    def run_claim(self, claim: Claim) -> None:
+        from lqrrepro.learn.cohort import train_cohort
+
+        ids = [r.run_id for r in claim.runs]
+        seeds = [r.seed for r in claim.runs]
+        ckpt = self.opts.checkpoint_dir
+        found = {r.run_id: (ckpt / f"{r.run_key}.pt").exists() for r in claim.runs}
+        self.store.mark_resumed(claim.token, found)
+        self.emit(
+            "claimed",
+            variant=claim.variant,
+            env=claim.env,
+            seeds=seeds,
+            run_ids=ids,
+            reclaimed=[r.run_id for r in claim.runs if r.reclaimed],
+            checkpoints=[i for i, f in found.items() if f],
+        )
+
+        def on_lost(run_ids: set[int]) -> None:
+            self.emit("lost", run_ids=sorted(run_ids))
+
+        sink = FencedSink(self.store, claim, on_lost)
+        beat_stop = threading.Event()
+
+        def heartbeat() -> None:
+            while not beat_stop.wait(self.opts.heartbeat_s):
+                try:
+                    held = self.store.heartbeat(claim.token, self.opts.lease_s)
+                except StoreError as e:  # the database is briefly unreachable: keep trying
+                    self.emit("warning", message=f"heartbeat failed: {e}")
+                    continue
+                sink._lose(set(ids) - held)
+
+        beater = threading.Thread(target=heartbeat, name="heartbeat", daemon=True)
+        beater.start()
+        last_progress = [0.0]
+
+        def on_progress(p: Any) -> None:
+            now = time.monotonic()
+            if now - last_progress[0] < 0.5:
+                return
+            last_progress[0] = now
+            lt = [float(x) for x in p.learning_time]
+            self.emit("progress", learning_time=min(lt) if lt else 0.0, run_steps=int(p.run_steps))
+
+        def should_stop() -> bool:
+            return self.stopping() or sink.lost >= set(ids)
+
+        try:
+            recipe = recipe_from_content(claim.recipe_content)
+            result = train_cohort(
+                recipe,
+                claim.variant,
+                claim.env,
+                seeds,
+                sink,
+                checkpoint_dir=ckpt,
+                device=self.opts.device,
+                should_stop=should_stop,
+                on_progress=on_progress,
+                checkpoint_interval_s=recipe.protocol.checkpoint_interval_s,
+                on_warning=lambda msg: self.emit("warning", message=msg),
+            )
+        except Exception as e:  # noqa: BLE001 - any failure of the learner fails these runs, not the worker
+            beat_stop.set()
+            held = [i for i in ids if i not in sink.lost]
+            self.store.fail(claim.token, held, traceback.format_exc())
+            self.emit("failed", run_ids=held, error=f"{type(e).__name__}: {e}".splitlines()[0])
+            return
+        finally:
+            beat_stop.set()
+            beater.join(timeout=5)
+
+        run_of_seed = sink.run_of_seed
+        self.store.mark_resumed(claim.token, {run_of_seed[s]: bool(v) for s, v in result.resumed.items()})
+        finished = [run_of_seed[s] for s, f in result.finished.items() if f]
+        unfinished = [run_of_seed[s] for s, f in result.finished.items() if not f]
+        done = self.store.complete(claim.token, finished)
+        released = self.store.release(claim.token, unfinished)
+        if not self.opts.keep_checkpoints:
+            keys = {r.run_id: r.run_key for r in claim.runs}
+            for run_id in done.accepted:
+                (ckpt / f"{keys[run_id]}.pt").unlink(missing_ok=True)
+        self.emit(
+            "finished",
+            done=sorted(done.accepted),
+            released=sorted(released.accepted),
+            lost=sorted(done.rejected | released.rejected),
+        )
+
+
+def _worker_main(index: int, opts: WorkOptions, events: Any, stop: Any) -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole group: the parent decides
+    worker = _Worker(index, opts, events, stop)
+    signal.signal(signal.SIGTERM, lambda *_: worker.local_stop.set())
+    try:
+        worker.run()
+    except Exception as e:  # noqa: BLE001 - report, then exit nonzero
+        worker.emit("died", error=f"{type(e).__name__}: {e}".splitlines()[0] if str(e) else type(e).__name__)
+        raise SystemExit(1) from None
+
+
+# ------------------------------------------------------------------------------------------------
+# The parent side
+# ------------------------------------------------------------------------------------------------
+
+
+class Pool:
+    """Start ``opts.jobs`` workers and relay their events until all have exited."""
+
+    def __init__(self, opts: WorkOptions) -> None:
+        if opts.jobs < 1:
+            raise StoreError(f"-j {opts.jobs}: need at least one worker")
+        if opts.cohort_size < 1:
+            raise StoreError(f"--cohort {opts.cohort_size}: need at least one run per cohort")
+        self.opts = opts
+        self.store = Store.open(opts.url)  # refuses a bad database before any worker starts
+        self.views = [WorkerView(i) for i in range(opts.jobs)]
+        self.started = time.monotonic()
+        self.done_at_start = self.store.counts()["done"]
+        self._signals = 0
+
+    def counts(self) -> dict[str, int]:
+        return self.store.counts()
+
+    def throughput(self, done_now: int) -> float:
+        """Runs finished per hour since the pool started."""
+        elapsed = max(time.monotonic() - self.started, 1e-9)
+        return (done_now - self.done_at_start) / elapsed * 3600.0
+
+    def _update(self, ev: PoolEvent) -> None:
+        v = self.views[ev.worker]
+        v.pid = ev.pid
+        d = ev.data
+        if ev.kind == "claimed":
+            v.state, v.variant, v.env, v.seeds = "training", d["variant"], d["env"], tuple(d["seeds"])
+            v.learning_time, v.note = 0.0, ""
+        elif ev.kind == "progress":
+            v.learning_time = d["learning_time"]
+        elif ev.kind in ("finished", "failed"):
+            v.state = "between cohorts"
+        elif ev.kind == "idle":
+            v.state, v.variant, v.env, v.seeds = "waiting", "", "", ()
+        elif ev.kind in ("exited", "died"):
+            v.state = ev.kind
+
+    def run(self, on_event: Callable[[PoolEvent], None], on_tick: Callable[[], None]) -> None:
+        ctx = mp.get_context("spawn")
+        events = ctx.Queue()
+        stop = ctx.Event()
+        procs = [
+            ctx.Process(target=_worker_main, args=(i, self.opts, events, stop), name=f"lqrrepro-worker-{i}")
+            for i in range(self.opts.jobs)
+        ]
+
+        def on_signal(signum: int, _frame: Any) -> None:
+            self._signals += 1
+            stop.set()
+            on_event(PoolEvent(-1, os.getpid(), "stopping", {"signal": signum, "count": self._signals}))
+            if self._signals >= 2:
+                for p in procs:
+                    if p.is_alive() and p.pid is not None:
+                        os.kill(p.pid, signal.SIGKILL)
+
+        old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+        try:
+            for p in procs:
+                p.start()
+                self.views[procs.index(p)].pid = p.pid or 0
+            reported: set[int] = set()
+            next_tick = 0.0
+            while True:
+                try:
+                    ev = events.get(timeout=0.2)
+                    if ev.worker >= 0:
+                        self._update(ev)
+                    on_event(ev)
+                    continue_draining = True
+                except queue_mod.Empty:
+                    continue_draining = False
+                for i, p in enumerate(procs):
+                    if not p.is_alive() and i not in reported and p.exitcode not in (0, None):
+                        reported.add(i)
+                        if self.views[i].state != "died":
+                            self.views[i].state = "died"
+                            ev = PoolEvent(i, p.pid or 0, "died", {"exitcode": p.exitcode})
+                            on_event(ev)
+                if time.monotonic() >= next_tick:
+                    on_tick()
+                    next_tick = time.monotonic() + 1.0
+                if not continue_draining and not any(p.is_alive() for p in procs):
+                    break
+            on_tick()
+        finally:
+            for s, h in old.items():
+                signal.signal(s, h)
+            for p in procs:
+                p.join(timeout=1)
+            events.close()
+            self.store.close()
