@@ -1,0 +1,191 @@
+"""``lqrrepro run``: train one cohort of seeds without the queue, with a progress bar."""
+
+from __future__ import annotations
+
+import math
+import signal
+import time
+from pathlib import Path
+from typing import Any
+
+import typer
+
+from lqrrepro.cli import app
+from lqrrepro.errors import LqrreproError
+from lqrrepro.learn.sink import JsonlSink, ListSink, Sink, TestRecord, read_jsonl_records
+from lqrrepro.learn.variants import VARIANTS, parse_variant
+from lqrrepro.recipe import TASK_NAMES, load_recipe
+
+
+def parse_seeds(text: str) -> list[int]:
+    """``"0-9"``, ``"7"`` or ``"0,3,5-6"`` -> sorted distinct seeds."""
+    seeds: set[int] = set()
+    for part in text.split(","):
+        part = part.strip()
+        try:
+            if "-" in part:
+                lo, hi = (int(x) for x in part.split("-", 1))
+                if hi < lo:
+                    raise ValueError
+                seeds.update(range(lo, hi + 1))
+            else:
+                seeds.add(int(part))
+        except ValueError:
+            raise LqrreproError(f"bad --seeds {text!r}: use e.g. 0-9, 7 or 0,3,5-6") from None
+    if not seeds or min(seeds) < 0:
+        raise LqrreproError(f"bad --seeds {text!r}: seeds are integers >= 0")
+    return sorted(seeds)
+
+
+class _TeeSink:
+    """Forwards to a sink and keeps this session's records for the summary."""
+
+    def __init__(self, inner: Sink) -> None:
+        self.inner = inner
+        self.records: list[TestRecord] = []
+
+    def write_records(self, records: list[TestRecord]) -> None:
+        self.records.extend(records)
+        self.inner.write_records(records)
+
+    def write_diagnostics(self, seed: int, diag: dict[str, Any]) -> None:
+        self.inner.write_diagnostics(seed, diag)
+
+    def write_trace(self, seed: int, test_index: int, trace: dict[str, list]) -> None:
+        self.inner.write_trace(seed, test_index, trace)
+
+
+@app.command()
+def run(
+    variant: str = typer.Argument(..., help=f"variant: {', '.join(VARIANTS)}"),
+    env: str = typer.Argument(..., help=f"task: {', '.join(TASK_NAMES)}"),
+    seeds: str = typer.Option("0-9", "--seeds", help="seeds, e.g. 0-9, 7 or 0,3,5-6"),
+    episodes: int | None = typer.Option(None, "--episodes", help="run length in learning episodes"),
+    steps: int | None = typer.Option(None, "--steps", help="run length in learning steps"),
+    out: Path | None = typer.Option(None, "--out", help="append test-episode records to this .jsonl"),  # noqa: B008
+    checkpoint_dir: Path | None = typer.Option(  # noqa: B008
+        None, "--checkpoint-dir", help="resume from and write checkpoints here (one .pt per run)"
+    ),
+    device: str = typer.Option("cpu", "--device", help="cpu or cuda"),
+    overrides: list[str] = typer.Option(  # noqa: B008
+        [], "--set", help="recipe override path.to.key=value (repeatable)"
+    ),
+    recipe: str = typer.Option("paper", "--recipe", help="recipe name or .toml path"),
+    quiet: bool = typer.Option(False, "--quiet", help="no progress bar"),
+) -> None:
+    """Train seeds of one variant on one task in lockstep; write test records; print a summary.
+
+    Re-running the same command with the same --checkpoint-dir resumes every seed where its last
+    checkpoint left it (bit for bit). SIGINT or SIGTERM writes checkpoints and exits.
+
+    Example:
+
+    \b
+    lqrrepro run DQN pendulum --seeds 0-4 --out dqn.jsonl --checkpoint-dir ckpt
+    lqrrepro run DDPG pendulum --seeds 7 --episodes 50 --set protocol.checkpoint_interval_s=60
+    """
+    import torch
+
+    from lqrrepro.analysis.stats import rise_time
+    from lqrrepro.learn.cohort import CohortProgress, train_cohort
+
+    v = parse_variant(variant)
+    if env not in TASK_NAMES:
+        raise LqrreproError(f"unknown environment {env!r}; valid: {', '.join(TASK_NAMES)}")
+    if episodes is not None and steps is not None:
+        raise LqrreproError("give --episodes or --steps, not both")
+    if device not in ("cpu", "cuda"):
+        raise LqrreproError(f"unknown --device {device!r}; valid: cpu, cuda")
+    if device == "cuda" and not torch.cuda.is_available():
+        raise LqrreproError("--device cuda: no CUDA device is available; use --device cpu")
+    extra = list(overrides)
+    if episodes is not None:
+        extra += [f"{env}.protocol.learning_episodes={episodes}", f"{env}.protocol.learning_steps=0"]
+    if steps is not None:
+        extra += [f"{env}.protocol.learning_steps={steps}", f"{env}.protocol.learning_episodes=0"]
+    rec = load_recipe(recipe, extra)
+    seed_list = parse_seeds(seeds)
+    torch.set_num_threads(1)
+
+    base: Sink = JsonlSink(out, extra={"variant": v.name, "env": env}) if out is not None else ListSink()
+    sink = _TeeSink(base)
+
+    stop = {"flag": False}
+
+    def _on_signal(signum: int, frame: object) -> None:
+        stop["flag"] = True
+
+    previous = {sig: signal.signal(sig, _on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+    warnings: list[str] = []
+    try:
+        if quiet:
+            result = train_cohort(
+                rec, v.name, env, seed_list, sink, checkpoint_dir=checkpoint_dir, device=device,
+                should_stop=lambda: stop["flag"], on_warning=warnings.append,
+            )  # fmt: skip
+        else:
+            from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+            columns = (
+                TextColumn("[bold]{task.description}"),
+                BarColumn(),
+                TextColumn("{task.fields[ltime]}"),
+                TextColumn("test {task.fields[ret]}"),
+                TextColumn("{task.fields[rate]} seed-steps/s"),
+                TimeRemainingColumn(),
+            )
+            start = time.monotonic()
+            first: dict[str, int] = {}
+
+            with Progress(*columns, transient=False) as bar:
+                job = bar.add_task(f"{v.name} {env} x{len(seed_list)}", total=1, ltime="", ret="-", rate="-")
+
+                def on_progress(p: CohortProgress) -> None:
+                    done = int(p.learning_steps.sum())
+                    first.setdefault("steps", done)
+                    elapsed = time.monotonic() - start
+                    rate = (done - first["steps"]) / elapsed if elapsed > 0 else 0.0
+                    finite = [r for r in p.last_return if not math.isnan(r)]
+                    bar.update(
+                        job, total=p.run_steps * len(p.seeds), completed=done,
+                        ltime=f"{float(p.learning_time.mean()):.0f} s",
+                        ret=f"{sum(finite) / len(finite):.1f}" if finite else "-", rate=f"{rate:.0f}",
+                    )  # fmt: skip
+
+                result = train_cohort(
+                    rec, v.name, env, seed_list, sink, checkpoint_dir=checkpoint_dir, device=device,
+                    should_stop=lambda: stop["flag"], on_progress=on_progress, on_warning=warnings.append,
+                )  # fmt: skip
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+    for w in warnings:
+        typer.echo(f"Warning: {w}", err=True)
+    # per-seed summary over every record of the run (earlier sessions too, when --out has them)
+    by_seed: dict[int, dict[int, tuple[float, float]]] = {s: {} for s in seed_list}
+    if out is not None and out.exists():
+        for (seed, index), obj in read_jsonl_records(out).items():
+            if seed in by_seed and obj.get("variant") == v.name and obj.get("env") == env:
+                by_seed[seed][index] = (obj["learning_time"], obj["return"])
+    for r in sink.records:
+        by_seed[r.seed][r.test_index] = (r.learning_time, r.return_)
+    threshold = rec.task(env).protocol.threshold
+    for seed in seed_list:
+        rows = [by_seed[seed][i] for i in sorted(by_seed[seed])]
+        state = "finished" if result.finished[seed] else "stopped"
+        resumed = ", resumed" if result.resumed[seed] else ""
+        if not rows:
+            typer.echo(f"seed {seed}: no test episode yet ({state}{resumed})")
+            continue
+        rise = rise_time([t for t, _ in rows], [r for _, r in rows], threshold, math.inf)
+        rose = f"rose at {rise.time:.0f} s" if not rise.censored else f"did not rise above {threshold:g}"
+        last_time, last_return = rows[-1]
+        typer.echo(
+            f"seed {seed}: last test return {last_return:.2f} after {last_time:.0f} s; {rose} ({state}{resumed})"
+        )
+    if not all(result.finished.values()):
+        typer.echo(
+            "stopped: checkpoints written" if checkpoint_dir is not None else "stopped (no --checkpoint-dir)"
+        )
+        raise typer.Exit(130 if stop["flag"] else 1)

@@ -1,0 +1,186 @@
+"""DDPG as GRL's ``predictor/ddpg`` (grl-facts 3.3, decisions.md "Learning protocol").
+
+Per seed, one minibatch update is
+
+    y       = reward_scale * r + gamma**tau * max(Q'(s', mu'(s')), max_{a in D(s')} Q'(s', a))
+              (no gamma term if absorbing; D is empty for plain DDPG, LQR(s') for DDPG-LQR-IA)
+    critic <- Adam(critic, d/d theta_Q  mean_b (Q(s_b, a_b) - y_b)**2), lr 1e-3
+    actor  <- Adam(actor,  d/d theta_mu -sum_b Q(s_b, mu(s_b))), lr 1e-4      (summed, not averaged)
+    every ``target_interval`` minibatches of that seed: theta' <- tau theta + (1 - tau) theta'
+
+The critic step comes first and the actor step uses the updated critic, as GRL's two SessionRuns. The
+critic sees the action normalised to [-1, 1] (``a / action_max``); the actor's tanh output is already in
+those units. Behaviour: ``clip(renormalise(mu(s)) + n)`` with Ornstein-Uhlenbeck noise
+``n <- (1 - theta) n + N(0, sigma)``, reset to 0 at every episode start.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from lqrrepro.learn.nets import Params, clone, critic, init_actor, init_critic, mlp
+from lqrrepro.learn.optim import AdamState, adam_init, adam_step
+from lqrrepro.learn.replay import Transitions
+
+ExtraCandidates = Callable[[Tensor], Tensor]
+"extra(next_obs (S, B, n)) -> (S, B, k, m): extra actions (action units) maxed into the target"
+
+
+def signed_encoder(high: Sequence[float], device: str = "cpu") -> Callable[[Tensor], Tensor]:
+    """GRL's critic action normaliser for a symmetric range, ``a / action_max`` in [-1, 1]."""
+    hi = torch.as_tensor(np.asarray(high), dtype=torch.float64, device=device)
+    return lambda a: (a.to(torch.float64) / hi).to(torch.float32)
+
+
+@dataclass
+class DdpgLearner:
+    """The learner state of a DDPG cohort."""
+
+    actor: Params
+    actor_target: Params
+    critic: Params
+    critic_target: Params
+    actor_adam: AdamState
+    critic_adam: AdamState
+    updates: Tensor
+    "(S,) int64 minibatches done per seed (drives the soft target schedule)"
+
+
+def ddpg_init(
+    feature_dim: int,
+    action_dim: int,
+    hidden: Sequence[int],
+    generators: Sequence[torch.Generator],
+    device: str,
+) -> DdpgLearner:
+    """Actor first, then critic, from each seed's init generator."""
+    actor = init_actor(feature_dim, action_dim, hidden, generators, device)
+    crit = init_critic(feature_dim, action_dim, hidden, generators, device)
+    for p in [*actor.values(), *crit.values()]:
+        p.requires_grad_(True)
+    return DdpgLearner(
+        actor=actor,
+        actor_target=clone(actor),
+        critic=crit,
+        critic_target=clone(crit),
+        actor_adam=adam_init(actor),
+        critic_adam=adam_init(crit),
+        updates=torch.zeros(len(generators), dtype=torch.int64, device=device),
+    )
+
+
+def ddpg_target(
+    actor_target: Params,
+    critic_target: Params,
+    batch: Transitions,
+    gamma: float,
+    reward_scale: float,
+    extra_action_in: Tensor | None = None,
+) -> Tensor:
+    """y = scale r + gamma**tau max(Q'(s', mu'(s')), Q'(s', extra)). -> (S, B).
+
+    extra_action_in: (S, B, k, m) normalised extra candidates at s', or None.
+    """
+    with torch.no_grad():
+        q_next = critic(
+            critic_target, batch.next_feat, mlp(actor_target, batch.next_feat, out="tanh")
+        )  # (S, B)
+        if extra_action_in is not None:
+            S, B, k, m = extra_action_in.shape
+            feat = (
+                batch.next_feat.unsqueeze(2).expand(S, B, k, batch.next_feat.shape[-1]).reshape(S, B * k, -1)
+            )
+            q_extra = critic(critic_target, feat, extra_action_in.reshape(S, B * k, m)).reshape(S, B, k)
+            q_next = torch.maximum(q_next, q_extra.max(dim=-1).values)
+        discount = torch.pow(gamma, batch.n_steps.to(torch.float32))
+        bootstrap = torch.where(batch.absorbing, torch.zeros_like(q_next), discount * q_next)
+        return reward_scale * batch.reward + bootstrap
+
+
+def critic_loss(crit: Params, batch: Transitions, action_in: Tensor, y: Tensor) -> Tensor:
+    """Per-seed MSE (S,), mean over the minibatch; action_in (S, B, m) normalised."""
+    return ((critic(crit, batch.feat, action_in) - y) ** 2).mean(dim=1)
+
+
+def actor_loss(actor: Params, crit: Params, batch: Transitions) -> Tensor:
+    """Per-seed -sum_b Q(s_b, mu(s_b)) (S,): its gradient is GRL's batch-summed actor gradient."""
+    return -critic(crit, batch.feat, mlp(actor, batch.feat, out="tanh")).sum(dim=1)
+
+
+def _grads(loss: Tensor, params: Params) -> dict[str, Tensor]:
+    names = list(params)
+    grads = torch.autograd.grad(loss.sum(), [params[k] for k in names])
+    return dict(zip(names, grads, strict=True))
+
+
+def ddpg_update(
+    learner: DdpgLearner,
+    batch: Transitions,
+    mask: Tensor,
+    *,
+    encode: Callable[[Tensor], Tensor],
+    gamma: float,
+    reward_scale: float,
+    critic_lr: float,
+    actor_lr: float,
+    tau: float,
+    target_interval: int,
+    extra_candidates: ExtraCandidates | None = None,
+    betas: tuple[float, float] = (0.9, 0.999),
+    eps: float = 1e-8,
+) -> Tensor:
+    """One minibatch update (critic, then actor) of the seeds with ``mask`` (S,) true. -> critic loss (S,)."""
+    # ALGO LOGIC: critic target with the target actor (and any extra candidates, recomputed now)
+    extra = None if extra_candidates is None else encode(extra_candidates(batch.next_obs))
+    y = ddpg_target(learner.actor_target, learner.critic_target, batch, gamma, reward_scale, extra)  # (S, B)
+
+    # ALGO LOGIC: critic step
+    loss_q = critic_loss(learner.critic, batch, encode(batch.action), y)  # (S,)
+    adam_step(
+        learner.critic, _grads(loss_q, learner.critic), learner.critic_adam, mask, critic_lr, *betas, eps
+    )
+
+    # ALGO LOGIC: actor step through the updated critic, gradient summed over the minibatch
+    loss_mu = actor_loss(learner.actor, learner.critic, batch)  # (S,)
+    adam_step(learner.actor, _grads(loss_mu, learner.actor), learner.actor_adam, mask, actor_lr, *betas, eps)
+
+    # ALGO LOGIC: soft target update every target_interval minibatches of that seed
+    learner.updates += mask.to(torch.int64)
+    sync = mask & (learner.updates % target_interval == 0)  # (S,)
+    if bool(sync.any()):
+        with torch.no_grad():
+            for net, target in (
+                (learner.actor, learner.actor_target),
+                (learner.critic, learner.critic_target),
+            ):
+                for k, p in net.items():
+                    keep = sync.view((-1,) + (1,) * (p.dim() - 1))
+                    target[k].copy_(torch.where(keep, tau * p + (1.0 - tau) * target[k], target[k]))
+    return loss_q.detach()
+
+
+def actor_action(actor: Params, feat: Tensor, low: np.ndarray, high: np.ndarray) -> np.ndarray:
+    """Deterministic mu(s) in action units: feat (S, f) -> (S, m) float64, renormalised and clipped."""
+    with torch.no_grad():
+        y = mlp(actor, feat.unsqueeze(1), out="tanh").squeeze(1).double().cpu().numpy()  # (S, m)
+    return np.clip(y * (high - low) / 2.0 + (high + low) / 2.0, low, high)
+
+
+def ou_step(
+    noise: np.ndarray,
+    rngs: Sequence[np.random.Generator],
+    theta: float,
+    sigma: np.ndarray,
+    active: np.ndarray,
+) -> np.ndarray:
+    """n <- (1 - theta) n + N(0, sigma) for seeds with ``active`` true (the others draw nothing)."""
+    out = noise.copy()
+    for s, rng in enumerate(rngs):
+        if active[s]:
+            out[s] = (1.0 - theta) * noise[s] + sigma * rng.standard_normal(noise.shape[1])
+    return out

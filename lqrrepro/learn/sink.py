@@ -1,0 +1,126 @@
+"""Where the learner's results go: one :class:`TestRecord` per test episode, traces and diagnostics.
+
+The learner only knows the :class:`Sink` protocol; the database of the store plugs in there.
+:class:`JsonlSink` is the direct one: one JSON object per test episode (``"return"`` is the key of
+``TestRecord.return_``), traces and diagnostics in two sibling files.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Protocol
+
+
+@dataclass(frozen=True)
+class TestRecord:
+    """One greedy test episode of one run."""
+
+    __test__ = False  # not a pytest class
+
+    seed: int
+    test_index: int
+    "0, 1, 2, ... in the order the run's test episodes happen"
+    learning_episodes: int
+    "learning episodes completed before this test"
+    learning_steps: int
+    "learning control steps before this test"
+    learning_time: float
+    "learning_steps x control step, seconds (the x axis of every curve)"
+    return_: float
+    "undiscounted, unscaled sum of the test episode's rewards"
+    steps: int
+    "control steps of the test episode"
+    jerk: float
+    "sum over t >= 1 of |u_t - u_{t-1}| (Euclidean norm) x control step"
+    wall_time: float
+    "seconds of wall-clock the run had spent when the test ended (summed over resumes)"
+
+    def to_json(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["return"] = d.pop("return_")
+        return d
+
+
+class Sink(Protocol):
+    def write_records(self, records: list[TestRecord]) -> None: ...
+
+    def write_diagnostics(self, seed: int, diag: dict[str, Any]) -> None: ...
+
+    def write_trace(self, seed: int, test_index: int, trace: dict[str, list]) -> None: ...
+
+
+class NullSink:
+    """Discards everything."""
+
+    def write_records(self, records: list[TestRecord]) -> None:
+        pass
+
+    def write_diagnostics(self, seed: int, diag: dict[str, Any]) -> None:
+        pass
+
+    def write_trace(self, seed: int, test_index: int, trace: dict[str, list]) -> None:
+        pass
+
+
+class ListSink:
+    """Keeps everything in memory (tests, notebooks)."""
+
+    def __init__(self) -> None:
+        self.records: list[TestRecord] = []
+        self.traces: dict[tuple[int, int], dict[str, list]] = {}
+        self.diagnostics: dict[int, dict[str, Any]] = {}
+
+    def write_records(self, records: list[TestRecord]) -> None:
+        self.records.extend(records)
+
+    def write_diagnostics(self, seed: int, diag: dict[str, Any]) -> None:
+        self.diagnostics[seed] = diag
+
+    def write_trace(self, seed: int, test_index: int, trace: dict[str, list]) -> None:
+        self.traces[(seed, test_index)] = trace
+
+
+class JsonlSink:
+    """Appends one JSON object per test episode to ``path``.
+
+    Traces go to ``<stem>.traces.jsonl`` and diagnostics to ``<stem>.diagnostics.jsonl`` beside it.
+    ``extra`` (e.g. ``{"variant": "DQN", "env": "pendulum"}``) is added to every object. Each line is
+    flushed as written, so a killed run leaves whole lines; a resumed run may write a test episode
+    again (identical, since resume is bit-exact): readers keep one per ``(seed, test_index)``.
+    """
+
+    def __init__(self, path: str | Path, extra: dict[str, Any] | None = None) -> None:
+        self.path = Path(path)
+        self.extra = dict(extra or {})
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+
+    def _sibling(self, kind: str) -> Path:
+        return self.path.with_name(f"{self.path.stem}.{kind}.jsonl")
+
+    def _append(self, path: Path, objects: list[dict[str, Any]]) -> None:
+        with path.open("a") as f:
+            for obj in objects:
+                f.write(json.dumps({**self.extra, **obj}) + "\n")
+            f.flush()
+
+    def write_records(self, records: list[TestRecord]) -> None:
+        self._append(self.path, [r.to_json() for r in records])
+
+    def write_diagnostics(self, seed: int, diag: dict[str, Any]) -> None:
+        self._append(self._sibling("diagnostics"), [{"seed": seed, **diag}])
+
+    def write_trace(self, seed: int, test_index: int, trace: dict[str, list]) -> None:
+        self._append(self._sibling("traces"), [{"seed": seed, "test_index": test_index, **trace}])
+
+
+def read_jsonl_records(path: str | Path) -> dict[tuple[int, int], dict[str, Any]]:
+    """The records of a JSON-lines file, one per ``(seed, test_index)`` (the last one written wins)."""
+    out: dict[tuple[int, int], dict[str, Any]] = {}
+    for line in Path(path).read_text().splitlines():
+        if line.strip():
+            obj = json.loads(line)
+            out[(obj["seed"], obj["test_index"])] = obj
+    return out
