@@ -183,7 +183,7 @@ def figure_learning_curves(
                     if c.empty:
                         continue
                     color = variant_color(v)
-                    ax.fill_between(c["time"], c["lo"], c["hi"], color=color, alpha=0.2, linewidth=0)
+                    ax.fill_between(c["time"], c["lo"], c["hi"], color=color, alpha=0.12, linewidth=0)
                     ax.plot(c["time"], c["mean"], color=color, label=v)
                 if env in thresholds:
                     ax.axhline(thresholds[env], color="0.3", linestyle=":", linewidth=0.8, label="threshold")
@@ -264,7 +264,8 @@ def figure_state_evolution(
             ax.set_xlabel("time in episode (s)")
             ax.grid(True, linewidth=0.3, alpha=0.5)
         axes[0].set_ylabel("state (solid), action (dashed)")
-        axes[-1].legend(loc="upper right", ncol=2, frameon=False)
+        handles, labels = axes[-1].get_legend_handles_labels()
+        fig.legend(handles, labels, loc="outside right center", frameon=False)
     return fig
 
 

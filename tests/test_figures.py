@@ -1,0 +1,180 @@
+"""Figures 1-3 checked from the matplotlib objects, and the files the command writes."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from analysis_helpers import fill_store, write_recipe
+from scipy import stats as sps
+from typer.testing import CliRunner
+
+from lqrrepro.analysis.figures import (
+    VARIANT_COLORS,
+    figure_learning_curves,
+    figure_state_evolution,
+    learning_curves,
+    moving_average,
+    trace_arrays,
+)
+from lqrrepro.analysis.stats import PAPER_VARIANTS, AnalysisError
+from lqrrepro.cli import app
+from lqrrepro.recipe import load_recipe
+
+THRESHOLDS = {"pendulum": -1000.0, "cartpole": -400.0, "flyer": -10.0}
+
+
+def _episodes(variants: list[str], envs: list[str], seeds: int = 3, tests: int = 30) -> pd.DataFrame:
+    rows = []
+    run_id = 0
+    for v in variants:
+        for e in envs:
+            for s in range(seeds):
+                run_id += 1
+                for i in range(tests):
+                    rows.append((run_id, v, e, s, i, 10.0 * i, THRESHOLDS[e] * (2 - i / tests) + s))
+    return pd.DataFrame(
+        rows, columns=["run_id", "variant", "env", "seed", "test_index", "learning_time", "return"]
+    )
+
+
+def test_moving_average_is_trailing_over_ten() -> None:
+    x = np.arange(15, dtype=float)
+    y = moving_average(x)
+    assert y[0] == 0.0 and y[3] == pytest.approx(1.5) and y[9] == pytest.approx(4.5)
+    assert y[14] == pytest.approx(np.mean(x[5:15]))
+
+
+def test_learning_curve_mean_and_ci_by_hand() -> None:
+    eps = pd.DataFrame(
+        {
+            "run_id": [1, 1, 1, 2, 2, 2, 3, 3, 3],
+            "variant": ["DQN"] * 9,
+            "env": ["pendulum"] * 9,
+            "seed": [0, 0, 0, 1, 1, 1, 2, 2, 2],
+            "test_index": [0, 1, 2] * 3,
+            "learning_time": [0.0, 3.0, 6.0] * 3,
+            "return": [-10.0, -8.0, -6.0, -20.0, -10.0, -6.0, -30.0, -12.0, -6.0],
+        }
+    )
+    c = learning_curves(eps).set_index("time")
+    assert c.index.tolist() == [0.0, 3.0, 6.0]
+    # at t=3 the smoothed returns are (-10-8)/2, (-20-10)/2, (-30-12)/2 = -9, -15, -21
+    v = np.array([-9.0, -15.0, -21.0])
+    half = sps.t.ppf(0.975, 2) * v.std(ddof=1) / math.sqrt(3)
+    assert c.loc[3.0, "mean"] == pytest.approx(-15.0)
+    assert c.loc[3.0, "hi"] - c.loc[3.0, "mean"] == pytest.approx(half)
+    assert c.loc[3.0, "n"] == 3
+
+
+def test_curves_interpolate_runs_with_different_test_times_without_extrapolating() -> None:
+    eps = pd.DataFrame(
+        {
+            "run_id": [1, 1, 2, 2, 2],
+            "variant": ["DQN"] * 5,
+            "env": ["flyer"] * 5,
+            "seed": [0, 0, 1, 1, 1],
+            "test_index": [0, 1, 0, 1, 2],
+            "learning_time": [0.0, 10.0, 0.0, 4.0, 20.0],
+            "return": [0.0, 10.0, 0.0, 0.0, 0.0],
+        }
+    )
+    c = learning_curves(eps, window=1).set_index("time")
+    assert c.loc[4.0, "mean"] == pytest.approx((4.0 + 0.0) / 2) and c.loc[4.0, "n"] == 2
+    assert c.loc[20.0, "n"] == 1 and c.loc[20.0, "mean"] == 0.0
+
+
+def test_figure_3_panels_lines_legends_and_thresholds() -> None:
+    variants = list(PAPER_VARIANTS)
+    envs = ["pendulum", "cartpole", "flyer"]
+    curves = learning_curves(_episodes(variants, envs, seeds=2, tests=12))
+    fig = figure_learning_curves(curves, THRESHOLDS, envs, variants)
+    axes = fig.get_axes()
+    assert len(axes) == 6  # three tasks x (DQN, DDPG)
+    for i, env in enumerate(envs):
+        for j, fam, n in ((0, "DQN", 7), (1, "DDPG", 5)):
+            ax = axes[2 * i + j]
+            assert env.replace("cartpole", "cart-pole")[:4] in ax.get_title() and fam in ax.get_title()
+            lines = ax.get_lines()
+            assert len(lines) == n + 1  # one mean per variant and the threshold
+            threshold = [ln for ln in lines if ln.get_label() == "threshold"]
+            assert len(threshold) == 1 and set(threshold[0].get_ydata()) == {THRESHOLDS[env]}
+            labels = [ln.get_label() for ln in lines if ln.get_label() != "threshold"]
+            assert labels == [v for v in variants if v.split("-")[0] == fam]
+            for ln in lines:
+                if ln.get_label() in VARIANT_COLORS:
+                    assert ln.get_color() == VARIANT_COLORS[ln.get_label()]
+            assert ax.get_xlabel() == "learning time (s)" and ax.get_ylabel() == "test return"
+            assert len(ax.collections) == n  # the CI bands
+    legends = [ax.get_legend() for ax in axes if ax.get_legend() is not None]
+    assert len(legends) == 2
+    assert [t.get_text() for t in legends[0].get_texts()][:7] == variants[:7]
+
+
+def test_one_family_gives_one_column() -> None:
+    curves = learning_curves(_episodes(["DDPG", "DDPG-LQR-IA"], ["flyer"]))
+    fig = figure_learning_curves(curves, THRESHOLDS)
+    assert len(fig.get_axes()) == 1 and len(fig.get_axes()[0].get_lines()) == 3
+
+
+def test_state_evolution_states_solid_actions_dashed() -> None:
+    T = 50
+    rng = np.random.default_rng(0)
+    trace = {"obs": rng.normal(size=(T + 1, 6)).tolist(), "action": rng.normal(size=(T, 2)).tolist()}
+    arrays = {"DQN": trace_arrays(trace), "DQN-LQR-IA": trace_arrays(trace)}
+    fig = figure_state_evolution(arrays, control_step=0.05)
+    axes = fig.get_axes()
+    assert len(axes) == 2
+    for ax, v in zip(axes, arrays, strict=True):
+        lines = ax.get_lines()
+        assert [ln.get_linestyle() for ln in lines] == ["-"] * 6 + ["--"] * 2
+        assert v in ax.get_title() and ax.get_xlabel() == "time in episode (s)"
+        assert lines[0].get_xdata()[-1] == pytest.approx(T * 0.05)
+    assert "state" in axes[0].get_ylabel()
+    assert len(fig.legends) == 1  # one legend beside both panels, off the data
+    labels = [t.get_text() for t in fig.legends[0].get_texts()]
+    assert labels[0] == "$x$ (m)" and labels[-1] == "$a_R$ (N)" and len(labels) == 8
+
+
+def test_trace_arrays_from_the_store_frame_drops_the_padding() -> None:
+    frame = pd.DataFrame(
+        {"step": [0, 1, 2], "obs_0": [1.0, 2.0, 3.0], "obs_1": [0.0, 0.0, 0.0], "action_0": [0.5, 0.6, None]}
+    )
+    obs, action = trace_arrays(frame)
+    assert obs.shape == (3, 2) and action.shape == (2, 1)
+    with pytest.raises(AnalysisError, match="'obs' and 'action'"):
+        trace_arrays({"reward": [1.0]})
+
+
+def _flyer_trace(variant: str, env: str, seed: int) -> dict[str, list]:
+    T = 40
+    t = np.arange(T + 1) * 0.05
+    obs = np.stack([-0.4 * np.exp(-t), -0.4 * np.exp(-t), 0.1 * np.sin(t), 0 * t, 0 * t, 0 * t], axis=1)
+    return {"obs": obs.tolist(), "action": np.full((T, 2), 0.01 * (seed + 1)).tolist(), "reward": [0.0] * T}
+
+
+def test_figures_command_writes_pdf_and_png(tmp_path: Path) -> None:
+    from test_table import synthetic_returns
+
+    variants = ("DQN", "DQN-LQR-IA", "DDPG", "DDPG-LQR-IA")
+    recipe = write_recipe(tmp_path, "figs", variants, 2)
+    url = f"sqlite:///{tmp_path / 'f.db'}"
+    fill_store(url, load_recipe(recipe), synthetic_returns, _flyer_trace)
+    out = tmp_path / "figs"
+    res = CliRunner().invoke(
+        app, ["--db", url, "figures", "--recipe", str(recipe), "--out", str(out), "--seed", "1"]
+    )
+    assert res.exit_code == 0, res.output
+    for stem in ("learning_curves", "flyer_state_dqn", "flyer_state_ddpg"):
+        for ext in ("pdf", "png"):
+            path = out / f"{stem}.{ext}"
+            assert path.stat().st_size > 5000, path
+    assert (out / "learning_curves.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert (out / "flyer_state_dqn.pdf").read_bytes()[:5] == b"%PDF-"
+    res = CliRunner().invoke(
+        app, ["--db", url, "figures", "--recipe", str(recipe), "--out", str(out), "--seed", "7"]
+    )
+    assert res.exit_code == 0 and "skipped flyer_state_dqn" in res.output
