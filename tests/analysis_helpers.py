@@ -52,28 +52,39 @@ def fill_store(url: str, recipe: Recipe, returns: Returns, trace: Trace | None =
     return written
 
 
-def compile_latex(body: str, tmp_path: Path, preamble: str = "\\usepackage{booktabs}") -> Path:
-    """Compile ``body`` in a plain ``article`` with pdflatex; skip without pdflatex unless CI is set."""
+def require_pdflatex() -> None:
+    """Skip without pdflatex, unless CI is set (then it is a failure: .ci/run installs it)."""
     if shutil.which("pdflatex") is None:
         if os.environ.get("CI"):
             pytest.fail("CI is set but pdflatex is missing: .ci/run installs texlive-latex-base")
         pytest.skip("pdflatex not installed (apt-get install texlive-latex-base texlive-latex-recommended)")
-    (tmp_path / "body.tex").write_text(body)
-    doc = tmp_path / "doc.tex"
-    doc.write_text(
-        f"\\documentclass{{article}}\n{preamble}\n\\begin{{document}}\n\\input{{body}}\n\\end{{document}}\n"
-    )
+
+
+def run_pdflatex(directory: Path, name: str) -> Path:
+    """Compile ``directory/name`` with pdflatex (halting on the first error); return the PDF."""
+    require_pdflatex()
     res = subprocess.run(
-        ["pdflatex", "-interaction=nonstopmode", "-halt-on-error", doc.name],
-        cwd=tmp_path,
+        ["pdflatex", "-interaction=nonstopmode", "-halt-on-error", name],
+        cwd=directory,
         capture_output=True,
         text=True,
         timeout=60,
     )
     assert res.returncode == 0, res.stdout[-3000:]
-    pdf = tmp_path / "doc.pdf"
+    pdf = directory / (Path(name).stem + ".pdf")
     assert pdf.stat().st_size > 1000
     return pdf
+
+
+def compile_latex(body: str, tmp_path: Path, preamble: str = "\\usepackage{booktabs}") -> Path:
+    """Compile ``body`` ``\\input`` into a plain ``article``."""
+    require_pdflatex()
+    (tmp_path / "body.tex").write_text(body)
+    doc = tmp_path / "doc.tex"
+    doc.write_text(
+        f"\\documentclass{{article}}\n{preamble}\n\\begin{{document}}\n\\input{{body}}\n\\end{{document}}\n"
+    )
+    return run_pdflatex(tmp_path, doc.name)
 
 
 PAPER_TOML = Path(__file__).resolve().parent.parent / "recipes" / "paper.toml"

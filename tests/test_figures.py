@@ -178,3 +178,30 @@ def test_figures_command_writes_pdf_and_png(tmp_path: Path) -> None:
         app, ["--db", url, "figures", "--recipe", str(recipe), "--out", str(out), "--seed", "7"]
     )
     assert res.exit_code == 0 and "skipped flyer_state_dqn" in res.output
+
+
+def test_the_report_compiles_with_and_without_generated_outputs(tmp_path: Path) -> None:
+    import shutil
+
+    from analysis_helpers import run_pdflatex
+    from test_table import synthetic_returns
+
+    paper = tmp_path / "paper"
+    paper.mkdir()
+    shutil.copy(Path(__file__).resolve().parent.parent / "paper" / "reproduction.tex", paper)
+    run_pdflatex(paper, "reproduction.tex")  # nothing generated yet: boxes that say what to run
+
+    variants = ("DQN", "DQN-LQR-IA", "DDPG", "DDPG-LQR-IA")
+    recipe = write_recipe(tmp_path, "report", variants, 2)
+    url = f"sqlite:///{tmp_path / 'r.db'}"
+    fill_store(url, load_recipe(recipe), synthetic_returns, _flyer_trace)
+    for name, args in (("results.tex", ["table"]), ("comparison.tex", ["compare", "--format", "latex"])):
+        res = CliRunner().invoke(app, ["--db", url, *args, "--recipe", str(recipe)])
+        assert res.exit_code == 0, res.output
+        (paper / name).write_text(res.stdout)
+    res = CliRunner().invoke(
+        app, ["--db", url, "figures", "--recipe", str(recipe), "--out", str(paper / "figures")]
+    )
+    assert res.exit_code == 0, res.output
+    pdf = run_pdflatex(paper, "reproduction.tex")
+    assert pdf.stat().st_size > 50_000  # the figures are embedded
