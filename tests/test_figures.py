@@ -13,6 +13,7 @@ from scipy import stats as sps
 from typer.testing import CliRunner
 
 from lqrrepro.analysis.figures import (
+    ACTION_AXES_LABEL,
     VARIANT_COLORS,
     figure_learning_curves,
     figure_state_evolution,
@@ -126,14 +127,16 @@ def test_state_evolution_states_solid_actions_dashed() -> None:
     trace = {"obs": rng.normal(size=(T + 1, 6)).tolist(), "action": rng.normal(size=(T, 2)).tolist()}
     arrays = {"DQN": trace_arrays(trace), "DQN-LQR-IA": trace_arrays(trace)}
     fig = figure_state_evolution(arrays, control_step=0.05)
-    axes = fig.get_axes()
-    assert len(axes) == 2
-    for ax, v in zip(axes, arrays, strict=True):
-        lines = ax.get_lines()
-        assert [ln.get_linestyle() for ln in lines] == ["-"] * 6 + ["--"] * 2
+    states = [ax for ax in fig.get_axes() if ax.get_label() != ACTION_AXES_LABEL]
+    actions = [ax for ax in fig.get_axes() if ax.get_label() == ACTION_AXES_LABEL]
+    assert len(states) == 2 and len(actions) == 2  # one panel per variant, actions on a twin scale
+    for ax, twin, v in zip(states, actions, arrays, strict=True):
+        assert [ln.get_linestyle() for ln in ax.get_lines()] == ["-"] * 6
+        assert [ln.get_linestyle() for ln in twin.get_lines()] == ["--"] * 2
         assert v in ax.get_title() and ax.get_xlabel() == "time in episode (s)"
-        assert lines[0].get_xdata()[-1] == pytest.approx(T * 0.05)
-    assert "state" in axes[0].get_ylabel()
+        assert ax.get_lines()[0].get_xdata()[-1] == pytest.approx(T * 0.05)
+        assert twin.get_ylim() == actions[0].get_ylim()
+    assert "state" in states[0].get_ylabel() and "action" in actions[-1].get_ylabel()
     assert len(fig.legends) == 1  # one legend beside both panels, off the data
     labels = [t.get_text() for t in fig.legends[0].get_texts()]
     assert labels[0] == "$x$ (m)" and labels[-1] == "$a_R$ (N)" and len(labels) == 8

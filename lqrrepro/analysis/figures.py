@@ -62,6 +62,9 @@ FLYER_ACTION_LABELS = ("$a_L$ (N)", "$a_R$ (N)")
 QUANTITY_COLORS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f")
 "colours of the state / action components in the state-evolution panels (same in every panel)"
 
+ACTION_AXES_LABEL = "actions"
+"the label of the right-hand (action) axes of a state-evolution panel"
+
 _RC = {
     "font.size": 7,
     "axes.titlesize": 7,
@@ -241,6 +244,9 @@ def figure_state_evolution(
 ) -> Figure:
     """Figures 1-2: one panel per variant (in the given order), states solid and actions dashed.
 
+    Each panel is an axes for the states (left scale) with a twin axes for the actions (right scale,
+    labelled :data:`ACTION_AXES_LABEL`, the same limits in every panel).
+
     ``traces`` maps a variant to ``(obs (T, n), action (T, m))`` of one test episode. The x axis is time
     within the episode (s), ``step * control_step``; the panel title names the variant in its colour.
     Every state and action component keeps its colour across panels.
@@ -250,22 +256,35 @@ def figure_state_evolution(
     with style():
         fig = Figure(figsize=(TEXT_WIDTH_IN, 2.4), layout="constrained")
         axes = fig.subplots(1, len(traces), squeeze=False, sharey=True)[0]
+        twins = []
         for ax, (variant, (obs, action)) in zip(axes, traces.items(), strict=True):
             t_obs = np.arange(obs.shape[0]) * control_step
             t_act = np.arange(action.shape[0]) * control_step
             for k in range(obs.shape[1]):
                 label = state_labels[k] if k < len(state_labels) else f"state {k}"
                 ax.plot(t_obs, obs[:, k], color=QUANTITY_COLORS[k % len(QUANTITY_COLORS)], label=label)
+            # actions are ~100x smaller than the states: their own scale on the right
+            twin = ax.twinx()
+            twin.set_label(ACTION_AXES_LABEL)
             for k in range(action.shape[1]):
                 label = action_labels[k] if k < len(action_labels) else f"action {k}"
                 c = QUANTITY_COLORS[(obs.shape[1] + k) % len(QUANTITY_COLORS)]
-                ax.plot(t_act, action[:, k], color=c, linestyle="--", label=label)
+                twin.plot(t_act, action[:, k], color=c, linestyle="--", label=label)
+            twins.append(twin)
             ax.set_title(f"{title}, {variant}", color=variant_color(variant))
             ax.set_xlabel("time in episode (s)")
             ax.grid(True, linewidth=0.3, alpha=0.5)
-        axes[0].set_ylabel("state (solid), action (dashed)")
+        low = min(t.get_ylim()[0] for t in twins)
+        high = max(t.get_ylim()[1] for t in twins)
+        for t in twins:
+            t.set_ylim(low, high)
+        for t in twins[:-1]:
+            t.tick_params(right=False, labelright=False)
+        axes[0].set_ylabel("state (solid)")
+        twins[-1].set_ylabel("action (dashed)")
         handles, labels = axes[-1].get_legend_handles_labels()
-        fig.legend(handles, labels, loc="outside right center", frameon=False)
+        twin_handles, twin_labels = twins[-1].get_legend_handles_labels()
+        fig.legend(handles + twin_handles, labels + twin_labels, loc="outside right center", frameon=False)
     return fig
 
 
