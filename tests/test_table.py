@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
-from analysis_helpers import compile_latex, fill_store, write_recipe
+from analysis_helpers import PUBLISHED_CSV, compile_latex, fill_store, write_recipe
 from scipy import stats as sps
 from typer.testing import CliRunner
 
@@ -143,7 +143,11 @@ def test_a_short_cell_is_refused_unless_allow_partial(filled: tuple[str, Path], 
     recipe4 = write_recipe(tmp_path, "synthetic", VARIANTS, 4)  # same runs, but 4 seeds asked for
     res = CliRunner().invoke(app, ["--db", url, "table", "--recipe", str(recipe4)])
     assert res.exit_code == 2
-    assert "Error: cell DQN on pendulum (3 of 4 seeds)" in res.output and "--allow-partial" in res.output
+    assert res.output.startswith(
+        "Error: 12 cells have fewer than the 4 seeds recipe synthetic asks for: DQN on pendulum (3), "
+        "DQN on cartpole (3), DQN on flyer (3) and 9 more; finish the runs (lqrrepro work) or pass "
+        "--allow-partial"
+    )
     tex = _cli("--db", url, "table", "--recipe", str(recipe4), "--allow-partial")
     assert "(n=3)" in tex
     compile_latex(tex, tmp_path)
@@ -156,8 +160,6 @@ def test_unknown_format_is_a_one_line_error(filled: tuple[str, Path]) -> None:
 
 
 def test_the_published_table_renders_in_the_papers_layout(tmp_path: Path) -> None:
-    from analysis_helpers import PUBLISHED_CSV
-
     spec = table_spec(load_recipe("paper"))
     cells = build_table(published_cells(pd.read_csv(PUBLISHED_CSV)), spec)
     tex = render_latex(cells, spec)
@@ -172,8 +174,16 @@ def test_the_published_table_renders_in_the_papers_layout(tmp_path: Path) -> Non
 
 def test_build_table_names_the_missing_cell() -> None:
     spec = table_spec(load_recipe("paper"))
-    with pytest.raises(PartialCellError, match="DQN on pendulum \\(0 of 20 seeds\\)"):
+    with pytest.raises(
+        PartialCellError, match="^36 cells have fewer than the 20 seeds recipe paper asks for"
+    ):
         build_table(pd.DataFrame(columns=["variant", "env", "metric", "mean", "ci", "n", "n_censored"]), spec)
+    one = published_cells(pd.read_csv(PUBLISHED_CSV))
+    one.loc[(one["variant"] == "DDPG") & (one["env"] == "flyer"), "n"] = 19
+    with pytest.raises(
+        PartialCellError, match="^cell DDPG on flyer has 19 of the 20 seeds recipe paper asks for;"
+    ):
+        build_table(one, spec)
 
 
 @pytest.mark.parametrize(("ci", "d"), [(1493.0, 0), (46.0, 0), (10.0, 0), (9.1, 1), (0.8, 2), (0.04, 3)])

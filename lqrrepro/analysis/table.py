@@ -121,11 +121,19 @@ def build_table(
     out["partial"] = out["n"] < spec.seeds
     if not allow_partial and out["partial"].any():
         short = out[out["partial"]].drop_duplicates(["variant", "env"])
-        names = [f"{r.variant} on {r.env} ({r.n} of {spec.seeds} seeds)" for r in short.itertuples()]
+        recipe = f"recipe {spec.recipe_name}" if spec.recipe_name else "the recipe"
+        fix = "finish the runs (lqrrepro work) or pass --allow-partial to show n in each short cell"
+        if len(short) == 1:
+            r = short.iloc[0]
+            raise PartialCellError(
+                f"cell {r['variant']} on {r['env']} has {r['n']} of the {spec.seeds} seeds {recipe} asks "
+                f"for; {fix}"
+            )
+        names = [f"{r.variant} on {r.env} ({r.n})" for r in short.itertuples()]
         more = f" and {len(names) - 3} more" if len(names) > 3 else ""
         raise PartialCellError(
-            f"cell {', '.join(names[:3])}{more} is incomplete; finish the runs (lqrrepro work) or pass "
-            "--allow-partial to show the table with n in each short cell"
+            f"{len(names)} cells have fewer than the {spec.seeds} seeds {recipe} asks for: "
+            f"{', '.join(names[:3])}{more}; {fix}"
         )
     out["bold"] = bold_cells(out, bold).astype(bool)
     return out
