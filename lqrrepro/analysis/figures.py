@@ -66,12 +66,12 @@ ACTION_AXES_LABEL = "actions"
 "the label of the right-hand (action) axes of a state-evolution panel"
 
 _RC = {
-    "font.size": 7,
-    "axes.titlesize": 7,
-    "axes.labelsize": 7,
-    "legend.fontsize": 6,
-    "xtick.labelsize": 6,
-    "ytick.labelsize": 6,
+    "font.size": 8,
+    "axes.titlesize": 8,
+    "axes.labelsize": 8,
+    "legend.fontsize": 7,
+    "xtick.labelsize": 7,
+    "ytick.labelsize": 7,
     "lines.linewidth": 1.0,
 }
 
@@ -174,7 +174,7 @@ def figure_learning_curves(
     if not envs or not families:
         raise AnalysisError("no learning-curve data to plot (no finished test episodes in the selection)")
     with style():
-        fig = Figure(figsize=(TEXT_WIDTH_IN, 1.9 * len(envs) + 0.4), layout="constrained")
+        fig = Figure(figsize=(TEXT_WIDTH_IN, 2.2 * len(envs) + 0.3), layout="constrained")
         axes = fig.subplots(len(envs), len(families), squeeze=False)
         for i, env in enumerate(envs):
             for j, fam in enumerate(families):
