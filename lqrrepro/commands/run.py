@@ -182,7 +182,7 @@ def run(
         rose = f"rose at {rise.time:.0f} s" if not rise.censored else f"did not rise above {threshold:g}"
         last_time, last_return = rows[-1]
         typer.echo(
-            f"seed {seed}: last test return {last_return:.2f} after {last_time:.0f} s; {rose} ({state}{resumed})"
+            f"seed {seed}: last test {last_return:.2f} after {last_time:.0f} s; {rose} ({state}{resumed})"
         )
     if not all(result.finished.values()):
         typer.echo(

@@ -170,6 +170,40 @@ def make_algorithm(recipe: Recipe, variant: Variant, task: Task, device: str) ->
     )
 
 
+def build_algorithm(recipe: Recipe, variant: Variant, task: Task, device: str) -> tuple[Algorithm, Any]:
+    """The variant's algorithm and its loop hooks (None for plain DQN and DDPG).
+
+    An LQR embedding (``lqrrepro.learn.embed``) wraps the plain algorithm and adds three hooks, called by
+    the loop: ``on_episode_start(state, starting)``, ``store(state, step) -> (add (S,), rows)`` and
+    ``learn_mask(state, obs, active) -> (S,)``.
+    """
+    base = make_algorithm(recipe, variant, task, device)
+    if variant.embedding == "none":
+        return base, None
+    from lqrrepro.learn.embed import embed_algorithm  # imported only when an embedding is used
+
+    return embed_algorithm(base, recipe, variant, task, device)
+
+
+def plain_rows(
+    obs: np.ndarray,
+    feat: Tensor,
+    action: np.ndarray,
+    choice: np.ndarray,
+    reward: np.ndarray,
+    next_obs: np.ndarray,
+    next_feat: Tensor,
+) -> dict[str, Tensor]:
+    """Replay rows of ordinary one-step transitions: n_steps 1, never absorbing (no task has such states)."""
+    S = len(obs)
+    return {
+        "obs": torch.as_tensor(obs), "feat": feat, "action": torch.as_tensor(action),
+        "choice": torch.as_tensor(choice), "reward": torch.as_tensor(reward),
+        "n_steps": torch.ones(S, dtype=torch.int64), "next_obs": torch.as_tensor(next_obs),
+        "next_feat": next_feat, "absorbing": torch.zeros(S, dtype=torch.bool),
+    }  # fmt: skip
+
+
 # ------------------------------------------------------------------------------------------------
 # The cohort state: everything the loop carries, with a leading seed axis
 # ------------------------------------------------------------------------------------------------
@@ -481,7 +515,9 @@ def train_cohort(
         run_steps = proto.learning_steps
     else:
         raise ValueError(f"{env}.protocol: set learning_episodes or learning_steps")
-    algo = make_algorithm(recipe, v, task, device)
+    algo, hooks = build_algorithm(recipe, v, task, device)
+    if hooks is not None:
+        from lqrrepro.learn.embed import StepData as step_data
     state = new_cohort_state(algo, task, recipe, variant, env, seeds, device)
     S = len(seeds)
     keys = [recipe.run_key(variant, env, s) for s in seeds]
@@ -556,29 +592,34 @@ def train_cohort(
             idx = np.flatnonzero(starting)
             state.env_state[idx] = task.learning_start([state.rngs["starts"][s] for s in idx])
             state.ou_noise[idx] = 0.0
+            if hooks is not None:
+                hooks.on_episode_start(state, starting)  # -LD: refit and re-solve the LQR
 
-        # ALGO LOGIC: act, step, store
+        # ALGO LOGIC: act, step, store (an embedding decides what is stored and who learns)
         obs = task.observe(state.env_state)  # (S, n)
         feat = torch.as_tensor(task.features(obs), dtype=torch.float32, device=device)  # (S, f)
         action, choice = algo.act(state, obs, feat, active)  # (S, m), (S,)
         result = task.step(state.env_state, action)
         next_obs = task.observe(result.next_state)
         next_feat = torch.as_tensor(task.features(next_obs), dtype=torch.float32, device=device)
-        state.replay.add(
-            torch.as_tensor(active, device=device),
-            {
-                "obs": torch.as_tensor(obs), "feat": feat, "action": torch.as_tensor(action),
-                "choice": torch.as_tensor(choice), "reward": torch.as_tensor(result.reward),
-                "n_steps": torch.ones(S, dtype=torch.int64), "next_obs": torch.as_tensor(next_obs),
-                "next_feat": next_feat, "absorbing": torch.zeros(S, dtype=torch.bool),
-            },
-        )  # fmt: skip
         state.env_state = np.where(active[:, None], result.next_state, state.env_state)
         state.ep_step += active
         state.learning_steps += active
+        # a timeout or the flyer's exit ends the episode but is not absorbing: the target bootstraps
+        ended = active & (
+            np.asarray(result.terminated, dtype=bool) | (state.ep_step >= task.steps_per_episode)
+        )
+        if hooks is None:
+            add, rows = active, plain_rows(obs, feat, action, choice, result.reward, next_obs, next_feat)
+            learn = active
+        else:
+            step = step_data(active, obs, feat, action, choice, result.reward, next_obs, next_feat, ended)
+            add, rows = hooks.store(state, step)
+            learn = hooks.learn_mask(state, obs, active)
+        state.replay.add(torch.as_tensor(add, device=device), rows)
 
         # ALGO LOGIC: updates_per_step minibatches of batch_size for every seed past its warm-up
-        learn = active & (state.replay.count.cpu().numpy() >= algo.warmup)
+        learn = learn & (state.replay.count.cpu().numpy() >= algo.warmup)
         if learn.any():
             index = state.replay.sample_indices(state.rngs["replay"], learn, (updates_per_step, batch_size))
             mask = torch.as_tensor(learn, device=device)
@@ -586,9 +627,6 @@ def train_cohort(
                 algo.update(state.learner, state.replay.gather(index[:, u]), mask)
 
         # TRY NOT TO MODIFY: episode ends, test episodes, run ends
-        ended = active & (
-            np.asarray(result.terminated, dtype=bool) | (state.ep_step >= task.steps_per_episode)
-        )
         state.learning_episodes += ended
         state.ep_step[ended] = 0
         due = ended & (state.learning_episodes % shared.test_interval == 0)

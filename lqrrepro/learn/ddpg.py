@@ -33,7 +33,7 @@ ExtraCandidates = Callable[[Tensor], Tensor]
 
 def signed_encoder(high: Sequence[float], device: str = "cpu") -> Callable[[Tensor], Tensor]:
     """GRL's critic action normaliser for a symmetric range, ``a / action_max`` in [-1, 1]."""
-    hi = torch.as_tensor(np.asarray(high), dtype=torch.float64, device=device)
+    hi = torch.tensor(np.array(high), dtype=torch.float64, device=device)
     return lambda a: (a.to(torch.float64) / hi).to(torch.float32)
 
 

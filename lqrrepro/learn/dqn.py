@@ -36,8 +36,8 @@ Encode = Callable[[Tensor], Tensor]
 
 def unsigned_encoder(low: Sequence[float], high: Sequence[float], device: str = "cpu") -> Encode:
     """GRL's DQN action normaliser, ``(a - low) / (high - low)`` in [0, 1]."""
-    lo = torch.as_tensor(np.asarray(low), dtype=torch.float64, device=device)
-    span = torch.as_tensor(np.asarray(high) - np.asarray(low), dtype=torch.float64, device=device)
+    lo = torch.tensor(np.array(low), dtype=torch.float64, device=device)
+    span = torch.tensor(np.array(high) - np.array(low), dtype=torch.float64, device=device)
     return lambda a: ((a.to(torch.float64) - lo) / span).to(torch.float32)
 
 

@@ -1,8 +1,8 @@
 """Batched multilayer perceptrons: one network per seed, all seeds in one tensor.
 
 A network is a plain dict of tensors (``Params``): weights ``w{i}`` shaped ``(S, in, out)`` and biases
-``b{i}`` shaped ``(S, 1, out)``. A layer is one ``torch.baddbmm`` over the seed axis, so S seeds cost one
-batched matrix product per layer, and seed ``s`` only ever reads slice ``[s]``.
+``b{i}`` shaped ``(S, 1, out)``. A layer is one ``torch.baddbmm`` over the seed axis (:func:`dense`), so
+S seeds cost one batched matrix product per layer, and seed ``s`` only ever reads slice ``[s]``.
 
 Initialisation is Keras' ``Dense`` default, which GRL's TensorFlow networks used (grl-facts 4): weights
 Glorot-uniform, ``U(-l, l)`` with ``l = sqrt(6 / (fan_in + fan_out))``, biases zero. Every seed draws its
@@ -55,6 +55,19 @@ def init_mlp(
     return init_layers(list(zip(sizes[:-1], sizes[1:], strict=True)), generators, device)
 
 
+def dense(b: Tensor, x: Tensor, w: Tensor) -> Tensor:
+    """``b + x @ w`` per seed: b (S, 1, out), x (S, B, in), w (S, in, out) -> (S, B, out).
+
+    CPU ``baddbmm`` takes a different kernel for a batch of one than for two or more, and the results
+    differ in the last bits. A lone seed is therefore computed as a batch of two (itself twice, the
+    copy discarded), so a seed's numbers never depend on the size of its cohort. The discarded copy
+    gets a zero gradient, so the parameters' gradient is exactly the seed's own.
+    """
+    if x.shape[0] == 1:
+        return torch.baddbmm(torch.cat([b, b]), torch.cat([x, x]), torch.cat([w, w]))[:1]
+    return torch.baddbmm(b, x, w)
+
+
 def mlp(params: Params, x: Tensor, out: str = "linear") -> Tensor:
     """Forward pass: ReLU between layers, ``out`` = ``"linear"`` or ``"tanh"`` on the last.
 
@@ -62,7 +75,7 @@ def mlp(params: Params, x: Tensor, out: str = "linear") -> Tensor:
     """
     n = len(params) // 2
     for i in range(n):
-        x = torch.baddbmm(params[f"b{i}"], x, params[f"w{i}"])  # (S, B, out_i)
+        x = dense(params[f"b{i}"], x, params[f"w{i}"])  # (S, B, out_i)
         if i < n - 1:
             x = torch.relu(x)
     return torch.tanh(x) if out == "tanh" else x
@@ -106,10 +119,10 @@ def init_critic(
 def critic(params: Params, features: Tensor, action_in: Tensor) -> Tensor:
     """Q(s, a) of the DDPG critic. features (S, B, f), action_in (S, B, m) normalised -> (S, B)."""
     n = len(params) // 2
-    h = torch.relu(torch.baddbmm(params["b0"], features, params["w0"]))  # (S, B, h1)
+    h = torch.relu(dense(params["b0"], features, params["w0"]))  # (S, B, h1)
     h = torch.cat([h, action_in], dim=-1)  # (S, B, h1 + m)
     for i in range(1, n):
-        h = torch.baddbmm(params[f"b{i}"], h, params[f"w{i}"])
+        h = dense(params[f"b{i}"], h, params[f"w{i}"])
         if i < n - 1:
             h = torch.relu(h)
     return h.squeeze(-1)  # (S, B)

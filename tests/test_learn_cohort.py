@@ -1,0 +1,228 @@
+"""The lockstep cohort: protocol, test episodes, cohort invariance, checkpoints and resume (CLI included)."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from typer.testing import CliRunner
+
+from lqrrepro.cli import app
+from lqrrepro.envs import make_task
+from lqrrepro.learn.cohort import (
+    learner_snapshot,
+    make_algorithm,
+    new_cohort_state,
+    run_test_episodes,
+    train_cohort,
+)
+from lqrrepro.learn.sink import ListSink
+from lqrrepro.learn.variants import UnknownVariant, parse_variant
+from lqrrepro.recipe import load_recipe
+
+torch.set_num_threads(1)
+
+# short episodes and frequent tests, the paper's networks and hyper-parameters otherwise
+TINY = [
+    "pendulum.steps_per_episode=20",
+    "protocol.test_interval=2",
+    "protocol.trace_every=2",
+    "pendulum.protocol.learning_episodes=5",
+    "ddpg.warmup_transitions=30",
+]
+
+
+def tiny(*extra: str):
+    return load_recipe("paper", [*TINY, *extra])
+
+
+def returns(sink: ListSink, seed: int) -> list[float]:
+    return [r.return_ for r in sink.records if r.seed == seed]
+
+
+def test_unknown_variant_lists_the_valid_names():
+    with pytest.raises(UnknownVariant, match="valid: DQN, .*DDPG"):
+        parse_variant("DQN-LQR-CAPT")
+    assert parse_variant("ddpg").name == "DDPG"
+
+
+@pytest.mark.parametrize("variant", ["DQN", "DDPG"])
+def test_protocol_records_learning_time_and_final_test(variant):
+    recipe = tiny()
+    sink = ListSink()
+    result = train_cohort(recipe, variant, "pendulum", [0, 1], sink)
+    assert result.finished == {0: True, 1: True}
+    recs = [r for r in sink.records if r.seed == 0]
+    # tests after learning episodes 2 and 4, and a final one after episode 5
+    assert [r.learning_episodes for r in recs] == [2, 4, 5]
+    assert [r.test_index for r in recs] == [0, 1, 2]
+    for r in recs:
+        assert r.learning_steps == 20 * r.learning_episodes
+        assert r.learning_time == r.learning_steps * 0.03
+        assert r.steps == 20 and np.isfinite(r.return_) and r.jerk >= 0
+    assert sorted(sink.traces) == [(0, 1), (0, 2), (1, 1), (1, 2)]  # every 2nd test and the last
+    trace = sink.traces[(0, 2)]
+    assert len(trace["action"]) == 20 and len(trace["obs"]) == 21
+    assert sum(trace["reward"]) == pytest.approx(recs[-1].return_)
+    assert returns(sink, 0) != returns(sink, 1)  # seeds differ
+
+
+def test_test_episode_leaves_every_learner_tensor_and_stream_unchanged():
+    recipe = tiny()
+    task = make_task(recipe, "pendulum")
+    for variant in ("DQN", "DDPG"):
+        algo = make_algorithm(recipe, parse_variant(variant), task, "cpu")
+        state = new_cohort_state(algo, task, recipe, variant, "pendulum", [0, 1], "cpu")
+        before = learner_snapshot(state.learner)
+        streams = {k: [g.bit_generator.state for g in v] for k, v in state.rngs.items()}
+        nets = algo.test_nets(state.learner, torch.tensor([1]))
+        out = run_test_episodes(algo, task, nets, "cpu")
+        assert len(out) == 1 and out[0]["steps"] == 20
+        after = learner_snapshot(state.learner)
+        for k in before:
+            assert torch.equal(before[k], after[k]), (variant, k)
+        assert streams == {k: [g.bit_generator.state for g in v] for k, v in state.rngs.items()}
+        # deterministic: the same networks give the same test episode
+        assert run_test_episodes(algo, task, nets, "cpu")[0]["return"] == out[0]["return"]
+
+
+@pytest.mark.parametrize("variant", ["DQN", "DDPG"])
+def test_cohort_invariance_seed_7_alone_and_in_a_cohort_of_4(variant, tmp_path):
+    recipe = tiny("pendulum.protocol.learning_episodes=4")
+    alone, together = ListSink(), ListSink()
+    train_cohort(recipe, variant, "pendulum", [7], alone, checkpoint_dir=tmp_path / "a")
+    train_cohort(recipe, variant, "pendulum", [5, 6, 7, 8], together, checkpoint_dir=tmp_path / "b")
+    assert returns(alone, 7) == returns(together, 7)  # bit-identical
+    assert [r.jerk for r in alone.records] == [r.jerk for r in together.records if r.seed == 7]
+    name = f"{recipe.run_key(variant, 'pendulum', 7)}.pt"
+    a = torch.load(tmp_path / "a" / name, weights_only=True)
+    b = torch.load(tmp_path / "b" / name, weights_only=True)
+    for k in a["learner"]:
+        assert torch.equal(a["learner"][k], b["learner"][k]), k
+    assert a["rng"] == b["rng"]
+
+
+def test_stop_mid_episode_and_resume_in_another_cohort_is_bit_identical(tmp_path):
+    recipe = tiny()
+    reference = ListSink()
+    train_cohort(recipe, "DQN", "pendulum", [0, 1, 2], reference)
+    calls = {"n": 0}
+
+    def stop_after_33_steps() -> bool:
+        calls["n"] += 1
+        return calls["n"] > 33  # mid-episode (20 steps per episode)
+
+    first = ListSink()
+    r1 = train_cohort(
+        recipe, "DQN", "pendulum", [0, 1, 2], first, checkpoint_dir=tmp_path, should_stop=stop_after_33_steps
+    )
+    assert r1.finished == {0: False, 1: False, 2: False}
+    # resume seed 1 alone and seeds 0, 2 together with a fresh seed 3
+    second, third = ListSink(), ListSink()
+    r2 = train_cohort(recipe, "DQN", "pendulum", [1], second, checkpoint_dir=tmp_path)
+    r3 = train_cohort(recipe, "DQN", "pendulum", [3, 0, 2], third, checkpoint_dir=tmp_path)
+    assert r2.resumed == {1: True} and r3.resumed == {3: False, 0: True, 2: True}
+    for seed in (0, 1, 2):
+        got = returns(first, seed) + returns(second, seed) + returns(third, seed)
+        assert got == returns(reference, seed)
+    # a finished run is not trained again
+    again = ListSink()
+    r4 = train_cohort(recipe, "DQN", "pendulum", [1], again, checkpoint_dir=tmp_path)
+    assert r4.finished == {1: True} and again.records == []
+
+
+def test_corrupt_or_foreign_checkpoint_is_reported_and_the_run_restarts(tmp_path):
+    recipe = tiny("pendulum.protocol.learning_episodes=2")
+    fresh = ListSink()
+    train_cohort(recipe, "DQN", "pendulum", [0, 1], fresh)
+    key0, key1 = (recipe.run_key("DQN", "pendulum", s) for s in (0, 1))
+    (tmp_path / f"{key0}.pt").write_bytes(b"not a checkpoint")
+    other = ListSink()
+    train_cohort(recipe, "DQN", "pendulum", [5], other, checkpoint_dir=tmp_path)
+    (tmp_path / f"{recipe.run_key('DQN', 'pendulum', 5)}.pt").rename(tmp_path / f"{key1}.pt")  # seed 5's file
+    warnings: list[str] = []
+    sink = ListSink()
+    result = train_cohort(
+        recipe, "DQN", "pendulum", [0, 1], sink, checkpoint_dir=tmp_path, on_warning=warnings.append
+    )
+    assert len(result.warnings) == 2 and warnings == result.warnings
+    assert "seed 0" in warnings[0] and "seed 1" in warnings[1] and "another" in warnings[1]
+    assert result.resumed == {0: False, 1: False} and result.finished == {0: True, 1: True}
+    assert returns(sink, 0) == returns(fresh, 0) and returns(sink, 1) == returns(fresh, 1)
+
+
+# ---- the CLI: SIGKILL after the first checkpoint, rerun, compare with an uninterrupted run ------------
+
+
+def _cli_args(seeds: str, out: Path, ckpt: Path) -> list[str]:
+    sets = [*TINY, "pendulum.protocol.learning_episodes=6", "protocol.checkpoint_interval_s=0"]
+    args = [
+        "run",
+        "DQN",
+        "pendulum",
+        "--seeds",
+        seeds,
+        "--out",
+        str(out),
+        "--checkpoint-dir",
+        str(ckpt),
+        "--quiet",
+    ]
+    for s in sets:
+        args += ["--set", s]
+    return args
+
+
+def _records(path: Path) -> dict[tuple[int, int], float]:
+    out: dict[tuple[int, int], float] = {}
+    for line in path.read_text().splitlines():
+        obj = json.loads(line)
+        key = (obj["seed"], obj["test_index"])
+        assert out.setdefault(key, obj["return"]) == obj["return"]  # a rewritten record is identical
+    return out
+
+
+@pytest.mark.parametrize("seeds", ["4", "0-2"])
+def test_cli_sigkill_after_first_checkpoint_then_resume_is_bit_identical(seeds, tmp_path):
+    runner = CliRunner()
+    ref = runner.invoke(
+        app, _cli_args(seeds, tmp_path / "ref.jsonl", tmp_path / "ref_ckpt"), catch_exceptions=False
+    )
+    assert ref.exit_code == 0, ref.output
+    ckpt, out = tmp_path / "ckpt", tmp_path / "out.jsonl"
+    cmd = [sys.executable, "-c", "from lqrrepro.cli import main; main()", *_cli_args(seeds, out, ckpt)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    deadline = time.monotonic() + 120
+    while not (ckpt.exists() and any(ckpt.glob("*.pt"))):
+        assert proc.poll() is None, proc.stderr.read().decode()
+        assert time.monotonic() < deadline
+        time.sleep(0.005)
+    os.kill(proc.pid, signal.SIGKILL)
+    assert proc.wait() == -signal.SIGKILL
+    resumed = runner.invoke(app, _cli_args(seeds, out, ckpt), catch_exceptions=False)
+    assert resumed.exit_code == 0, resumed.output
+    assert "resumed" in resumed.output
+    expected = _records(tmp_path / "ref.jsonl")
+    assert len(expected) == 4 * len(
+        range(int(seeds[0]), int(seeds[-1]) + 1)
+    )  # tests after episodes 2, 4, 6, 8
+    assert _records(out) == expected
+
+
+@pytest.mark.gpu
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+def test_cuda_cohort_runs_and_is_close_to_cpu():
+    recipe = tiny("pendulum.protocol.learning_episodes=2")
+    cpu, gpu = ListSink(), ListSink()
+    train_cohort(recipe, "DDPG", "pendulum", [0, 1], cpu)
+    train_cohort(recipe, "DDPG", "pendulum", [0, 1], gpu, device="cuda")
+    assert [r.steps for r in gpu.records] == [r.steps for r in cpu.records]
+    assert np.allclose(returns(gpu, 0), returns(cpu, 0), rtol=0.05)
