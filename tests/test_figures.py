@@ -159,31 +159,7 @@ def _flyer_trace(variant: str, env: str, seed: int) -> dict[str, list]:
     return {"obs": obs.tolist(), "action": np.full((T, 2), 0.01 * (seed + 1)).tolist(), "reward": [0.0] * T}
 
 
-def test_figures_command_writes_pdf_and_png(tmp_path: Path) -> None:
-    from test_table import synthetic_returns
-
-    variants = ("DQN", "DQN-LQR-IA", "DDPG", "DDPG-LQR-IA")
-    recipe = write_recipe(tmp_path, "figs", variants, 2)
-    url = f"sqlite:///{tmp_path / 'f.db'}"
-    fill_store(url, load_recipe(recipe), synthetic_returns, _flyer_trace)
-    out = tmp_path / "figs"
-    res = CliRunner().invoke(
-        app, ["--db", url, "figures", "--recipe", str(recipe), "--out", str(out), "--seed", "1"]
-    )
-    assert res.exit_code == 0, res.output
-    for stem in ("learning_curves", "flyer_state_dqn", "flyer_state_ddpg"):
-        for ext in ("pdf", "png"):
-            path = out / f"{stem}.{ext}"
-            assert path.stat().st_size > 5000, path
-    assert (out / "learning_curves.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    assert (out / "flyer_state_dqn.pdf").read_bytes()[:5] == b"%PDF-"
-    res = CliRunner().invoke(
-        app, ["--db", url, "figures", "--recipe", str(recipe), "--out", str(out), "--seed", "7"]
-    )
-    assert res.exit_code == 0 and "skipped flyer_state_dqn" in res.output
-
-
-def test_the_report_compiles_with_and_without_generated_outputs(tmp_path: Path) -> None:
+def test_figures_command_files_and_the_report_that_includes_them(tmp_path: Path) -> None:
     import shutil
 
     from analysis_helpers import run_pdflatex
@@ -195,16 +171,30 @@ def test_the_report_compiles_with_and_without_generated_outputs(tmp_path: Path) 
     run_pdflatex(paper, "reproduction.tex")  # nothing generated yet: boxes that say what to run
 
     variants = ("DQN", "DQN-LQR-IA", "DDPG", "DDPG-LQR-IA")
-    recipe = write_recipe(tmp_path, "report", variants, 2)
-    url = f"sqlite:///{tmp_path / 'r.db'}"
+    recipe = write_recipe(tmp_path, "figs", variants, 2)
+    url = f"sqlite:///{tmp_path / 'f.db'}"
     fill_store(url, load_recipe(recipe), synthetic_returns, _flyer_trace)
+    out = paper / "figures"
+    res = CliRunner().invoke(
+        app, ["--db", url, "figures", "--recipe", str(recipe), "--out", str(out), "--seed", "1"]
+    )
+    assert res.exit_code == 0, res.output
+    for stem in ("learning_curves", "flyer_state_dqn", "flyer_state_ddpg"):
+        for ext in ("pdf", "png"):
+            path = out / f"{stem}.{ext}"
+            assert path.stat().st_size > 5000, path
+            assert str(path) in res.stdout
+    assert (out / "learning_curves.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert (out / "flyer_state_dqn.pdf").read_bytes()[:5] == b"%PDF-"
+
     for name, args in (("results.tex", ["table"]), ("comparison.tex", ["compare", "--format", "latex"])):
         res = CliRunner().invoke(app, ["--db", url, *args, "--recipe", str(recipe)])
         assert res.exit_code == 0, res.output
         (paper / name).write_text(res.stdout)
-    res = CliRunner().invoke(
-        app, ["--db", url, "figures", "--recipe", str(recipe), "--out", str(paper / "figures")]
-    )
-    assert res.exit_code == 0, res.output
     pdf = run_pdflatex(paper, "reproduction.tex")
     assert pdf.stat().st_size > 50_000  # the figures are embedded
+
+    res = CliRunner().invoke(
+        app, ["--db", url, "figures", "--recipe", str(recipe), "--out", str(tmp_path / "f7"), "--seed", "7"]
+    )
+    assert res.exit_code == 0 and "skipped flyer_state_dqn: no finished flyer run with a trace" in res.output

@@ -189,3 +189,20 @@ def test_build_table_names_the_missing_cell() -> None:
 @pytest.mark.parametrize(("ci", "d"), [(1493.0, 0), (46.0, 0), (10.0, 0), (9.1, 1), (0.8, 2), (0.04, 3)])
 def test_decimals_two_significant_digits_of_the_ci(ci: float, d: int) -> None:
     assert decimals_for(ci) == d
+
+
+def test_welch_bold_rule_from_the_command(filled: tuple[str, Path]) -> None:
+    url, recipe = filled
+    ci = pd.read_csv(
+        pd.io.common.StringIO(_cli("--db", url, "table", "--recipe", str(recipe), "--format", "csv"))
+    )
+    welch = _cli("--db", url, "table", "--recipe", str(recipe), "--format", "csv", "--bold", "welch")
+    welch_table = pd.read_csv(pd.io.common.StringIO(welch))
+    # with 3 seeds the Welch test rarely separates anything: it bolds at least what the CI rule bolds here
+    assert (welch_table["rise_bold"] >= ci["rise_bold"]).all() and (
+        welch_table["end_bold"] >= ci["end_bold"]
+    ).all()
+    md = _cli("--db", url, "table", "--recipe", str(recipe), "--format", "markdown", "--bold", "welch")
+    assert "two-sided Welch t-test, p >= 0.05" in md
+    res = CliRunner().invoke(app, ["--db", url, "table", "--recipe", str(recipe), "--bold", "t"])
+    assert res.exit_code == 2 and "Error: unknown bold rule 't'; valid: ci, welch" in res.output
