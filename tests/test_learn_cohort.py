@@ -226,3 +226,40 @@ def test_cuda_cohort_runs_and_is_close_to_cpu():
     train_cohort(recipe, "DDPG", "pendulum", [0, 1], gpu, device="cuda")
     assert [r.steps for r in gpu.records] == [r.steps for r in cpu.records]
     assert np.allclose(returns(gpu, 0), returns(cpu, 0), rtol=0.05)
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["run", "DQN-CAPT", "pendulum"], "unknown variant 'DQN-CAPT'; valid: DQN, "),
+        (["run", "DQN", "pendulm"], "unknown environment 'pendulm'; valid: pendulum, cartpole, flyer"),
+        (
+            ["run", "DQN", "pendulum", "--episodes", "3", "--steps", "9"],
+            "give --episodes or --steps, not both",
+        ),
+        (["run", "DQN", "pendulum", "--seeds", "3-1"], "bad --seeds '3-1'"),
+    ],
+)
+def test_cli_run_user_errors(args, message):
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 2
+    assert message in result.output
+
+
+def test_cli_run_prints_a_per_seed_summary(tmp_path):
+    out = tmp_path / "r.jsonl"
+    args = ["run", "DDPG", "pendulum", "--seeds", "0,2", "--episodes", "2", "--out", str(out), "--quiet"]
+    for s in TINY:
+        args += ["--set", s]
+    result = CliRunner().invoke(app, args, catch_exceptions=False)
+    assert result.exit_code == 0, result.output
+    lines = [line for line in result.output.splitlines() if line.startswith("seed ")]
+    assert (
+        len(lines) == 2
+        and lines[0].startswith("seed 0: last test ")
+        and "did not rise above -1000" in lines[0]
+    )
+    objs = [json.loads(line) for line in out.read_text().splitlines()]
+    assert {(o["seed"], o["test_index"]) for o in objs} == {(0, 0), (2, 0)}
+    needed = {"seed", "test_index", "learning_episodes", "learning_steps", "learning_time", "return", "steps"}
+    assert needed | {"jerk", "wall_time", "variant", "env"} <= set(objs[0])

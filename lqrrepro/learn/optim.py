@@ -77,7 +77,7 @@ def adam_step(
     chosen = mask.tolist()
     for t in sorted({steps[s] for s in range(len(steps)) if chosen[s]}):
         group = [s for s in range(len(steps)) if chosen[s] and steps[s] == t]
-        count = torch.tensor(float(t))
+        count = torch.tensor(float(t), device=state.step.device)
         torch._fused_adam_(
             [params[k][s] for s in group for k in names],
             [grads[k][s] for s in group for k in names],
