@@ -204,3 +204,15 @@ def test_bold_rule_end_performance_prefers_higher() -> None:
         }
     )
     assert bold_cells(cells).tolist() == [False, True]
+
+
+def test_docstring_examples_of_the_analysis_modules() -> None:
+    import doctest
+
+    import lqrrepro.analysis.figures
+    import lqrrepro.analysis.stats
+    import lqrrepro.analysis.table
+
+    for module in (lqrrepro.analysis.stats, lqrrepro.analysis.table, lqrrepro.analysis.figures):
+        result = doctest.testmod(module)
+        assert result.attempted > 0 and result.failed == 0, module.__name__

@@ -171,6 +171,8 @@ class _Cells:
 
 @dataclass(frozen=True)
 class TestResult:
+    __test__ = False  # not a pytest class
+
     verdict: Verdict
     detail: str
     "what was compared, with the numbers"
