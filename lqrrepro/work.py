@@ -354,7 +354,8 @@ class Pool:
         if opts.cohort_size < 1:
             raise StoreError(f"--cohort {opts.cohort_size}: need at least one run per cohort")
         self.opts = opts
-        self.store = Store.open(opts.url)  # refuses a bad database before any worker starts
+        # Refuse a bad database before any worker starts; only --forever may wait on an empty one.
+        self.store = Store.open(opts.url, create=opts.forever)
         self.views = [WorkerView(i) for i in range(opts.jobs)]
         self.started = time.monotonic()
         self.done_at_start = self.store.counts()["done"]

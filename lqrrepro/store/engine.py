@@ -120,7 +120,12 @@ def make_engine(u: URL) -> Engine:
             _configure_sqlite(engine)
         else:
             engine = create_engine(u, connect_args={"connect_timeout": 10}, pool_pre_ping=True, pool_size=2)
-    except (ArgumentError, NoSuchModuleError, ImportError) as e:
+    except ImportError as e:
+        raise BadDatabaseUrl(
+            f"--db {display_url(u)}: its driver is not installed ({e}); for PostgreSQL use "
+            "postgresql+psycopg://... with pip install 'lqrrepro[postgres]'"
+        ) from None
+    except (ArgumentError, NoSuchModuleError) as e:
         raise BadDatabaseUrl(f"--db {display_url(u)}: {_one_line(e)}") from None
     return engine
 
