@@ -127,7 +127,8 @@ def test_hand_values_of_one_cell(filled: tuple[str, Path]) -> None:
     dqn_row = next(line for line in md.splitlines() if line.startswith("| DQN |"))
     # bold: DQN-LQR-IA has the same mean rise time here (rises at tests 4, 3, 5 -> 1092 s)
     assert f"| **{m}** ± {c} †1 |" in dqn_row
-    assert "†k: k runs never rose" in md and "pendulum swing-up -1000" in md and "3 seeds" in md
+    assert "†k: k runs of the cell never rose" in md and "(3 such runs in all)" in md
+    assert "pendulum swing-up -1000" in md and "3 seeds" in md
 
 
 def test_latex_from_the_store_compiles(filled: tuple[str, Path], tmp_path: Path) -> None:

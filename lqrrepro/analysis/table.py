@@ -196,10 +196,9 @@ def caption_text(spec: TableSpec, cells: pd.DataFrame, bold: BoldRule, latex: bo
     )
     censored = int(cells.loc[cells["metric"] == "rise", "n_censored"].sum())
     cens_txt = (
-        f"{dagger}k: k runs never rose; they enter the mean at their run length, which makes it a lower "
-        f"bound ({censored} such runs in all)."
-        if censored
-        else "Every run rose (no censored rise times)."
+        f"{dagger}k: k runs of the cell never rose; they enter the mean at their run length, which makes "
+        "it a lower bound "
+        + (f"({censored} such runs in all)." if censored else "(none here: every run rose).")
     )
     return (
         f"Mean {pm} 95{pct} confidence half-width (Student t, n{minus}1 degrees of freedom) over {n_txt} "
