@@ -27,3 +27,43 @@ lint: setup
 
 clean:
 	rm -rf $(VENV) build *.egg-info
+
+# ---- results -------------------------------------------------------------------------------------
+PAPER_RECIPE ?= paper
+PAPER_DB ?= sqlite:///lqrrepro.db
+PAPER_FLAGS ?=
+# PAPER_FLAGS=--allow-partial shows a table while runs are still missing
+
+.PHONY: paper-figures paper reproduce demo
+
+paper-figures: setup
+	$(BIN)/lqrrepro --db $(PAPER_DB) table --recipe $(PAPER_RECIPE) $(PAPER_FLAGS) > paper/results.tex.tmp \
+	  && mv paper/results.tex.tmp paper/results.tex || { rm -f paper/results.tex.tmp; exit 1; }
+	$(BIN)/lqrrepro --db $(PAPER_DB) compare --recipe $(PAPER_RECIPE) --format latex $(PAPER_FLAGS) \
+	  > paper/comparison.tex.tmp && mv paper/comparison.tex.tmp paper/comparison.tex \
+	  || { rm -f paper/comparison.tex.tmp; exit 1; }
+	$(BIN)/lqrrepro --db $(PAPER_DB) figures --recipe $(PAPER_RECIPE) --out paper/figures
+
+paper:
+	@command -v pdflatex >/dev/null 2>&1 || { echo "make paper needs pdflatex: install TeX Live, e.g. sudo apt-get install texlive-latex-base texlive-latex-recommended (macOS: brew install --cask basictex)"; exit 1; }
+	cd paper && pdflatex -interaction=nonstopmode -halt-on-error reproduction.tex >/dev/null && pdflatex -interaction=nonstopmode -halt-on-error reproduction.tex >/dev/null || { echo "pdflatex failed: see paper/reproduction.log"; exit 1; }
+	@echo "wrote paper/reproduction.pdf"
+
+# The main job: queue the full paper sweep (idempotent), work it with one process per core (resuming
+# whatever was done or checkpointed before), then regenerate the table, the comparison and the figures.
+JOBS ?= $(shell nproc)
+reproduce: setup
+	$(BIN)/lqrrepro --db $(PAPER_DB) queue --all --recipe $(PAPER_RECIPE)
+	$(BIN)/lqrrepro --db $(PAPER_DB) work -j $(JOBS)
+	$(MAKE) paper-figures PAPER_RECIPE=$(PAPER_RECIPE) PAPER_DB=$(PAPER_DB)
+
+# A reduced sweep (recipes/demo.toml) with the same outputs under demo/.
+DEMO_DB ?= sqlite:///demo/demo.db
+demo: setup
+	mkdir -p demo/figures
+	$(BIN)/lqrrepro --db $(DEMO_DB) queue --all --recipe demo
+	$(BIN)/lqrrepro --db $(DEMO_DB) work -j $(JOBS) --checkpoint-dir demo/checkpoints
+	$(BIN)/lqrrepro --db $(DEMO_DB) table --recipe demo > demo/results.tex
+	$(BIN)/lqrrepro --db $(DEMO_DB) table --recipe demo --format markdown > demo/results.md
+	$(BIN)/lqrrepro --db $(DEMO_DB) compare --recipe demo --format markdown > demo/comparison.md
+	$(BIN)/lqrrepro --db $(DEMO_DB) figures --recipe demo --out demo/figures
