@@ -211,9 +211,8 @@ def test_cli_sigkill_after_first_checkpoint_then_resume_is_bit_identical(seeds, 
     assert resumed.exit_code == 0, resumed.output
     assert "resumed" in resumed.output
     expected = _records(tmp_path / "ref.jsonl")
-    assert len(expected) == 4 * len(
-        range(int(seeds[0]), int(seeds[-1]) + 1)
-    )  # tests after episodes 2, 4, 6, 8
+    n_seeds = int(seeds[-1]) - int(seeds[0]) + 1
+    assert len(expected) == 3 * n_seeds  # tests after learning episodes 2, 4 and 6
     assert _records(out) == expected
 
 

@@ -39,6 +39,7 @@ import torch
 from torch import Tensor
 
 from lqrrepro.envs import Task, make_task
+from lqrrepro.errors import LqrreproError
 from lqrrepro.learn import ddpg, dqn
 from lqrrepro.learn.nets import Params, select
 from lqrrepro.learn.optim import AdamState
@@ -402,12 +403,15 @@ class CohortProgress(NamedTuple):
 # ------------------------------------------------------------------------------------------------
 
 
-def run_test_episodes(algo: Algorithm, task: Task, nets: Any, device: str) -> list[dict[str, Any]]:
-    """Greedy episodes from the test start for S' seeds with the given networks (copies).
+def run_test_episodes(
+    algo: Algorithm, task: Task, nets: Any, device: str, n_seeds: int | None = None
+) -> list[dict[str, Any]]:
+    """Greedy episodes from the test start for ``n_seeds`` seeds with the given networks (copies).
 
-    Returns per seed ``{"return", "steps", "jerk", "trace": {"obs", "action", "reward"}}``.
+    ``nets`` is what ``algo.test_nets`` returned; ``n_seeds`` defaults to the leading size of its first
+    tensor. Returns per seed ``{"return", "steps", "jerk", "trace": {"obs", "action", "reward"}}``.
     """
-    x = task.test_start(_batch_size(nets))  # (S', ns)
+    x = task.test_start(n_seeds if n_seeds is not None else _batch_size(nets))  # (S', ns)
     S = x.shape[0]
     alive = np.ones(S, dtype=bool)
     ret = np.zeros(S)
@@ -503,6 +507,8 @@ def train_cohort(
     torch.set_flush_denormal(True)
     v = parse_variant(variant)
     variant = v.name
+    if not seeds or len(set(seeds)) != len(seeds):
+        raise LqrreproError(f"seeds must be distinct and at least one; found {list(seeds)}")
     task = make_task(recipe, env)
     proto = task.config.protocol
     shared = recipe.protocol
@@ -641,7 +647,11 @@ def train_cohort(
         if due.any():
             idx = np.flatnonzero(due)
             outcomes = run_test_episodes(
-                algo, task, algo.test_nets(state.learner, torch.as_tensor(idx, device=device)), device
+                algo,
+                task,
+                algo.test_nets(state.learner, torch.as_tensor(idx, device=device)),
+                device,
+                len(idx),
             )
             now = clock()
             state.wall_time[idx] += now - tick
