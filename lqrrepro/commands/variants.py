@@ -1,0 +1,39 @@
+"""``lqrrepro variants``: the twelve variants of the paper and what each combines."""
+
+from __future__ import annotations
+
+import json
+
+import typer
+
+from lqrrepro.cli import app
+from lqrrepro.learn.variants import VARIANTS
+
+
+@app.command()
+def variants(as_json: bool = typer.Option(False, "--json", help="print one JSON object per variant")) -> None:
+    """List the variants: algorithm, LQR embedding (none, capture, abstract, integrated) and dynamics.
+
+    Example:
+
+    \b
+    lqrrepro variants
+    lqrrepro variants --json
+    """
+    if as_json:
+        for v in VARIANTS.values():
+            typer.echo(json.dumps({"name": v.name, "algorithm": v.algorithm, "embedding": v.embedding,
+                                   "dynamics": "learned" if v.learned_dynamics else "known",
+                                   "implemented": v.implemented, "description": v.describe()}))  # fmt: skip
+        return
+    width = max(len(name) for name in VARIANTS)
+    typer.echo(f"{'variant':<{width}}  {'algorithm':<9}  {'embedding':<10}  {'dynamics':<8}  combines")
+    for v in VARIANTS.values():
+        dynamics = "-" if v.embedding == "none" else ("learned" if v.learned_dynamics else "known")
+        note = "" if v.implemented else "  (not runnable yet)"
+        typer.echo(
+            f"{v.name:<{width}}  {v.algorithm:<9}  {v.embedding:<10}  {dynamics:<8}  {v.describe()}{note}"
+        )
+    typer.echo(
+        "DDPG with the abstract action (DDPG-LQR-A) is not defined: the abstract option needs a discrete set."
+    )
