@@ -32,11 +32,18 @@ from pathlib import Path
 from typing import Any
 
 from lqrrepro import __version__
+from lqrrepro.errors import LqrreproError
 from lqrrepro.recipe import Recipe, RecipeError
 from lqrrepro.store import Claim, Provenance, Store
-from lqrrepro.store.errors import StoreError
+from lqrrepro.store.errors import DatabaseUnavailable, StoreError
 
 DEFAULT_LEASE_S = 60.0
+DB_RETRY_DELAYS_S = (1.0, 2.0, 4.0, 8.0, 15.0)
+"waits between tries of a write while the database is unreachable (about 30 s in all)"
+
+
+class WorkError(LqrreproError):
+    """A worker pool option that cannot work (no such device, no workers)."""
 
 
 @dataclass(frozen=True)
@@ -146,13 +153,30 @@ class FencedSink:
     ``on_lost``; the sink then drops that run's later writes without asking the database.
     """
 
-    def __init__(self, store: Store, claim: Claim, on_lost: Callable[[set[int]], None]) -> None:
+    def __init__(
+        self,
+        store: Store,
+        claim: Claim,
+        on_lost: Callable[[set[int]], None],
+        on_warning: Callable[[str], None] = lambda _: None,
+    ) -> None:
         self.store = store
         self.token = claim.token
         self.run_of_seed = {r.seed: r.run_id for r in claim.runs}
         self.lost: set[int] = set()
         self._on_lost = on_lost
+        self._on_warning = on_warning
         self._lock = threading.Lock()
+
+    def _retry(self, write: Callable[[], Any]) -> Any:
+        """Run ``write``; while the database is unreachable, wait and try again (then give up)."""
+        for delay in DB_RETRY_DELAYS_S:
+            try:
+                return write()
+            except DatabaseUnavailable as e:
+                self._on_warning(f"{e}; retrying in {delay:.0f} s")
+                time.sleep(delay)
+        return write()
 
     def _lose(self, run_ids: set[int]) -> None:
         new = run_ids - self.lost
@@ -168,16 +192,20 @@ class FencedSink:
             if run_id not in self.lost:
                 by_run.setdefault(run_id, []).append(r)
         if by_run:
-            self._lose(self.store.write_records(self.token, by_run).rejected)
+            self._lose(self._retry(lambda: self.store.write_records(self.token, by_run)).rejected)
 
     def write_diagnostics(self, seed: int, diag: dict[str, Any]) -> None:
         run_id = self.run_of_seed[seed]
-        if run_id not in self.lost and not self.store.write_diagnostics(self.token, run_id, diag):
+        if run_id not in self.lost and not self._retry(
+            lambda: self.store.write_diagnostics(self.token, run_id, diag)
+        ):
             self._lose({run_id})
 
     def write_trace(self, seed: int, test_index: int, trace: dict[str, list]) -> None:
         run_id = self.run_of_seed[seed]
-        if run_id not in self.lost and not self.store.write_trace(self.token, run_id, test_index, trace):
+        if run_id not in self.lost and not self._retry(
+            lambda: self.store.write_trace(self.token, run_id, test_index, trace)
+        ):
             self._lose({run_id})
 
 
@@ -259,7 +287,7 @@ class _Worker:
         def on_lost(run_ids: set[int]) -> None:
             self.emit("lost", run_ids=sorted(run_ids))
 
-        sink = FencedSink(self.store, claim, on_lost)
+        sink = FencedSink(self.store, claim, on_lost, lambda msg: self.emit("warning", message=msg))
         beat_stop = threading.Event()
 
         def heartbeat() -> None:
@@ -304,7 +332,8 @@ class _Worker:
         except Exception as e:  # noqa: BLE001 - any failure of the learner fails these runs, not the worker
             beat_stop.set()
             held = [i for i in ids if i not in sink.lost]
-            self.store.fail(claim.token, held, traceback.format_exc())
+            tb = traceback.format_exc()
+            sink._retry(lambda: self.store.fail(claim.token, held, tb))
             self.emit("failed", run_ids=held, error=f"{type(e).__name__}: {e}".splitlines()[0])
             return
         finally:
@@ -312,11 +341,12 @@ class _Worker:
             beater.join(timeout=5)
 
         run_of_seed = sink.run_of_seed
-        self.store.mark_resumed(claim.token, {run_of_seed[s]: bool(v) for s, v in result.resumed.items()})
+        resumed = {run_of_seed[s]: bool(v) for s, v in result.resumed.items()}
+        sink._retry(lambda: self.store.mark_resumed(claim.token, resumed))
         finished = [run_of_seed[s] for s, f in result.finished.items() if f]
         unfinished = [run_of_seed[s] for s, f in result.finished.items() if not f]
-        done = self.store.complete(claim.token, finished)
-        released = self.store.release(claim.token, unfinished)
+        done = sink._retry(lambda: self.store.complete(claim.token, finished))
+        released = sink._retry(lambda: self.store.release(claim.token, unfinished))
         if not self.opts.keep_checkpoints:
             keys = {r.run_id: r.run_key for r in claim.runs}
             for run_id in done.accepted:
@@ -345,14 +375,35 @@ def _worker_main(index: int, opts: WorkOptions, events: Any, stop: Any) -> None:
 # ------------------------------------------------------------------------------------------------
 
 
+def check_device(device: str) -> None:
+    """Refuse a torch device this host cannot use, before any run is claimed (and failed) on it."""
+    import torch
+
+    try:
+        dev = torch.device(device)
+    except (RuntimeError, ValueError):
+        raise WorkError(f"--device {device!r} is not a torch device; use cpu, cuda or cuda:N") from None
+    if dev.type == "cuda":
+        if not torch.cuda.is_available():
+            raise WorkError(
+                f"--device {device}: CUDA is not available on this host (torch {torch.__version__}); "
+                "use --device cpu"
+            )
+        if dev.index is not None and dev.index >= torch.cuda.device_count():
+            raise WorkError(f"--device {device}: this host has {torch.cuda.device_count()} CUDA devices")
+    elif dev.type != "cpu":
+        raise WorkError(f"--device {device}: only cpu and cuda devices are supported")
+
+
 class Pool:
     """Start ``opts.jobs`` workers and relay their events until all have exited."""
 
     def __init__(self, opts: WorkOptions) -> None:
+        check_device(opts.device)
         if opts.jobs < 1:
-            raise StoreError(f"-j {opts.jobs}: need at least one worker")
+            raise WorkError(f"-j {opts.jobs}: need at least one worker")
         if opts.cohort_size < 1:
-            raise StoreError(f"--cohort {opts.cohort_size}: need at least one run per cohort")
+            raise WorkError(f"--cohort {opts.cohort_size}: need at least one run per cohort")
         self.opts = opts
         # Refuse a bad database before any worker starts; only --forever may wait on an empty one.
         self.store = Store.open(opts.url, create=opts.forever)

@@ -232,3 +232,14 @@ def test_smoke_recipe_is_paper_with_short_runs() -> None:
     assert {k for k in paper if paper[k] != smoke[k]} <= allowed
     raw = tomllib.loads((RECIPES_DIR / "smoke.toml").read_text())
     assert len(raw["sweep"]["variants"]) == 12 and raw["sweep"]["seeds"] == 2
+
+
+def test_work_refuses_unusable_device(filled: Path) -> None:
+    import torch
+
+    before = dump(filled)
+    if not torch.cuda.is_available():
+        assert_one_line_error(cli(f"sqlite:///{filled}", "work", "--device", "cuda"), "CUDA is not available")
+    assert_one_line_error(cli(f"sqlite:///{filled}", "work", "--device", "tpu"), "is not a torch device")
+    assert_one_line_error(cli(f"sqlite:///{filled}", "work", "-j", "0"), "need at least one worker")
+    assert dump(filled) == before

@@ -88,8 +88,13 @@ def assert_complete_records(url: str) -> None:
     assert set(eps["run_id"]) == set(runs["run_id"])
 
 
-def test_crash_one_worker_killed_then_resumed(tmp_path: Path) -> None:
-    url = f"sqlite:///{tmp_path / 'crash.db'}"
+@pytest.mark.parametrize(
+    "backend", ["sqlite", pytest.param("postgresql", marks=[pytest.mark.postgres, pytest.mark.slow])]
+)
+def test_crash_one_worker_killed_then_resumed(
+    backend: str, tmp_path: Path, request: pytest.FixtureRequest
+) -> None:
+    url = f"sqlite:///{tmp_path / 'crash.db'}" if backend == "sqlite" else request.getfixturevalue("pg_url")
     ckpt = tmp_path / "ckpt"
     queue(url, "--variant", "DQN", "--variant", "DDPG")
     first = start_work(url, tmp_path, "first", "-j", "3", "--cohort", "2", "--lease", "3")

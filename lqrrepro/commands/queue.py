@@ -38,10 +38,11 @@ def queue(
         )
     selection = sweep.select(r, variant, env, seeds)
     specs = sweep.expand(r, selection)
-    shape = (
-        f"{len(selection.variants)} variants x {len(selection.envs)} tasks x "
-        f"{len(selection.seeds)} seeds = {len(specs)} runs"
-    )
+    shape = " x ".join(
+        f"{n} {word}{'' if n == 1 else 's'}"
+        for n, word in ((len(selection.variants), "variant"), (len(selection.envs), "task"),
+                        (len(selection.seeds), "seed"))
+    ) + f" = {len(specs)} runs"  # fmt: skip
     if dry_run:
         est = sweep.estimate(r, selection)
         typer.echo(f"Would queue recipe {r.name} ({r.source}): {shape}")

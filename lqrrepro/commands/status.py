@@ -10,7 +10,7 @@ from rich.live import Live
 from rich.table import Table
 
 from lqrrepro.cli import app, db_url
-from lqrrepro.store import RunState, StatusReport, Store, sweep
+from lqrrepro.store import FailedRun, RunState, StatusReport, Store, sweep
 
 STATES = [s.value for s in RunState]
 
@@ -47,12 +47,16 @@ def render_status(report: StatusReport, where: str) -> Group:
             )  # fmt: skip
         parts.append(running)
     if report.failed:
-        failed = Table(title="Failed (retry with: lqrrepro retry --failed)", title_justify="left")
-        for col in ("run", "variant", "task", "seed", "attempts", "error"):
+        failed = Table(title="Failed (requeue with: lqrrepro retry --failed)", title_justify="left")
+        for col in ("variant", "task", "seeds", "runs", "attempts", "error"):
             failed.add_column(col)
+        groups: dict[tuple[str, str, str], list[FailedRun]] = {}
         for f in report.failed:
-            failed.add_row(str(f.run_id), f.variant, f.env, str(f.seed), f"{f.attempts}/{f.max_attempts}",
-                           f.error_line)  # fmt: skip
+            groups.setdefault((f.variant, f.env, f.error_line), []).append(f)
+        for (variant, env, error), runs in groups.items():
+            attempts = sorted({f"{f.attempts}/{f.max_attempts}" for f in runs})
+            failed.add_row(variant, env, sweep.format_seeds([f.seed for f in runs]),
+                           " ".join(str(f.run_id) for f in runs), ",".join(attempts), error)  # fmt: skip
         parts.append(failed)
     return Group(*parts)
 
@@ -77,7 +81,7 @@ def status(
     console = Console()
     with Store.open(db_url(ctx), create=False) as store:
         if not watch:
-            console.print(render_status(store.status(flt), store.url))
+            console.print(render_status(store.status(flt, max_failed=10_000), store.url))
             return
         try:
             with Live(

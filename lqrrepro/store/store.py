@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import secrets
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -222,8 +223,10 @@ def _float(x: Any) -> float | None:
 
 
 def _first_line(text: str | None) -> str:
+    """The line that says what went wrong: a traceback's last line, without the exception's module."""
     lines = [ln for ln in (text or "").strip().splitlines() if ln.strip()]
-    return lines[-1].strip() if lines else ""
+    line = lines[-1].strip() if lines else ""
+    return re.sub(r"^(?:[A-Za-z_]\w*\.)+(?=[A-Za-z_]\w*: )", "", line)
 
 
 class Store:
