@@ -88,9 +88,9 @@ class WorkerView:
     env: str = ""
     seeds: tuple[int, ...] = ()
     learning_time: float = 0.0
-    run_time: float = 0.0
-    "seconds of learning time of a whole run (the progress bar's total)"
-    note: str = ""
+    "simulated seconds of learning of the cohort's slowest unfinished run"
+    fraction: float = 0.0
+    "of the run length, for that run"
 
 
 # ------------------------------------------------------------------------------------------------
@@ -308,8 +308,10 @@ class _Worker:
             if now - last_progress[0] < 0.5:
                 return
             last_progress[0] = now
-            lt = [float(x) for x in p.learning_time]
-            self.emit("progress", learning_time=min(lt) if lt else 0.0, run_steps=int(p.run_steps))
+            active = [i for i, f in enumerate(p.finished) if not f] or list(range(len(p.seeds)))
+            lt = min((float(p.learning_time[i]) for i in active), default=0.0)
+            steps = min((int(p.learning_steps[i]) for i in active), default=0)
+            self.emit("progress", learning_time=lt, fraction=steps / max(int(p.run_steps), 1))
 
         def should_stop() -> bool:
             return self.stopping() or sink.lost >= set(ids)
@@ -426,15 +428,15 @@ class Pool:
         d = ev.data
         if ev.kind == "claimed":
             v.state, v.variant, v.env, v.seeds = "training", d["variant"], d["env"], tuple(d["seeds"])
-            v.learning_time, v.note = 0.0, ""
+            v.learning_time, v.fraction = 0.0, 0.0
         elif ev.kind == "progress":
-            v.learning_time = d["learning_time"]
+            v.learning_time, v.fraction = d["learning_time"], d["fraction"]
         elif ev.kind in ("finished", "failed"):
             v.state = "between cohorts"
         elif ev.kind == "idle":
             v.state, v.variant, v.env, v.seeds = "waiting", "", "", ()
         elif ev.kind in ("exited", "died"):
-            v.state = ev.kind
+            v.state, v.variant, v.env, v.seeds = ev.kind, "", "", ()
 
     def run(self, on_event: Callable[[PoolEvent], None], on_tick: Callable[[], None]) -> None:
         ctx = mp.get_context("spawn")

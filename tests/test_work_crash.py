@@ -21,7 +21,7 @@ from typer.testing import CliRunner
 
 from lqrrepro.cli import app
 from lqrrepro.store import Store
-from lqrrepro.store.frames import runs_frame, test_episodes_frame
+from lqrrepro.store.frames import diagnostics, runs_frame, test_episodes_frame, traces
 
 pytest.importorskip("lqrrepro.learn.cohort", reason="the learner (lqrrepro.learn.cohort) is not there yet")
 
@@ -86,6 +86,8 @@ def assert_complete_records(url: str) -> None:
         else:
             assert last["learning_episodes"] == 3 and len(group) == 3
     assert set(eps["run_id"]) == set(runs["run_id"])
+    assert set(traces(url)["run_id"]) == set(runs["run_id"]), "every run keeps at least its last trace"
+    assert sorted(diagnostics(url)["run_id"]) == sorted(runs["run_id"])
 
 
 @pytest.mark.parametrize(

@@ -105,7 +105,7 @@ def work(
             workers.add_column(col)
         for v in pool.views:
             cohort_text = f"{v.variant} {v.env} seeds {sweep.format_seeds(v.seeds)}" if v.seeds else ""
-            lt = f"{v.learning_time:,.0f} s" if v.seeds else ""
+            lt = f"{v.learning_time:,.0f} s ({v.fraction:.0%})" if v.seeds else ""
             workers.add_row(str(v.index), str(v.pid), v.state, cohort_text, lt)
         return Group(head, workers)
 

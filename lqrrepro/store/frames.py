@@ -15,7 +15,7 @@ from typing import Any
 import pandas as pd
 from sqlalchemy import select
 
-from lqrrepro.store.models import RunModel, RunState, TestEpisodeModel, TraceModel
+from lqrrepro.store.models import DiagnosticModel, RunModel, RunState, TestEpisodeModel, TraceModel
 from lqrrepro.store.store import RunFilter, Store
 
 RUN_COLUMNS = [
@@ -225,6 +225,25 @@ def traces(
     if not parts:
         return pd.DataFrame(columns=["run_id", "variant", "env", "seed", "test_index", "step"])
     return pd.concat(parts, ignore_index=True)
+
+
+def diagnostics(url: str, *, run_id: int | None = None) -> pd.DataFrame:
+    """Learner diagnostics per run: ``run_id, variant, env, seed, attempt`` and ``data`` (a dict)."""
+    with Store.open(url, create=False) as store:
+        stmt = select(
+            DiagnosticModel.run_id,
+            RunModel.variant,
+            RunModel.env,
+            RunModel.seed,
+            DiagnosticModel.attempt,
+            DiagnosticModel.data,
+        ).join(RunModel, RunModel.run_id == DiagnosticModel.run_id)
+        if run_id is not None:
+            stmt = stmt.where(DiagnosticModel.run_id == run_id)
+        columns = ["run_id", "variant", "env", "seed", "attempt", "data"]
+        df = _read(store, stmt.order_by(DiagnosticModel.run_id), columns)
+    df["data"] = df["data"].map(json.loads)
+    return df
 
 
 def export_csv(url: str, directory: Path) -> tuple[Path, Path, int, int]:
