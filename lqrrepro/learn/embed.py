@@ -390,6 +390,26 @@ def abstract_encoder(low: np.ndarray, high: np.ndarray, device: str = "cpu") -> 
 
 
 # ------------------------------------------------------------------------------------------------
+# Integrated action: the state-dependent candidate set of the DQN target
+# ------------------------------------------------------------------------------------------------
+
+
+def integrated_candidates(lqr: LqrState, next_obs: Tensor, space: LqrSpace, discrete: Tensor) -> Tensor:
+    """The DQN-LQR-IA candidates at every next state of a minibatch: the discrete set plus LQR(s').
+
+    next_obs (S, B, n), discrete (k, m) -> (S, B, k+1, m). LQR(s') uses the gains in ``lqr`` *now*, so a
+    re-solved LQR changes the targets of transitions already in memory. A seed whose LQR is not solved yet
+    has no LQR option in its target: its last candidate repeats ``discrete[0]`` (the max is unchanged).
+    """
+    S, B = next_obs.shape[:2]
+    k, m = discrete.shape
+    u = lqr_actions(lqr, next_obs, space)  # (S, B, m)
+    solved = lqr.solved.to(u.device).view(S, 1, 1)
+    u = torch.where(solved, u, discrete[0].expand(S, B, m))
+    return torch.cat([discrete.expand(S, B, k, m), u.unsqueeze(2)], dim=2)  # (S, B, k+1, m)
+
+
+# ------------------------------------------------------------------------------------------------
 # The embedded learner: the engine's learner plus the embedding's per-seed tensors
 # ------------------------------------------------------------------------------------------------
 
@@ -528,20 +548,10 @@ def _dqn_options(base: Algorithm, cx: _Setting) -> Algorithm:
         return out
 
     def target_candidates(learner: Any) -> dqn.Candidates:
+        if abstract:
+            return lambda next_obs: table.expand(*next_obs.shape[:2], *table.shape)  # (S, B, k+1, m+1)
         lqr = lqr_view(learner)
-
-        def candidates(next_obs: Tensor) -> Tensor:
-            S, B = next_obs.shape[:2]
-            if abstract:
-                return table.expand(S, B, *table.shape)  # (S, B, k+1, m+1)
-            # ALGO LOGIC: LQR(s') with the gains of *now*, for every transition in the minibatch
-            u = lqr_actions(lqr, next_obs, cx.space)  # (S, B, m)
-            # an unsolved seed has no LQR option in its target: repeat a discrete one (the max is unchanged)
-            solved = lqr.solved.to(u.device).view(S, 1, 1)
-            u = torch.where(solved, u, dtable[0].expand(S, B, m))
-            return torch.cat([dtable.expand(S, B, k, m), u.unsqueeze(2)], dim=2)  # (S, B, k+1, m)
-
-        return candidates
+        return lambda next_obs: integrated_candidates(lqr, next_obs, cx.space, dtable)
 
     # ALGO LOGIC: epsilon-greedy over every option, the LQR one included
     def act(state: CohortState, obs: np.ndarray, feat: Tensor, active: np.ndarray):
