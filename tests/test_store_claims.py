@@ -235,3 +235,13 @@ def test_network_filesystem_refused(tmp_path) -> None:
     for sub, fs in (("nfs", "nfs4"), ("smb", "cifs")):
         with pytest.raises(NetworkFilesystem, match=f"network filesystem \\({fs}\\).*PostgreSQL"):
             check_local_filesystem(tmp_path / sub / "x.db", str(mounts))
+
+
+def test_sqlite_settings(sqlite_url: str) -> None:
+    with Store.open(sqlite_url) as store:
+        with store.engine.connect() as conn:
+            pragma = {k: conn.exec_driver_sql(f"PRAGMA {k}").scalar() for k in
+                      ("journal_mode", "busy_timeout", "synchronous")}  # fmt: skip
+    assert pragma["journal_mode"] == "wal"
+    assert pragma["busy_timeout"] >= 20_000
+    assert pragma["synchronous"] == 1, "NORMAL"

@@ -243,3 +243,15 @@ def test_work_refuses_unusable_device(filled: Path) -> None:
     assert_one_line_error(cli(f"sqlite:///{filled}", "work", "--device", "tpu"), "is not a torch device")
     assert_one_line_error(cli(f"sqlite:///{filled}", "work", "-j", "0"), "need at least one worker")
     assert dump(filled) == before
+
+
+def test_network_filesystem_refused_by_the_cli(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import lqrrepro.store.engine as engine
+
+    monkeypatch.setattr(engine, "filesystem_type", lambda path, mounts_file="/proc/mounts": "nfs4")
+    db = tmp_path / "on-nfs.db"
+    r = cli(f"sqlite:///{db}", "queue", "--recipe", "smoke", "--variant", "DQN")
+    assert_one_line_error(
+        r, f"SQLite database {db} is on a network filesystem (nfs4)", "postgresql+psycopg://"
+    )
+    assert not db.exists()

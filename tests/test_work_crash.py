@@ -23,8 +23,6 @@ from lqrrepro.cli import app
 from lqrrepro.store import Store
 from lqrrepro.store.frames import diagnostics, runs_frame, test_episodes_frame, traces
 
-pytest.importorskip("lqrrepro.learn.cohort", reason="the learner (lqrrepro.learn.cohort) is not there yet")
-
 LAUNCH = "from lqrrepro.cli import main; main()"
 
 
