@@ -455,4 +455,4 @@ def test_variants_command_lists_what_each_combines():
     row = next(line for line in lines if line.startswith("DQN-LQR-IA-LD "))
     assert "integrated" in row and "learned" in row
     assert sum(1 for line in lines if line.split(" ")[0] in VARIANTS) == 12
-    assert "DDPG-LQR-A" in result.output  # says why it is not there
+    assert lines[-1].startswith("not defined: DDPG-LQR-A")  # says why it is not there

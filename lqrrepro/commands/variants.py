@@ -34,6 +34,4 @@ def variants(as_json: bool = typer.Option(False, "--json", help="print one JSON 
         typer.echo(
             f"{v.name:<{width}}  {v.algorithm:<9}  {v.embedding:<10}  {dynamics:<8}  {v.describe()}{note}"
         )
-    typer.echo(
-        "DDPG with the abstract action (DDPG-LQR-A) is not defined: the abstract option needs a discrete set."
-    )
+    typer.echo("not defined: DDPG-LQR-A (the abstract LQR option needs a discrete action set: DQN only)")
