@@ -28,7 +28,7 @@ DESCRIPTIONS: dict[str, str] = {
 }
 
 
-LQR_ROWS_RUNNABLE = False
+LQR_ROWS_RUNNABLE = True
 "whether the engine runs the embedded rows yet (the cohort loop calls lqrrepro.learn.embed's hooks)"
 
 
