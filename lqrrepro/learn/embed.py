@@ -337,8 +337,8 @@ def smdp_step(
     f = torch.as_tensor(np.flatnonzero(flush), dtype=torch.int64)
     if f.numel():
         for name in ("obs", "feat", "action", "choice", "reward", "n_steps"):
-            rows[name] = rows[name].clone()
-            rows[name][f] = acc[name][f].to(rows[name].dtype)
+            dst = rows[name] = rows[name].clone()
+            dst[f.to(dst.device)] = acc[name][f].to(device=dst.device, dtype=dst.dtype)
         absorbing[torch.as_tensor(np.flatnonzero(end_inside), dtype=torch.int64)] = absorbing_end
         acc["pending"][f] = False
 
