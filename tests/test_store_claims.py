@@ -93,11 +93,12 @@ def test_race_eight_processes_claim_each_run_exactly_once(
     with ctx.Pool(8) as pool:
         results = pool.starmap(_race_worker, [(url, i, start) for i in range(8)])
     claimed = [run_id for per in results for run_id, _ in per]
-    assert len(claimed) == 200, "every run claimed exactly once"
-    assert sorted(claimed) == list(range(1, 201))
-    assert sum(1 for per in results if per) >= 2, "the claims were actually shared"
     runs = runs_frame(url)
-    assert len(runs) == 200 and set(runs["state"]) == {"done"} and set(runs["attempts"]) == {1}
+    assert len(runs) == 200, "eight concurrent queue calls of the same runs made each one once"
+    # (PostgreSQL ids may have gaps: a conflicting insert still draws from the sequence)
+    assert sorted(claimed) == sorted(runs["run_id"]), "every run claimed exactly once, none lost"
+    assert sum(1 for per in results if per) >= 2, "the claims were actually shared"
+    assert set(runs["state"]) == {"done"} and set(runs["attempts"]) == {1}
     with Store.open(url) as store:
         attempts = store.attempts()
     assert len(attempts) == 200 and {a["outcome"] for a in attempts} == {"done"}

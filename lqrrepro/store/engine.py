@@ -8,7 +8,6 @@ regardless of the busy timeout). A SQLite file on a network filesystem is refuse
 
 from __future__ import annotations
 
-import os
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -246,8 +245,3 @@ def prepare_database(u: URL, engine: Engine, *, create: bool) -> None:
             time.sleep(0.05 * (attempt + 1))
         except SQLAlchemyError as e:
             raise translate(e, where) from e
-
-
-def process_identity() -> tuple[str, str]:
-    """(worker, host) of this process: the pid and the host name."""
-    return str(os.getpid()), os.uname().nodename

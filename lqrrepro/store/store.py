@@ -293,6 +293,15 @@ class Store:
         )
         s.execute(stmt, rows)
 
+    def _lock(self, s: Session, where: ColumnElement[bool]) -> None:
+        """PostgreSQL: lock the matching runs in run_id order before a multi-row update.
+
+        Every multi-run write takes its row locks in the same order, so a worker's heartbeat and its
+        record writes (or a cancel) cannot deadlock. SQLite needs nothing: a writer holds the file.
+        """
+        if self.dialect == "postgresql":
+            s.execute(select(RunModel.run_id).where(where).order_by(RunModel.run_id).with_for_update())
+
     def _fence(self, s: Session, token: str, run_id: int, **values: Any) -> int | None:
         """Touch run ``run_id`` if ``token`` still holds it; its attempt number, else None."""
         values.setdefault("heartbeat_at", self._now())
@@ -469,14 +478,16 @@ class Store:
     def _fail_exhausted(self, s: Session) -> None:
         """Runs whose holder stopped heartbeating on their last allowed attempt end as failed."""
         now = self._now()
+        exhausted = and_(
+            RunModel.state == RunState.running,
+            RunModel.lease_expires < now,
+            RunModel.attempts >= RunModel.max_attempts,
+        )
+        self._lock(s, exhausted)
         ids = list(
             s.execute(
                 update(RunModel)
-                .where(
-                    RunModel.state == RunState.running,
-                    RunModel.lease_expires < now,
-                    RunModel.attempts >= RunModel.max_attempts,
-                )
+                .where(exhausted)
                 .values(
                     state=RunState.failed,
                     finished_at=now,
@@ -499,11 +510,13 @@ class Store:
     def heartbeat(self, token: str, lease_s: float) -> set[int]:
         """Extend the lease of every run ``token`` still holds; the run ids still held."""
         now = self._now()
+        held = and_(RunModel.lease_token == token, RunModel.state == RunState.running)
         with self.session() as s:
+            self._lock(s, held)
             return set(
                 s.execute(
                     update(RunModel)
-                    .where(RunModel.lease_token == token, RunModel.state == RunState.running)
+                    .where(held)
                     .values(lease_expires=now + lease_s, heartbeat_at=now)
                     .returning(RunModel.run_id)
                 ).scalars()
@@ -528,7 +541,7 @@ class Store:
         """Upsert test-episode records, ``{run_id: [records]}``, in one transaction, fenced per run."""
         report = WriteReport()
         with self.session() as s:
-            for run_id, recs in records.items():
+            for run_id, recs in sorted(records.items()):
                 if not recs:
                     continue
                 last = max(recs, key=lambda r: r.test_index)
@@ -607,7 +620,7 @@ class Store:
         if error is not None:
             values["last_error"] = error[-ERROR_TAIL_CHARS:]
         with self.session() as s:
-            for run_id in run_ids:
+            for run_id in sorted(run_ids):
                 if self._fence(s, token, run_id, **values) is None:
                     report.rejected.add(run_id)
                     continue
@@ -711,6 +724,7 @@ class Store:
         """Requeue runs in ``states`` that have attempts left (optionally raising their limit first)."""
         with self.session() as s:
             sel = and_(flt.clause(), RunModel.state.in_(states))
+            self._lock(s, sel)
             if max_attempts is not None:
                 s.execute(update(RunModel).where(sel).values(max_attempts=max_attempts))
             requeued = s.execute(
@@ -725,11 +739,13 @@ class Store:
     def cancel(self, flt: RunFilter) -> int:
         """Cancel queued and running runs; a running run's worker loses its lease at its next write."""
         now = self._now()
+        cancellable = and_(flt.clause(), RunModel.state.in_([RunState.queued, RunState.running]))
         with self.session() as s:
+            self._lock(s, cancellable)
             ids = list(
                 s.execute(
                     update(RunModel)
-                    .where(flt.clause(), RunModel.state.in_([RunState.queued, RunState.running]))
+                    .where(cancellable)
                     .values(state=RunState.cancelled, finished_at=now, lease_expires=None)
                     .returning(RunModel.run_id)
                 ).scalars()
