@@ -114,10 +114,12 @@ def test_stop_and_resume_is_bit_identical_with_the_embedding_state(variant, tmp_
         assert second.diagnostics[seed] == reference.diagnostics[seed]
 
 
-def test_cohort_invariance_with_learned_dynamics(tmp_path):
-    recipe = tiny()
+@pytest.mark.parametrize(("variant", "env"), [("DQN-LQR-A-LD", "flyer"), ("DDPG-LQR-IA-LD", "pendulum"),
+                                             ("DDPG-LQR", "pendulum")])  # fmt: skip
+def test_cohort_invariance_with_the_embeddings(variant, env):
+    recipe = tiny(WIDE_BOX, "ddpg.warmup_transitions=20")
     alone, together = ListSink(), ListSink()
-    train_cohort(recipe, "DQN-LQR-A-LD", "flyer", [1], alone)
-    train_cohort(recipe, "DQN-LQR-A-LD", "flyer", [0, 1, 2], together)
+    train_cohort(recipe, variant, env, [1], alone)
+    train_cohort(recipe, variant, env, [0, 1, 2], together)
     assert returns(alone, 1) == returns(together, 1)
     assert alone.diagnostics[1] == together.diagnostics[1]

@@ -142,7 +142,8 @@ def lqr_actions(
     K, u_ff = lqr.K.to(dev), lqr.u_ff.to(dev)
     low, high = space.low.to(dev), space.high.to(dev)
     err = space.goal.to(dev) - obs.to(torch.float64)  # (S, B, n)
-    u = u_ff.unsqueeze(1) + torch.einsum("smn,sbn->sbm", K, err)  # (S, B, m)
+    # an elementwise product and a sum over n (not a batched matmul): a seed's result must not depend on S
+    u = u_ff.unsqueeze(1) + (K.unsqueeze(1) * err.unsqueeze(2)).sum(dim=-1)  # (S, B, m)
     u = torch.maximum(torch.minimum(u, high), low)
     unsolved = ~lqr.solved.cpu().numpy()
     if unsolved.any() and rngs is not None and draw is not None:
