@@ -404,6 +404,8 @@ class Pool:
         check_device(opts.device)
         if opts.jobs < 1:
             raise WorkError(f"-j {opts.jobs}: need at least one worker")
+        if opts.lease_s <= 0:
+            raise WorkError(f"--lease {opts.lease_s:g}: a lease must last some seconds (default 60)")
         if opts.cohort_size < 1:
             raise WorkError(f"--cohort {opts.cohort_size}: need at least one run per cohort")
         self.opts = opts

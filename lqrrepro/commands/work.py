@@ -34,12 +34,12 @@ def _event_line(ev: PoolEvent) -> str | None:
         return (f"{w}: {d['variant']} {d['env']} seeds {sweep.format_seeds(d['seeds'])} "
                 f"(runs {d['run_ids']}){more}")  # fmt: skip
     if ev.kind == "finished":
-        parts = [f"done {d['done']}"]
+        parts = [f"done {d['done']}"] if d["done"] else []
         if d["released"]:
             parts.append(f"released {d['released']} back to the queue")
         if d["lost"]:
             parts.append(f"lost {d['lost']} to another worker")
-        return f"{w}: " + ", ".join(parts)
+        return f"{w}: " + (", ".join(parts) or "nothing to report")
     if ev.kind == "failed":
         return f"{w}: runs {d['run_ids']} failed: {d['error']}"
     if ev.kind == "lost":
