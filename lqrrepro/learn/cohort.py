@@ -520,7 +520,7 @@ def train_cohort(
         limit_episodes, limit_steps = 0, proto.learning_steps
         run_steps = proto.learning_steps
     else:
-        raise ValueError(f"{env}.protocol: set learning_episodes or learning_steps")
+        raise LqrreproError(f"{env}.protocol: set learning_episodes or learning_steps (both are 0)")
     algo, hooks = build_algorithm(recipe, v, task, device)
     if hooks is not None:
         from lqrrepro.learn.embed import StepData as step_data
