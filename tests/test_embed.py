@@ -456,3 +456,16 @@ def test_variants_command_lists_what_each_combines():
     assert "integrated" in row and "learned" in row
     assert sum(1 for line in lines if line.split(" ")[0] in VARIANTS) == 12
     assert lines[-1].startswith("not defined: DDPG-LQR-A")  # says why it is not there
+
+
+def test_run_command_accepts_every_variant_and_refuses_ddpg_abstract(tmp_path):
+    runner = CliRunner()
+    result = runner.invoke(app, ["run", "DDPG-LQR-A", "pendulum", "--seeds", "0"])
+    assert result.exit_code == 2
+    assert result.output.startswith("Error: DDPG cannot use the abstract LQR action (-LQR-A)")
+    out = tmp_path / "r.jsonl"
+    args = ["--seeds", "0", "--episodes", "1", "--quiet", "--out", str(out), "--set", "network.hidden=[8,8]",
+            "--set", "pendulum.steps_per_episode=10"]  # fmt: skip
+    result = runner.invoke(app, ["run", "dqn-lqr-ia-ld", "pendulum", *args])
+    assert result.exit_code == 0, result.output
+    assert out.read_text().count("\n") == 1
