@@ -118,7 +118,9 @@ def make_engine(u: URL) -> Engine:
             )
             _configure_sqlite(engine)
         else:
-            engine = create_engine(u, connect_args={"connect_timeout": 10}, pool_pre_ping=True, pool_size=2)
+            # No pool: a connection lives for one short transaction, so a server serves as many
+            # workers as it has connections for their *concurrent* transactions, not for the workers.
+            engine = create_engine(u, connect_args={"connect_timeout": 10}, poolclass=NullPool)
     except ImportError as e:
         raise BadDatabaseUrl(
             f"--db {display_url(u)}: its driver is not installed ({e}); for PostgreSQL use "

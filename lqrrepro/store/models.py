@@ -85,6 +85,7 @@ class TestEpisodeModel(Base):
     """One greedy test episode of a run (a TestRecord)."""
 
     __tablename__ = "test_episodes"
+    __test__ = False  # not a pytest class
     __table_args__ = (UniqueConstraint("run_id", "test_index"),)
     test_episode_id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
     run_id: Mapped[int] = mapped_column(ForeignKey("runs.run_id", ondelete="CASCADE"), nullable=False)
