@@ -7,6 +7,8 @@ import time
 from dataclasses import dataclass
 
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 from sqlalchemy import select, update
 
 from lqrrepro.store import Provenance, RunFilter, RunSpec, RunState, Store
@@ -246,3 +248,50 @@ def test_sqlite_settings(sqlite_url: str) -> None:
     assert pragma["journal_mode"] == "wal"
     assert pragma["busy_timeout"] >= 20_000
     assert pragma["synchronous"] == 1, "NORMAL"
+
+
+# ------------------------------------------------------------------------------------------------
+# Round trips (hypothesis): what the learner writes is what analysis reads, +-inf included.
+
+floats = st.floats(allow_nan=False, width=64)
+
+
+@pytest.fixture(scope="module")
+def roundtrip_store(tmp_path_factory: pytest.TempPathFactory):
+    url = f"sqlite:///{tmp_path_factory.mktemp('roundtrip') / 'rt.db'}"
+    with Store.open(url) as store:
+        store.queue(specs(1))
+        c = claim(store, size=1)
+        assert c is not None
+        yield url, store, c.token
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(returns=st.lists(floats, min_size=1, max_size=5), jerk=floats, repeat=st.booleans())
+def test_records_round_trip(roundtrip_store, returns: list[float], jerk: float, repeat: bool) -> None:
+    url, store, token = roundtrip_store
+    recs = [Rec(0, i, return_=r, jerk=jerk, learning_time=0.5 * i) for i, r in enumerate(returns)]
+    store.write_records(token, {1: recs})
+    if repeat:
+        store.write_records(token, {1: recs})  # a resumed run writes the same episodes again
+    eps = test_episodes_frame(url)
+    eps = eps[eps["test_index"] < len(returns)]
+    assert list(eps["return"]) == returns
+    assert list(eps["jerk"]) == [jerk] * len(returns)
+    assert list(eps["learning_time"]) == [0.5 * i for i in range(len(returns))]
+    assert not test_episodes_frame(url).duplicated(["run_id", "test_index"]).any()
+
+
+@pytest.mark.postgres
+def test_infinities_round_trip_on_postgresql(pg_url: str) -> None:
+    with Store.open(pg_url) as store:
+        store.queue(specs(1))
+        c = claim(store, size=1)
+        assert c is not None
+        store.write_records(c.token, {1: [Rec(0, 0, return_=float("-inf"), jerk=float("inf"))]})
+        assert store.write_trace(c.token, 1, 0, {"reward": [float("-inf"), 1e308], "obs": [[0.0, 1.0]]})
+        assert store.write_diagnostics(c.token, 1, {"residual": float("nan"), "k": [1, 2]})
+    eps = test_episodes_frame(pg_url)
+    assert eps.loc[0, "return"] == float("-inf") and eps.loc[0, "jerk"] == float("inf")
+    tr = traces(pg_url)
+    assert list(tr["reward"]) == [float("-inf"), 1e308] and list(tr["obs_1"])[:1] == [1.0]
