@@ -53,8 +53,8 @@ def queue(
             )
         typer.echo(
             f"Compute: {est.learning_steps:,} learning steps, {est.updates:,} minibatch updates; roughly "
-            f"{est.core_hours:,.1f} core-hours at {sweep.UPDATES_PER_CORE_SECOND:.0f} updates/s per core "
-            "(an upper bound on steps; cohorts of seeds train faster per run)"
+            f"{est.core_hours:,.1f} core-hours for lone seeds at {sweep.UPDATES_PER_CORE_SECOND:.0f} "
+            "updates/s per core (an upper bound; cohorts of seeds run several times faster per run)"
         )
         return
     with Store.open(db_url(ctx)) as store:

@@ -16,7 +16,9 @@ from lqrrepro.store.errors import UnknownSelection
 from lqrrepro.store.store import RunFilter, RunSpec
 
 UPDATES_PER_CORE_SECOND = 250.0
-"""rough throughput of one CPU core on a (400, 300) network, minibatch 16, per seed; for estimates only"""
+"""minibatch updates per second of one CPU core for a lone seed of the paper's (400, 300) networks,
+rounded from a measurement on a busy 2-core machine (DQN 210, DDPG 170 per s; in cohorts of 4 seeds
+780 and 430 per seed and s). For ``queue --dry-run`` estimates only: cohorts run several times faster."""
 
 
 @dataclass(frozen=True)
