@@ -29,17 +29,12 @@ SMALL = ["network.hidden=[8,8]"]
 
 def _setup(variant: str, env: str, seeds=(0, 1), overrides=()):
     recipe = load_recipe("paper", [*SMALL, *overrides])
-    v = variant_from_parts(*embed_parts(variant))
+    v = VARIANTS[variant]
     task = make_task(recipe, env)
     base = cohort.make_algorithm(recipe, v._replace(embedding="none", learned_dynamics=False), task, "cpu")
     algo, hooks = embed.embed_algorithm(base, recipe, v, task)
     state = new_cohort_state(algo, task, recipe, v.name, env, list(seeds), "cpu")
     return recipe, task, algo, hooks, state
-
-
-def embed_parts(name: str):
-    v = VARIANTS[name]
-    return v.algorithm, v.embedding, v.learned_dynamics
 
 
 # ---- capture: the sMDP transition (Eq. smdp) -----------------------------------------------------------
