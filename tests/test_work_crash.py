@@ -146,7 +146,7 @@ def test_crash_one_worker_killed_then_resumed(
 def test_sigint_releases_runs_then_next_work_resumes(tmp_path: Path) -> None:
     url = f"sqlite:///{tmp_path / 'sigint.db'}"
     ckpt = tmp_path / "ckpt"
-    queue(url, "--variant", "DQN", "--env", "cartpole", "--set", "cartpole.protocol.learning_episodes=6")
+    queue(url, "--variant", "DQN", "--env", "pendulum", "--set", "pendulum.protocol.learning_episodes=8")
     proc = start_work(url, tmp_path, "first", "-j", "1")
     try:
         deadline = time.monotonic() + 90
@@ -175,7 +175,7 @@ def test_sigint_releases_runs_then_next_work_resumes(tmp_path: Path) -> None:
     runs = runs_frame(url)
     assert set(runs["state"]) == {"done"}
     eps = test_episodes_frame(url)
-    assert [list(g["test_index"]) for _, g in eps.groupby("run_id")] == [list(range(6))] * 2
+    assert [list(g["test_index"]) for _, g in eps.groupby("run_id")] == [list(range(8))] * 2
     with Store.open(url) as store:
         attempts = store.attempts()
     assert [(a["outcome"], a["resumed"]) for a in attempts] == [("released", False)] * 2 + [
