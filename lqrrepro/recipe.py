@@ -326,6 +326,11 @@ class Recipe:
         blob = json.dumps(self.run_content(variant, env), sort_keys=True, separators=(",", ":"))
         return hashlib.sha256(blob.encode()).hexdigest()[:24]
 
+    @classmethod
+    def from_dict(cls, raw: dict[str, Any], source: str = "<dict>") -> Recipe:
+        """Build and validate a recipe from a plain dict (``to_dict``'s output, or stored JSON)."""
+        return dataclasses.replace(_build(cls, raw, source, ""), source=source)
+
     def replace(self, overrides: dict[str, Any]) -> Recipe:
         """A copy with dotted-path overrides applied and validated."""
         raw = self.to_dict()

@@ -132,13 +132,11 @@ def provenance(device: str) -> Provenance:
 
 def recipe_from_content(content: str) -> Recipe:
     """Rebuild the recipe a run was queued with from its stored JSON (validated like a file)."""
-    from lqrrepro.recipe import _build  # the recipe loader's validating builder
-
     try:
         raw = json.loads(content)
     except json.JSONDecodeError as e:
         raise RecipeError(f"stored recipe is not valid JSON: {e}") from None
-    return _build(Recipe, raw, "<database>", "")
+    return Recipe.from_dict(raw, "<database>")
 
 
 # ------------------------------------------------------------------------------------------------
