@@ -58,12 +58,15 @@ def init_mlp(
 def dense(b: Tensor, x: Tensor, w: Tensor) -> Tensor:
     """``b + x @ w`` per seed: b (S, 1, out), x (S, B, in), w (S, in, out) -> (S, B, out).
 
-    CPU ``baddbmm`` takes a different kernel for a batch of one than for two or more, and the results
-    differ in the last bits. A lone seed is therefore computed as a batch of two (itself twice, the
-    copy discarded), so a seed's numbers never depend on the size of its cohort. The discarded copy
-    gets a zero gradient, so the parameters' gradient is exactly the seed's own.
+    For a batch of one seed and one output column, CPU ``baddbmm`` takes a different kernel (a
+    matrix-vector product) than for two or more seeds, and the results differ in the last bits. Such a
+    layer is therefore computed as a batch of two (the seed twice, the copy discarded), so a seed's
+    numbers never depend on the size of its cohort; the copy gets a zero gradient, so the parameters'
+    gradient is exactly the seed's own. Measured on this machine's CPU (MKL): every other layer shape
+    of the paper's networks, forward and backward, is bit-identical between S = 1 and S >= 2;
+    ``tests/test_learn_cohort.py`` checks the whole loop.
     """
-    if x.shape[0] == 1:
+    if x.shape[0] == 1 and w.shape[-1] == 1:
         return torch.baddbmm(torch.cat([b, b]), torch.cat([x, x]), torch.cat([w, w]))[:1]
     return torch.baddbmm(b, x, w)
 
