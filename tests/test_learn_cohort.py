@@ -262,3 +262,27 @@ def test_cli_run_prints_a_per_seed_summary(tmp_path):
     assert {(o["seed"], o["test_index"]) for o in objs} == {(0, 0), (2, 0)}
     needed = {"seed", "test_index", "learning_episodes", "learning_steps", "learning_time", "return", "steps"}
     assert needed | {"jerk", "wall_time", "variant", "env"} <= set(objs[0])
+
+
+def test_cli_sigterm_writes_checkpoints_exits_130_and_resumes(tmp_path):
+    runner = CliRunner()
+    ref = runner.invoke(
+        app, _cli_args("1-2", tmp_path / "ref.jsonl", tmp_path / "ref_ckpt"), catch_exceptions=False
+    )
+    assert ref.exit_code == 0, ref.output
+    ckpt, out = tmp_path / "ckpt", tmp_path / "out.jsonl"
+    cmd = [sys.executable, "-c", "from lqrrepro.cli import main; main()", *_cli_args("1-2", out, ckpt)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    deadline = time.monotonic() + 120
+    while not (ckpt.exists() and any(ckpt.glob("*.pt"))):
+        assert proc.poll() is None and time.monotonic() < deadline
+        time.sleep(0.005)
+    proc.send_signal(signal.SIGTERM)
+    stdout, _ = proc.communicate(timeout=60)
+    assert proc.returncode == 130, stdout.decode()
+    assert "stopped: checkpoints written" in stdout.decode()
+    states = [torch.load(p, weights_only=True) for p in sorted(ckpt.glob("*.pt"))]
+    assert len(states) == 2 and not any(s["finished"] for s in states)
+    resumed = runner.invoke(app, _cli_args("1-2", out, ckpt), catch_exceptions=False)
+    assert resumed.exit_code == 0 and "resumed" in resumed.output
+    assert _records(out) == _records(tmp_path / "ref.jsonl")
