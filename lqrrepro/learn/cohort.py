@@ -322,10 +322,10 @@ def write_atomic(obj: Any, path: Path) -> None:
         pass
 
 
-def _restore_seed(state: CohortState, s: int, ckpt: dict[str, Any], run_key: str) -> list[dict[str, Tensor]]:
+def _restore_seed(state: CohortState, s: int, ckpt: dict[str, Any], run_key: str) -> None:
     """Check ``ckpt`` against slot s and copy it in; raises ValueError if incompatible.
 
-    Returns nothing for the replay: the caller rebuilds the cohort memory from all seeds at once.
+    The replay memory is not copied here: the caller rebuilds the cohort memory from all seeds at once.
     """
     if ckpt.get("format") != CHECKPOINT_FORMAT:
         raise ValueError(f"checkpoint format {ckpt.get('format')!r}, expected {CHECKPOINT_FORMAT}")
@@ -365,7 +365,6 @@ def _restore_seed(state: CohortState, s: int, ckpt: dict[str, Any], run_key: str
         getattr(state, name)[s] = ckpt[name]
     state.last_trace[s] = ckpt["last_trace"]
     state.diagnostics[s] = ckpt["diagnostics"]
-    return []
 
 
 # ------------------------------------------------------------------------------------------------
