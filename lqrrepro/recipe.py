@@ -309,6 +309,8 @@ class Recipe:
         """The recipe content that affects a run of (variant, env): the shared sections and that task."""
         d = self.to_dict()
         content = {k: v for k, v in d.items() if k not in (*TASK_NAMES, "sweep", "name")}
+        # How often a run checkpoints does not change its result (resume is bit-identical).
+        content["protocol"] = {k: v for k, v in d["protocol"].items() if k != "checkpoint_interval_s"}
         content["task"] = d[env]
         content["variant"] = variant
         content["env"] = env
@@ -348,8 +350,9 @@ class Recipe:
 def resolve_recipe_path(name_or_path: str | Path) -> Path:
     """A recipe by file path, or by name (``paper``) in the project's or the package's recipes/."""
     p = Path(name_or_path)
-    if p.is_file():
-        return p
+    for candidate in (p, p.with_name(f"{p.name}.toml")):
+        if candidate.is_file():
+            return candidate
     for base in (RECIPES_DIR, PACKAGED_RECIPES_DIR):
         for candidate in (base / p.name, base / f"{p.name}.toml"):
             if candidate.is_file():
@@ -360,17 +363,45 @@ def resolve_recipe_path(name_or_path: str | Path) -> Path:
 def load_recipe(name_or_path: str | Path = "paper", overrides: list[str] | None = None) -> Recipe:
     """Load and validate a recipe, then apply ``key=value`` overrides."""
     path = resolve_recipe_path(name_or_path)
-    try:
-        raw = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as e:
-        raise RecipeError(f"recipe {path}: not valid TOML: {e}") from None
-    except OSError as e:
-        raise RecipeError(f"recipe {path}: cannot read: {e.strerror}") from None
+    raw = _read_with_base(path, seen=())
     for item in overrides or []:
         key, value = parse_override(item)
         _set_path(raw, key, value, str(path))
     recipe = _build(Recipe, raw, str(path), "")
     return dataclasses.replace(recipe, source=str(path))
+
+
+def _read_toml(path: Path) -> dict[str, Any]:
+    try:
+        return tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as e:
+        raise RecipeError(f"recipe {path}: not valid TOML: {e}") from None
+    except OSError as e:
+        raise RecipeError(f"recipe {path}: cannot read: {e.strerror}") from None
+
+
+def _read_with_base(path: Path, seen: tuple[Path, ...]) -> dict[str, Any]:
+    """A recipe's raw tables; ``extends = "paper"`` starts from that recipe and overrides its keys."""
+    raw = _read_toml(path)
+    base = raw.pop("extends", None)
+    if base is None:
+        return raw
+    if not isinstance(base, str):
+        raise RecipeError(f"{path}: extends must be a recipe name or path, found {base!r}")
+    base_path = resolve_recipe_path(base if Path(base).is_absolute() else path.parent / base)
+    if base_path.resolve() in seen or base_path.resolve() == path.resolve():
+        raise RecipeError(f"{path}: extends {base!r} forms a cycle")
+    merged = _read_with_base(base_path, (*seen, path.resolve()))
+    _deep_merge(merged, raw)
+    return merged
+
+
+def _deep_merge(into: dict[str, Any], other: dict[str, Any]) -> None:
+    for key, value in other.items():
+        if isinstance(value, dict) and isinstance(into.get(key), dict):
+            _deep_merge(into[key], value)
+        else:
+            into[key] = value
 
 
 def parse_override(item: str) -> tuple[str, Any]:

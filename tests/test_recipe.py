@@ -117,3 +117,34 @@ def test_replace_and_task_lookup():
     assert r.replace({"flyer.obstacle": False}).flyer.obstacle is False
     with pytest.raises(LqrreproError, match="unknown task 'acrobot'; valid: pendulum, cartpole, flyer"):
         r.task("acrobot")
+
+
+def test_extends_overrides_only_the_keys_it_names(tmp_path) -> None:
+    child = tmp_path / "child.toml"
+    child.write_text('extends = "paper"\nname = "child"\n[pendulum.protocol]\nlearning_episodes = 7\n')
+    r, paper = load_recipe(child), load_recipe("paper")
+    assert r.name == "child" and r.pendulum.protocol.learning_episodes == 7
+    assert r.pendulum.protocol.gamma == paper.pendulum.protocol.gamma
+    assert r.flyer == paper.flyer and r.dqn == paper.dqn
+    assert r.run_key("DQN", "flyer", 3) == paper.run_key("DQN", "flyer", 3)
+    assert r.run_key("DQN", "pendulum", 3) != paper.run_key("DQN", "pendulum", 3)
+
+
+def test_extends_cycle_and_bad_key_in_child_are_errors(tmp_path) -> None:
+    a, b = tmp_path / "a.toml", tmp_path / "b.toml"
+    a.write_text('extends = "b"\n')
+    b.write_text('extends = "a"\n')
+    with pytest.raises(RecipeError, match="cycle"):
+        load_recipe(a)
+    bad = tmp_path / "bad.toml"
+    bad.write_text('extends = "paper"\n[flyer]\nobstacel = false\n')
+    with pytest.raises(RecipeError, match=r"bad\.toml.*'flyer\.obstacel'"):
+        load_recipe(bad)
+
+
+def test_checkpoint_interval_does_not_change_the_run_key() -> None:
+    paper = load_recipe("paper")
+    other = load_recipe("paper", ["protocol.checkpoint_interval_s=5", "protocol.trace_every=3"])
+    assert other.run_key("DDPG", "cartpole", 0) != paper.run_key("DDPG", "cartpole", 0)  # traces differ
+    same = load_recipe("paper", ["protocol.checkpoint_interval_s=5"])
+    assert same.run_key("DDPG", "cartpole", 0) == paper.run_key("DDPG", "cartpole", 0)
