@@ -52,8 +52,13 @@ def _analytic(recipe, env: str) -> tuple[np.ndarray, np.ndarray]:
         c = recipe.pendulum
         # theta_ddot = (m g l sin(theta) - b w - K^2/R w + K/R u) / J, at theta = 0 (obs angle pi)
         Ac = np.array(
-            [[0.0, 1.0], [c.mass * c.gravity * c.length / c.inertia,
-                          -(c.damping + c.torque_constant**2 / c.resistance) / c.inertia]]
+            [
+                [0.0, 1.0],
+                [
+                    c.mass * c.gravity * c.length / c.inertia,
+                    -(c.damping + c.torque_constant**2 / c.resistance) / c.inertia,
+                ],
+            ]
         )
         Bc = np.array([[0.0], [c.torque_constant / (c.resistance * c.inertia)]])
     elif env == "cartpole":
@@ -127,6 +132,7 @@ def test_linearize_is_exact_on_a_linear_map_and_checks_shapes():
     lin = linearize(lambda x, u: x @ A0.T + u @ B0.T + 1.0, x0, u0, 1e-3)
     np.testing.assert_allclose(lin.A, A0, atol=1e-10)
     np.testing.assert_allclose(lin.B, B0, atol=1e-10)
+
     # central, not one-sided: a quadratic term has no first-order bias at x0
     def square(x, u):
         return np.stack([x[:, 0] ** 2 + u[:, 0]], axis=1)
