@@ -34,7 +34,8 @@ from lqrrepro.analysis.stats import published_cells
 from lqrrepro.cli import app
 from lqrrepro.recipe import load_recipe
 
-PAPER_TEX = Path("/work/shared/reference/caarls2020-paper.tex")
+# shared/ lies beside the checkout, on developer machines and in CI alike.
+PAPER_TEX = Path(__file__).resolve().parents[2] / "shared" / "reference" / "caarls2020-paper.tex"
 
 
 @pytest.fixture(scope="module")
