@@ -503,7 +503,42 @@ def train_cohort(
     Returns when every seed has finished or ``should_stop()`` became true (after checkpointing).
     """
     # Denormals flushed to zero, as TF1's CPU executor did: tiny Adam moments otherwise cost 10x time.
+    # The flag is process-wide CPU state, so it is switched back off for the caller afterwards.
     torch.set_flush_denormal(True)
+    try:
+        return _train_cohort(
+            recipe,
+            variant,
+            env,
+            seeds,
+            sink,
+            checkpoint_dir=checkpoint_dir,
+            device=device,
+            should_stop=should_stop,
+            on_progress=on_progress,
+            checkpoint_interval_s=checkpoint_interval_s,
+            on_warning=on_warning,
+            clock=clock,
+        )
+    finally:
+        torch.set_flush_denormal(False)
+
+
+def _train_cohort(
+    recipe: Recipe,
+    variant: str,
+    env: str,
+    seeds: Sequence[int],
+    sink: Sink,
+    *,
+    checkpoint_dir: str | Path | None,
+    device: str,
+    should_stop: Callable[[], bool] | None,
+    on_progress: Callable[[CohortProgress], None] | None,
+    checkpoint_interval_s: float | None,
+    on_warning: Callable[[str], None] | None,
+    clock: Callable[[], float],
+) -> CohortResult:
     v = parse_variant(variant)
     variant = v.name
     if not seeds or len(set(seeds)) != len(seeds):
