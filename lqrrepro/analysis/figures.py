@@ -179,6 +179,7 @@ def figure_learning_curves(
         for i, env in enumerate(envs):
             for j, fam in enumerate(families):
                 ax: Axes = axes[i][j]
+                shown: list[float] = []  # means and threshold: the y-range; wide early CIs are clipped
                 for v in variants:
                     if family(v) != fam:
                         continue
@@ -188,8 +189,14 @@ def figure_learning_curves(
                     color = variant_color(v)
                     ax.fill_between(c["time"], c["lo"], c["hi"], color=color, alpha=0.12, linewidth=0)
                     ax.plot(c["time"], c["mean"], color=color, label=v)
+                    shown.extend(np.asarray(c["mean"], dtype=float)[np.isfinite(c["mean"])])
                 if env in thresholds:
                     ax.axhline(thresholds[env], color="0.3", linestyle=":", linewidth=0.8, label="threshold")
+                    shown.append(float(thresholds[env]))
+                if shown:
+                    low, high = min(shown), max(shown)
+                    pad = 0.15 * (high - low) if high > low else 1.0
+                    ax.set_ylim(low - pad, high + pad)
                 ax.set_title(f"{ENV_TITLES.get(env, env)}, {fam}")
                 ax.set_xlabel("learning time (s)")
                 ax.set_ylabel("test return")
