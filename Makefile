@@ -2,7 +2,8 @@
 PYTHON ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
-TORCH_PIN := torch==2.13.0   # the CPU build; a bare "torch" would pull a multi-GB CUDA build
+# The CPU build, from local disk here; a bare "torch" would pull a multi-GB CUDA build.
+TORCH_PIN := torch==2.13.0
 
 .PHONY: setup test test-all lint bench clean
 
