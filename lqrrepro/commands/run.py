@@ -15,26 +15,7 @@ from lqrrepro.errors import LqrreproError
 from lqrrepro.learn.sink import JsonlSink, ListSink, Sink, TestRecord, read_jsonl_records
 from lqrrepro.learn.variants import VARIANTS, parse_variant
 from lqrrepro.recipe import TASK_NAMES, load_recipe
-
-
-def parse_seeds(text: str) -> list[int]:
-    """``"0-9"``, ``"7"`` or ``"0,3,5-6"`` -> sorted distinct seeds."""
-    seeds: set[int] = set()
-    for part in text.split(","):
-        part = part.strip()
-        try:
-            if "-" in part:
-                lo, hi = (int(x) for x in part.split("-", 1))
-                if hi < lo:
-                    raise ValueError
-                seeds.update(range(lo, hi + 1))
-            else:
-                seeds.add(int(part))
-        except ValueError:
-            raise LqrreproError(f"bad --seeds {text!r}: use e.g. 0-9, 7 or 0,3,5-6") from None
-    if not seeds or min(seeds) < 0:
-        raise LqrreproError(f"bad --seeds {text!r}: seeds are integers >= 0")
-    return sorted(seeds)
+from lqrrepro.store.sweep import parse_seeds
 
 
 class _TeeSink:
@@ -104,7 +85,7 @@ def run(
     if steps is not None:
         extra += [f"{env}.protocol.learning_steps={steps}", f"{env}.protocol.learning_episodes=0"]
     rec = load_recipe(recipe, extra)
-    seed_list = parse_seeds(seeds)
+    seed_list = list(parse_seeds(seeds))
     torch.set_num_threads(1)
 
     base: Sink = JsonlSink(out, extra={"variant": v.name, "env": env}) if out is not None else ListSink()

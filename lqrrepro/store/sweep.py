@@ -67,11 +67,11 @@ def parse_seeds(text: str) -> tuple[int, ...]:
         part = part.strip()
         m = re.fullmatch(r"(\d+)(?:\s*-\s*(\d+))?", part)
         if not m:
-            raise UnknownSelection(f"--seeds {text!r}: expected seeds like 0-19 or 0,3,5-7")
+            raise UnknownSelection(f"bad --seeds {text!r}: expected seeds like 0-19 or 0,3,5-7")
         lo = int(m.group(1))
         hi = int(m.group(2)) if m.group(2) is not None else lo
         if hi < lo:
-            raise UnknownSelection(f"--seeds {text!r}: range {part} is empty")
+            raise UnknownSelection(f"bad --seeds {text!r}: range {part} is empty")
         seeds.update(range(lo, hi + 1))
     return tuple(sorted(seeds))
 
