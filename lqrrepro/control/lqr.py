@@ -309,7 +309,7 @@ def known_model_lqr(task: Any, method: str | None = None) -> LqrController:
     ----------
     task : lqrrepro.envs Task
     method : {'scipy', 'iteration'}, optional
-        DARE solver; default ``task.config.lqr.dare_method`` if the recipe has it, else 'scipy'.
+        DARE solver; default ``task.config.lqr.dare_method`` (the recipe's).
 
     Returns
     -------
@@ -317,7 +317,7 @@ def known_model_lqr(task: Any, method: str | None = None) -> LqrController:
     """
     cfg = task.config.lqr
     if method is None:
-        method = getattr(cfg, "dare_method", "scipy")
+        method = cfg.dare_method
     x_d = np.asarray(task.goal_obs, dtype=float)
     u_d = np.asarray(task.goal_action, dtype=float)
     A, B = linearize(task.obs_step, x_d, u_d, cfg.jacobian_step)
