@@ -73,10 +73,11 @@ def adam_step(
         return adam_step_reference(params, grads, state, mask, lr, beta1, beta2, eps)
     names = list(params)
     new_step = state.step + mask.to(torch.int64)
-    steps = new_step.tolist()
-    chosen = mask.tolist()
-    for t in sorted({steps[s] for s in range(len(steps)) if chosen[s]}):
-        group = [s for s in range(len(steps)) if chosen[s] and steps[s] == t]
+    groups: dict[int, list[int]] = {}  # step count -> the updating seeds at it, one pass
+    for s, (t, chosen) in enumerate(zip(new_step.tolist(), mask.tolist(), strict=True)):
+        if chosen:
+            groups.setdefault(t, []).append(s)
+    for t, group in sorted(groups.items()):
         count = torch.tensor(float(t), device=state.step.device)
         torch._fused_adam_(
             [params[k][s] for s in group for k in names],
