@@ -196,6 +196,15 @@ def _no_data(*names: str) -> TestResult:
     return TestResult(UNDECIDED, "no data for " + ", ".join(names))
 
 
+def _equivalence(close: bool, p: float, detail: str) -> TestResult:
+    """HOLDS when the means are ``close``; else FAILS when the difference is significant, UNDECIDED if not."""
+    if close:
+        return TestResult(HOLDS, detail)
+    if p < ALPHA:
+        return TestResult(FAILS, detail)
+    return TestResult(UNDECIDED, detail)
+
+
 @dataclass(frozen=True)
 class Better:
     """``variant`` is better than ``other`` in ``metric`` on ``env`` (Welch, alpha)."""
@@ -231,11 +240,7 @@ class Equivalent:
             return _no_data(f"{self.variant if a is None else self.other} {self.env} {self.metric}")
         p = _p(a, b)
         detail = f"{self.env} {self.metric}: {self.variant} {_fmt(a)} vs {self.other} {_fmt(b)}, p={p:.2g}"
-        if abs(a.mean - b.mean) <= min(a.ci, b.ci):
-            return TestResult(HOLDS, detail)
-        if p < ALPHA:
-            return TestResult(FAILS, detail)
-        return TestResult(UNDECIDED, detail)
+        return _equivalence(abs(a.mean - b.mean) <= min(a.ci, b.ci), p, detail)
 
 
 @dataclass(frozen=True)
@@ -259,11 +264,7 @@ class BestOrEquivalent:
         detail = (
             f"{self.env} {self.metric}: {self.variant} {_fmt(a)} vs best {best_name} {_fmt(best)}, p={p:.2g}"
         )
-        if abs(a.mean - best.mean) <= best.ci:
-            return TestResult(HOLDS, detail)
-        if p < ALPHA:
-            return TestResult(FAILS, detail)
-        return TestResult(UNDECIDED, detail)
+        return _equivalence(abs(a.mean - best.mean) <= best.ci, p, detail)
 
 
 @dataclass(frozen=True)
