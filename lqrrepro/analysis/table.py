@@ -14,7 +14,7 @@ A cell with fewer seeds than the recipe asks for is refused unless ``allow_parti
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import pandas as pd
@@ -354,13 +354,3 @@ def render_table(cells: pd.DataFrame, spec: TableSpec, fmt: str, bold: BoldRule 
     if fmt == "csv":
         return render_csv(cells, spec)
     raise AnalysisError(f"unknown table format {fmt!r}; valid: {', '.join(FORMATS)}")
-
-
-def select_recipe_runs(
-    episodes: pd.DataFrame, spec: TableSpec, seeds: Sequence[int] | None = None
-) -> pd.DataFrame:
-    """The test episodes of the spec's variants, envs and seeds 0..seeds-1 (others are ignored)."""
-    keep = episodes["variant"].isin(spec.variants) & episodes["env"].isin(spec.envs)
-    allowed = range(spec.seeds) if seeds is None else seeds
-    keep &= episodes["seed"].isin(list(allowed))
-    return episodes[keep]
