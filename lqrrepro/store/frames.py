@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any
 
 import pandas as pd
-from sqlalchemy import select
+from sqlalchemy import ColumnElement, and_, select
 
 from lqrrepro.store.models import DiagnosticModel, RunModel, RunState, TestEpisodeModel, TraceModel
 from lqrrepro.store.store import RunFilter, Store
@@ -72,8 +72,18 @@ def _filter(
     )
 
 
-def _states(states: Iterable[str] | None) -> list[RunState] | None:
-    return None if states is None else [RunState(s) for s in states]
+def _where(
+    recipe: str | None,
+    variants: Iterable[str] | None,
+    envs: Iterable[str] | None,
+    seeds: Iterable[int] | None,
+    states: Iterable[str] | None,
+) -> ColumnElement[bool]:
+    """The run filter of the frame functions, narrowed to ``states`` when given."""
+    clause = _filter(recipe, variants, envs, seeds).clause()
+    if states is not None:
+        clause = and_(clause, RunModel.state.in_([RunState(s) for s in states]))
+    return clause
 
 
 def _read(store: Store, stmt: Any, columns: list[str]) -> pd.DataFrame:
@@ -117,10 +127,7 @@ def runs_frame(
             RunModel.learning_steps,
             RunModel.learning_time,
             RunModel.last_error,
-        ).where(_filter(recipe, variants, envs, seeds).clause())
-        st = _states(states)
-        if st is not None:
-            stmt = stmt.where(RunModel.state.in_(st))
+        ).where(_where(recipe, variants, envs, seeds, states))
         return _read(store, stmt.order_by(RunModel.run_id), RUN_COLUMNS)
 
 
@@ -154,11 +161,8 @@ def test_episodes_frame(
                 t.wall_time,
             )
             .join(RunModel, RunModel.run_id == t.run_id)
-            .where(_filter(recipe, variants, envs, seeds).clause())
+            .where(_where(recipe, variants, envs, seeds, states))
         )
-        st = _states(states)
-        if st is not None:
-            stmt = stmt.where(RunModel.state.in_(st))
         df = _read(store, stmt.order_by(t.run_id, t.test_index), EPISODE_COLUMNS)
     return df.astype({"return": float, "jerk": float, "wall_time": float}) if len(df) else df
 
