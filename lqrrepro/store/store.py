@@ -429,14 +429,7 @@ class Store:
                 return None
             ids = [r.run_id for r in rows]
             # The holders of reclaimed runs lost them: close their attempts.
-            lost = set(
-                s.execute(
-                    update(AttemptModel)
-                    .where(AttemptModel.run_id.in_(ids), AttemptModel.outcome == "running")
-                    .values(outcome="lost", finished_at=now)
-                    .returning(AttemptModel.run_id)
-                ).scalars()
-            )
+            lost = self._close_attempts(s, ids, "lost", now)
             started = s.execute(select(now)).scalar_one()
             s.execute(
                 AttemptModel.__table__.insert(),
@@ -475,6 +468,20 @@ class Store:
                 ),
             )
 
+    @staticmethod
+    def _close_attempts(s: Session, ids: Sequence[int], outcome: str, now: Any) -> set[int]:
+        """Close the still-running attempts of runs ``ids`` as ``outcome``; the run ids they belonged to."""
+        if not ids:
+            return set()
+        return set(
+            s.execute(
+                update(AttemptModel)
+                .where(AttemptModel.run_id.in_(ids), AttemptModel.outcome == "running")
+                .values(outcome=outcome, finished_at=now)
+                .returning(AttemptModel.run_id)
+            ).scalars()
+        )
+
     def _fail_exhausted(self, s: Session) -> None:
         """Runs whose holder stopped heartbeating on their last allowed attempt end as failed."""
         now = self._now()
@@ -500,12 +507,7 @@ class Store:
                 .returning(RunModel.run_id)
             ).scalars()
         )
-        if ids:
-            s.execute(
-                update(AttemptModel)
-                .where(AttemptModel.run_id.in_(ids), AttemptModel.outcome == "running")
-                .values(outcome="lost", finished_at=now)
-            )
+        self._close_attempts(s, ids, "lost", now)
 
     def heartbeat(self, token: str, lease_s: float) -> set[int]:
         """Extend the lease of every run ``token`` still holds; the run ids still held."""
@@ -750,12 +752,7 @@ class Store:
                     .returning(RunModel.run_id)
                 ).scalars()
             )
-            if ids:
-                s.execute(
-                    update(AttemptModel)
-                    .where(AttemptModel.run_id.in_(ids), AttemptModel.outcome == "running")
-                    .values(outcome="cancelled", finished_at=now)
-                )
+            self._close_attempts(s, ids, "cancelled", now)
         return len(ids)
 
     # ----------------------------------------------------------------------------------------
