@@ -23,6 +23,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from lqrrepro.learn.dqn import bootstrapped
 from lqrrepro.learn.nets import Params, clone, critic, init_actor, init_critic, mlp
 from lqrrepro.learn.optim import AdamState, adam_init, adam_step
 from lqrrepro.learn.replay import Transitions
@@ -97,9 +98,7 @@ def ddpg_target(
             )
             q_extra = critic(critic_target, feat, extra_action_in.reshape(S, B * k, m)).reshape(S, B, k)
             q_next = torch.maximum(q_next, q_extra.max(dim=-1).values)
-        discount = torch.pow(gamma, batch.n_steps.to(torch.float32))
-        bootstrap = torch.where(batch.absorbing, torch.zeros_like(q_next), discount * q_next)
-        return reward_scale * batch.reward + bootstrap
+        return bootstrapped(batch, q_next, gamma, reward_scale)
 
 
 def critic_loss(crit: Params, batch: Transitions, action_in: Tensor, y: Tensor) -> Tensor:

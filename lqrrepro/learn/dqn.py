@@ -90,9 +90,14 @@ def td_target(
     """
     with torch.no_grad():
         q_next = q_values(q_target, batch.next_feat, next_action_in).max(dim=-1).values  # (S, B)
-        discount = torch.pow(gamma, batch.n_steps.to(torch.float32))  # (S, B)
-        bootstrap = torch.where(batch.absorbing, torch.zeros_like(q_next), discount * q_next)
-        return reward_scale * batch.reward + bootstrap
+        return bootstrapped(batch, q_next, gamma, reward_scale)
+
+
+def bootstrapped(batch: Transitions, q_next: Tensor, gamma: float, reward_scale: float) -> Tensor:
+    """``scale r + gamma**tau q_next``, no gamma term where absorbing (DQN's and DDPG's target). -> (S, B)."""
+    discount = torch.pow(gamma, batch.n_steps.to(torch.float32))  # (S, B)
+    bootstrap = torch.where(batch.absorbing, torch.zeros_like(q_next), discount * q_next)
+    return reward_scale * batch.reward + bootstrap
 
 
 def q_loss(q_net: Params, batch: Transitions, action_in: Tensor, y: Tensor) -> Tensor:
