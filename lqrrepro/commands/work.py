@@ -128,7 +128,7 @@ def work(
             pool.run(on_event, on_tick)
     else:
         pool.run(on_event, on_tick)
-    counts = pool.counts()
+    counts: dict[str, int] = state["counts"]  # type: ignore[assignment]  # the run's last tick, after all exited
     typer.echo(
         f"{counts['done']} done, {counts['failed']} failed, {counts['queued']} queued, "
         f"{counts['running']} running, {counts['cancelled']} cancelled"
