@@ -458,9 +458,9 @@ class Pool:
 
         old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
         try:
-            for p in procs:
+            for view, p in zip(self.views, procs, strict=True):
                 p.start()
-                self.views[procs.index(p)].pid = p.pid or 0
+                view.pid = p.pid or 0
             reported: set[int] = set()
             next_tick = 0.0
             while True:
