@@ -5,6 +5,7 @@ from __future__ import annotations
 import typer
 
 from lqrrepro.cli import app, db_url
+from lqrrepro.commands._filters import EnvFilter, RecipeFilter, SeedsFilter, VariantFilter
 from lqrrepro.errors import LqrreproError
 from lqrrepro.store import Store, sweep
 
@@ -13,10 +14,10 @@ from lqrrepro.store import Store, sweep
 def cancel(
     ctx: typer.Context,
     all_: bool = typer.Option(False, "--all", help="every queued and running run"),
-    recipe: str | None = typer.Option(None, "--recipe", help="only runs of the recipe with this name"),
-    variant: list[str] = typer.Option([], "--variant", help="only this variant (repeatable)"),  # noqa: B008
-    env: list[str] = typer.Option([], "--env", help="only this task (repeatable)"),  # noqa: B008
-    seeds: str | None = typer.Option(None, "--seeds", help="seeds, e.g. 0-19 or 0,3,5-7"),
+    recipe: RecipeFilter = None,
+    variant: VariantFilter = [],  # noqa: B006 - never mutated
+    env: EnvFilter = [],  # noqa: B006
+    seeds: SeedsFilter = None,
 ) -> None:
     """Cancel queued and running runs; a worker running one stops writing it at its next write.
 

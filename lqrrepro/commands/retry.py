@@ -5,6 +5,7 @@ from __future__ import annotations
 import typer
 
 from lqrrepro.cli import app, db_url
+from lqrrepro.commands._filters import EnvFilter, RecipeFilter, SeedsFilter, VariantFilter
 from lqrrepro.store import RunState, Store, sweep
 
 
@@ -12,10 +13,10 @@ from lqrrepro.store import RunState, Store, sweep
 def retry(
     ctx: typer.Context,
     failed: bool = typer.Option(False, "--failed", help="only failed runs (default: failed and cancelled)"),
-    recipe: str | None = typer.Option(None, "--recipe", help="only runs of the recipe with this name"),
-    variant: list[str] = typer.Option([], "--variant", help="only this variant (repeatable)"),  # noqa: B008
-    env: list[str] = typer.Option([], "--env", help="only this task (repeatable)"),  # noqa: B008
-    seeds: str | None = typer.Option(None, "--seeds", help="seeds, e.g. 0-19 or 0,3,5-7"),
+    recipe: RecipeFilter = None,
+    variant: VariantFilter = [],  # noqa: B006 - never mutated
+    env: EnvFilter = [],  # noqa: B006
+    seeds: SeedsFilter = None,
     max_attempts: int | None = typer.Option(None, "--max-attempts", help="raise the runs' attempt limit"),
 ) -> None:
     """Requeue runs, up to their recipe's max attempts.

@@ -10,6 +10,7 @@ from rich.live import Live
 from rich.table import Table
 
 from lqrrepro.cli import app, db_url
+from lqrrepro.commands._filters import EnvFilter, RecipeFilter, VariantFilter
 from lqrrepro.store import FailedRun, RunState, StatusReport, Store, sweep
 
 STATES = [s.value for s in RunState]
@@ -65,9 +66,9 @@ def render_status(report: StatusReport, where: str) -> Group:
 def status(
     ctx: typer.Context,
     watch: bool = typer.Option(False, "--watch", help="refresh every 2 s until Ctrl-C"),
-    recipe: str | None = typer.Option(None, "--recipe", help="only runs of the recipe with this name"),
-    variant: list[str] = typer.Option([], "--variant", help="only this variant (repeatable)"),  # noqa: B008
-    env: list[str] = typer.Option([], "--env", help="only this task (repeatable)"),  # noqa: B008
+    recipe: RecipeFilter = None,
+    variant: VariantFilter = [],  # noqa: B006 - never mutated
+    env: EnvFilter = [],  # noqa: B006
 ) -> None:
     """Counts by state per variant and task, running runs with their progress, failures with their error.
 
