@@ -177,10 +177,10 @@ class FencedSink:
         return write()
 
     def _lose(self, run_ids: set[int]) -> None:
-        new = run_ids - self.lost
+        with self._lock:  # the heartbeat thread and the learner both call this: report each run once
+            new = run_ids - self.lost
+            self.lost |= new
         if new:
-            with self._lock:
-                self.lost |= new
             self._on_lost(new)
 
     def write_records(self, records: Sequence[Any]) -> None:
