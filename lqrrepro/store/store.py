@@ -39,6 +39,7 @@ from sqlalchemy.engine import URL
 from sqlalchemy.orm import Session, sessionmaker
 
 from lqrrepro.store.engine import display_url, make_engine, parse_url, prepare_database, session_scope
+from lqrrepro.store.errors import StoreError
 from lqrrepro.store.models import (
     AttemptModel,
     DiagnosticModel,
@@ -724,6 +725,8 @@ class Store:
         self, flt: RunFilter, *, states: Sequence[RunState], max_attempts: int | None = None
     ) -> RetryResult:
         """Requeue runs in ``states`` that have attempts left (optionally raising their limit first)."""
+        if max_attempts is not None and max_attempts < 1:
+            raise StoreError(f"--max-attempts {max_attempts}: a run needs at least one attempt")
         with self.session() as s:
             sel = and_(flt.clause(), RunModel.state.in_(states))
             self._lock(s, sel)
