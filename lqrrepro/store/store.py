@@ -36,7 +36,7 @@ from sqlalchemy import (
 )
 from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.engine import URL
-from sqlalchemy.orm import Session, sessionmaker
+from sqlalchemy.orm import Session, defer, sessionmaker
 
 from lqrrepro.store.engine import display_url, make_engine, parse_url, prepare_database, session_scope
 from lqrrepro.store.errors import StoreError
@@ -704,6 +704,7 @@ class Store:
                 )
                 for r in s.execute(
                     select(RunModel)
+                    .options(defer(RunModel.recipe_content))
                     .where(where, RunModel.state == RunState.running)
                     .order_by(RunModel.run_id)
                 ).scalars()
@@ -714,6 +715,7 @@ class Store:
                 )
                 for r in s.execute(
                     select(RunModel)
+                    .options(defer(RunModel.recipe_content))  # a recipe's JSON per row: not needed here
                     .where(where, RunModel.state == RunState.failed)
                     .order_by(RunModel.run_id)
                     .limit(max_failed)
