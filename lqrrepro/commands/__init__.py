@@ -1,4 +1,4 @@
 """CLI commands, one module per group; each imports ``app`` from ``lqrrepro.cli`` and adds to it.
 
-Modules are imported in name order, which is also the order of ``lqrrepro --help``.
+Modules are imported in name order; ``lqrrepro --help`` lists commands in ``cli._COMMAND_ORDER``.
 """
