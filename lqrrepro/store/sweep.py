@@ -90,16 +90,17 @@ def format_seeds(seeds: Sequence[int]) -> str:
     return ",".join(out)
 
 
-def canonical_variants(recipe: Recipe, names: Sequence[str]) -> tuple[str, ...]:
-    """Recipe variant names for ``names`` (case-insensitive); an unknown one is an error listing the valid."""
-    known = {v.lower(): v for v in recipe.sweep.variants}
+def canonical_variants(recipe: Recipe | None, names: Sequence[str]) -> tuple[str, ...]:
+    """Variant names for ``names`` (case-insensitive), of ``recipe``'s sweep or else of every known variant;
+    an unknown one is an error listing the valid."""
+    valid = tuple(recipe.sweep.variants) if recipe is not None else known_variants()
+    known = {v.lower(): v for v in valid}
     out = []
     for name in names:
         v = known.get(name.strip().lower())
         if v is None:
-            raise UnknownSelection(
-                f"recipe {recipe.name} has no variant {name!r}; known: {', '.join(recipe.sweep.variants)}"
-            )
+            where = f"recipe {recipe.name} has" if recipe is not None else "there is"
+            raise UnknownSelection(f"{where} no variant {name!r}; known: {', '.join(known.values())}")
         out.append(v)
     return tuple(dict.fromkeys(out))
 
@@ -149,16 +150,9 @@ def run_filter(
     recipe_name: str | None, variants: Sequence[str], envs: Sequence[str], seeds: str | None
 ) -> RunFilter:
     """A :class:`RunFilter` from CLI filters; variant and task names are checked against the known ones."""
-    known = {v.lower(): v for v in known_variants()}
-    canon = []
-    for name in variants:
-        v = known.get(name.strip().lower())
-        if v is None:
-            raise UnknownSelection(f"no variant {name!r}; known: {', '.join(known.values())}")
-        canon.append(v)
     return RunFilter(
         recipe_name=recipe_name,
-        variants=tuple(canon),
+        variants=canonical_variants(None, variants) if variants else (),
         envs=canonical_envs(None, envs) if envs else (),
         seeds=parse_seeds(seeds) if seeds else (),
     )
