@@ -1,44 +1,63 @@
-"""Seed-steps per second of the lockstep engine against a plain one-seed reference, in the same run.
+"""Seed-steps per second of the engine against the plain one-seed learner a careful user would write.
 
-    .venv/bin/python bench/bench_learn.py [--steps 200] [--sizes 1,5,10,20] [--algos DQN,DDPG] [--procs 1,2]
+    .venv/bin/python bench/bench_learn.py [--steps 300] [--sizes 10] [--algos DQN,DDPG] [--rounds 3]
+                                          [--paths bare,real] [--base /path/to/other/checkout] [--procs 1]
 
-For each algorithm on the pendulum:
+Every measurement runs in a fresh child process with one torch thread, on the pendulum, with updates
+from the first step (``ddpg.warmup_transitions = 1``):
 
-- ``reference``: one seed, unbatched ``nn.Sequential`` networks, ``torch.optim.Adam`` with its defaults
-  (foreach), the same task, replay and 4 minibatches of 16 per step: what a plain CleanRL-style script costs;
-- ``cohort S``: :func:`lqrrepro.learn.cohort.train_cohort` with S seeds in one process;
-- with ``P`` processes, P copies run at once and the table gives the whole-machine throughput (sum).
+- ``reference``: one seed, ``nn.Sequential`` networks, ``torch.optim.Adam(fused=True)``, preallocated
+  replay tensors, the same 4 minibatches of 16 per step, the paper's target schedules (DQN hard copy
+  every ``dqn.target_interval`` updates, DDPG soft update every ``ddpg_target_interval``), 100-step
+  episodes, no test episodes: what a careful CleanRL-style script costs;
+- ``bare S``: :func:`lqrrepro.learn.cohort.train_cohort` with S seeds, no sink, no tests, no checkpoints:
+  the training loop alone;
+- ``real S``: what ``lqrrepro run`` / ``work`` do: the paper's recipe as it is (its test cadence and a
+  final test episode, its sink, a checkpoint per run at the end), here into a JSONL file and a
+  checkpoint directory, run length 3 episodes;
+- ``--base DIR``: the bare and real rows again with the engine of another checkout (e.g. a
+  ``git worktree`` of an older commit; its ``lqrrepro`` package is put first on the child's path), so
+  before/after ratios come from one invocation.
 
-Updates start at the first step (warm-up 1) and test episodes are switched off, so every step costs the
-same. The last column is the achieved share of this CPU's fp32 matrix-multiply rate (one thread, a
-1024 x 1024 ``torch.mm``), counting the multiply-adds of the networks' forward and backward passes.
-Everything runs with one thread per process (``torch.set_num_threads(1)``).
+Each row is measured ``--rounds`` times, the rows interleaved round by round, and the table shows the
+median. Two clocks: the process's CPU time (``time.process_time``: robust when other work shares the
+machine, what a dedicated core would do) and wall time. Each ratio is against the reference of the
+same round and clock. The first 10 steps of a run (allocation, the first updates) are not counted.
+With ``--procs P``, P copies of each child run at once and the rates are summed (whole machine; only
+meaningful on an otherwise idle machine). The last column is the share of one core's fp32
+matrix-multiply rate (a 1024 x 1024 ``torch.mm``) that the CPU-time rate achieves, counting the
+multiply-adds of the networks' forward and backward passes.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
+import statistics
 import subprocess
 import sys
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 import torch
 from torch import nn
 
 HIDDEN = (400, 300)
+BENCH_DIR = Path(__file__).resolve().parent
 
 
 def matmul_rate() -> float:
-    """fp32 GFLOP/s of one thread on a 1024 x 1024 matrix product."""
+    """fp32 GFLOP/s of one thread on a 1024 x 1024 matrix product (CPU time)."""
     a, b = torch.rand(1024, 1024), torch.rand(1024, 1024)
     for _ in range(3):
         a @ b
-    n, t = 10, time.perf_counter()
+    n, t = 10, time.process_time()
     for _ in range(n):
         a @ b
-    return 2 * 1024**3 * n / (time.perf_counter() - t) / 1e9
+    return 2 * 1024**3 * n / (time.process_time() - t) / 1e9
 
 
 def flops_per_seed_step(algo: str) -> float:
@@ -52,12 +71,11 @@ def flops_per_seed_step(algo: str) -> float:
         q = [f + m, *HIDDEN, 1]
         per_update = mlp(B * k, q) + 3 * mlp(B, q)  # target max over k; forward + backward (2x)
         return mlp(k, q) + U * per_update
-    actor, crit = [f, *HIDDEN, m], [f, HIDDEN[0] + m, HIDDEN[1], 1]
+    actor = [f, *HIDDEN, m]
 
     def critic(rows: int) -> float:
         return 2.0 * rows * (f * HIDDEN[0] + (HIDDEN[0] + m) * HIDDEN[1] + HIDDEN[1])
 
-    del crit
     per_update = (
         mlp(B, actor) + critic(B)  # target
         + 3 * critic(B)  # critic step
@@ -80,151 +98,216 @@ def _net(sizes: list[int], out: nn.Module | None = None) -> nn.Sequential:
     return nn.Sequential(*layers)
 
 
-def reference(algo: str, steps: int) -> float:
-    """Seed-steps per second of a plain one-seed learner on the pendulum."""
+class _Critic(nn.Module):
+    """Q(s, a) with the action entering at the second layer (the paper's DDPG critic)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.l1 = nn.Linear(3, HIDDEN[0])
+        self.rest = _net([HIDDEN[0] + 1, HIDDEN[1], 1])
+
+    def forward(self, s: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
+        return self.rest(torch.cat([torch.relu(self.l1(s)), a], -1)).squeeze(-1)
+
+
+def reference(algo: str, steps: int) -> np.ndarray:
+    """Seed-steps per second [CPU, wall] of a plain one-seed learner on the pendulum."""
     from lqrrepro.envs import make_task
     from lqrrepro.recipe import load_recipe
 
-    task = make_task(load_recipe("paper"), "pendulum")
+    recipe = load_recipe("paper")
+    task = make_task(recipe, "pendulum")
+    proto = task.config.protocol
     rng = np.random.default_rng(0)
-    gamma, scale = 0.99, 0.1
-    actions = torch.tensor([[-3.0], [0.0], [3.0]])
-    obs_buf, act_buf, rew_buf, next_buf = [], [], [], []
+    gamma, scale = proto.gamma, proto.reward_scale
+    actions = torch.tensor(np.asarray(task.discrete_actions), dtype=torch.float32)  # (3, 1)
+    high = float(task.action_high[0])
+    cap = steps + 16
+    obs_buf, next_buf = torch.zeros(cap, task.feature_dim), torch.zeros(cap, task.feature_dim)
+    act_buf, rew_buf = torch.zeros(cap, 1), torch.zeros(cap)
     if algo == "DQN":
         q, q_t = _net([4, *HIDDEN, 1]), _net([4, *HIDDEN, 1])
         q_t.load_state_dict(q.state_dict())
-        opt = torch.optim.Adam(q.parameters(), lr=1e-3)
+        opt = torch.optim.Adam(q.parameters(), lr=recipe.dqn.learning_rate, fused=True)
+        cand_in = ((actions + high) / (2 * high)).repeat(16, 1)  # (16 k, 1) unsigned normaliser
     else:
         actor, actor_t = _net([3, *HIDDEN, 1], nn.Tanh()), _net([3, *HIDDEN, 1], nn.Tanh())
-        c1, c2 = nn.Linear(3, 400), _net([401, 300, 1])
-        c1_t, c2_t = nn.Linear(3, 400), _net([401, 300, 1])
-        opt_c = torch.optim.Adam([*c1.parameters(), *c2.parameters()], lr=1e-3)
-        opt_a = torch.optim.Adam(actor.parameters(), lr=1e-4)
-
-        def critic(l1: nn.Module, l2: nn.Module, s: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
-            return l2(torch.cat([torch.relu(l1(s)), a], -1)).squeeze(-1)
-
+        crit, crit_t = _Critic(), _Critic()
+        actor_t.load_state_dict(actor.state_dict())
+        crit_t.load_state_dict(crit.state_dict())
+        opt_c = torch.optim.Adam(crit.parameters(), lr=recipe.ddpg.critic_learning_rate, fused=True)
+        opt_a = torch.optim.Adam(actor.parameters(), lr=recipe.ddpg.actor_learning_rate, fused=True)
+        pairs = list(zip(actor.parameters(), actor_t.parameters(), strict=True))
+        pairs += zip(crit.parameters(), crit_t.parameters(), strict=True)
+    tau = recipe.ddpg.tau
+    updates = 0
     x = task.test_start(1)
-    t0 = time.perf_counter()
-    for step in range(steps):
-        obs = task.observe(x)
-        feat = torch.as_tensor(task.features(obs), dtype=torch.float32)
+    t0 = None
+    for step in range(steps + 10):
+        if step == 10:
+            t0 = _clock()
+        feat = torch.as_tensor(task.features(task.observe(x)), dtype=torch.float32)  # (1, 3)
         with torch.no_grad():
             if algo == "DQN":
-                qs = q(torch.cat([feat.expand(3, 3), (actions + 3) / 6], -1)).squeeze(-1)
+                qs = q(torch.cat([feat.expand(3, 3), (actions + high) / (2 * high)], -1)).squeeze(-1)
                 a = actions[int(qs.argmax())] if rng.random() > 0.05 else actions[rng.integers(3)]
                 u = a.numpy()[None].astype(np.float64)
             else:
-                u = (actor(feat).numpy() * 3 + rng.normal(0, 1, (1, 1))).clip(-3, 3)
+                u = (actor(feat).numpy() * high + rng.normal(0, 1, (1, 1))).clip(-high, high)
         res = task.step(x, u)
-        nobs = task.observe(res.next_state)
-        obs_buf.append(feat[0])
-        act_buf.append(torch.as_tensor(u[0], dtype=torch.float32))
-        rew_buf.append(float(res.reward[0]))
-        next_buf.append(torch.as_tensor(task.features(nobs)[0], dtype=torch.float32))
-        x = res.next_state if (step + 1) % 100 else task.test_start(1)
-        for _ in range(4):
-            idx = rng.integers(0, len(obs_buf), 16)
-            s = torch.stack([obs_buf[i] for i in idx])
-            a = torch.stack([act_buf[i] for i in idx])
-            r = torch.tensor([rew_buf[i] for i in idx])
-            s2 = torch.stack([next_buf[i] for i in idx])
+        obs_buf[step], act_buf[step], rew_buf[step] = feat[0], torch.as_tensor(u[0]), float(res.reward[0])
+        next_buf[step] = torch.as_tensor(task.features(task.observe(res.next_state))[0])
+        x = res.next_state if (step + 1) % task.steps_per_episode else task.test_start(1)
+        idx = torch.from_numpy(rng.integers(0, step + 1, (4, 16)))
+        for i in idx:
+            s, a, r, s2 = obs_buf[i], act_buf[i], rew_buf[i], next_buf[i]
             if algo == "DQN":
                 with torch.no_grad():
-                    cand = torch.cat([s2.repeat_interleave(3, 0), ((actions + 3) / 6).repeat(16, 1)], -1)
+                    cand = torch.cat([s2.repeat_interleave(3, 0), cand_in], -1)
                     y = scale * r + gamma * q_t(cand).view(16, 3).max(1).values
-                loss = ((q(torch.cat([s, (a + 3) / 6], -1)).squeeze(-1) - y) ** 2).mean()
+                loss = ((q(torch.cat([s, (a + high) / (2 * high)], -1)).squeeze(-1) - y) ** 2).mean()
                 opt.zero_grad()
                 loss.backward()
                 opt.step()
+                updates += 1
+                if updates % recipe.dqn.target_interval == 0:
+                    q_t.load_state_dict(q.state_dict())
             else:
                 with torch.no_grad():
-                    y = scale * r + gamma * critic(c1_t, c2_t, s2, actor_t(s2))
-                loss = ((critic(c1, c2, s, a / 3) - y) ** 2).mean()
+                    y = scale * r + gamma * crit_t(s2, actor_t(s2))
+                loss = ((crit(s, a / high) - y) ** 2).mean()
                 opt_c.zero_grad()
                 loss.backward()
                 opt_c.step()
-                loss_a = -critic(c1, c2, s, actor(s)).sum()
+                loss_a = -crit(s, actor(s)).sum()
                 opt_a.zero_grad()
                 loss_a.backward()
                 opt_a.step()
-    return steps / (time.perf_counter() - t0)
+                updates += 1
+                if updates % proto.ddpg_target_interval == 0:
+                    with torch.no_grad():
+                        for p, pt in pairs:
+                            pt.mul_(1 - tau).add_(tau * p)
+    return steps / (_clock() - t0)
 
 
-def cohort(algo: str, S: int, steps: int) -> float:
-    """Seed-steps per second of train_cohort with S seeds (after its first 10 steps)."""
+def cohort(algo: str, S: int, steps: int, real: bool) -> np.ndarray:
+    """Seed-steps per second [CPU, wall] of train_cohort with S seeds, after its first 10 steps."""
     from lqrrepro.learn.cohort import train_cohort
-    from lqrrepro.learn.sink import NullSink
+    from lqrrepro.learn.sink import JsonlSink, NullSink
     from lqrrepro.recipe import load_recipe
 
-    recipe = load_recipe(
-        "paper",
-        [
+    length = (
+        ["pendulum.protocol.learning_episodes=3"]  # the recipe's tests: a final one; a checkpoint per run
+        if real
+        else [
             "pendulum.protocol.learning_episodes=0",
             f"pendulum.protocol.learning_steps={steps + 10}",
             "protocol.test_interval=1000000",
-            "ddpg.warmup_transitions=1",
-        ],
+        ]
     )
-    marks: dict[int, float] = {}
+    recipe = load_recipe("paper", [*length, "ddpg.warmup_transitions=1"])
+    marks: dict[int, np.ndarray] = {}
 
     def on_progress(p) -> None:  # noqa: ANN001
-        marks[int(p.learning_steps.max())] = time.perf_counter()
+        marks.setdefault(int(p.learning_steps.max()), _clock())
 
-    t0 = time.perf_counter()
-    train_cohort(recipe, algo, "pendulum", list(range(S)), NullSink(), on_progress=on_progress)
-    end = time.perf_counter()
+    with tempfile.TemporaryDirectory() as tmp:
+        sink = JsonlSink(Path(tmp) / "runs.jsonl") if real else NullSink()
+        ckpt = Path(tmp) / "ckpt" if real else None
+        t0 = _clock()
+        train_cohort(
+            recipe, algo, "pendulum", list(range(S)), sink, checkpoint_dir=ckpt, on_progress=on_progress
+        )
+        end = _clock()
+    total = 300 if real else steps + 10
     start_step = min((k for k in marks if k >= 10), default=0)
-    start = marks.get(start_step, t0)
-    return S * (steps + 10 - start_step) / (end - start)
+    return S * (total - start_step) / (end - marks.get(start_step, t0))
 
 
-def _one(kind: str, algo: str, S: int, steps: int) -> float:
+def _clock() -> np.ndarray:
+    """Both clocks at once: [CPU time of this process, wall time]."""
+    return np.array([time.process_time(), time.perf_counter()])
+
+
+def _one(kind: str, algo: str, S: int, steps: int) -> dict[str, float]:
+    """One measurement in this process: seed-steps/s by CPU time and by wall time."""
     torch.set_num_threads(1)
     torch.set_flush_denormal(True)
-    return reference(algo, steps) if kind == "reference" else cohort(algo, S, steps)
+    rates = reference(algo, steps) if kind == "reference" else cohort(algo, S, steps, kind == "real")
+    return {"cpu": float(rates[0]), "wall": float(rates[1])}
 
 
-def measure(kind: str, algo: str, S: int, steps: int, procs: int) -> float:
-    """Whole-machine seed-steps/s with ``procs`` copies at once."""
-    if procs == 1:
-        return _one(kind, algo, S, steps)
+def measure(kind: str, algo: str, S: int, steps: int, procs: int, base: str | None) -> dict[str, float]:
+    """Seed-steps/s (cpu and wall; summed over ``procs`` copies at once) of one child run each."""
     code = (
-        "import sys, json; sys.path.insert(0, 'bench'); import bench_learn as b; "
+        f"import sys, json; sys.path.insert(0, {str(BENCH_DIR)!r}); import bench_learn as b; "
         f"print(json.dumps(b._one({kind!r}, {algo!r}, {S}, {steps})))"
     )
-    children = [subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE) for _ in range(procs)]
-    return sum(json.loads(c.communicate()[0]) for c in children)
+    env = dict(os.environ)
+    if base is not None:
+        env["PYTHONPATH"] = os.pathsep.join([base, env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
+    children = [
+        subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, env=env) for _ in range(procs)
+    ]
+    results = [json.loads(c.communicate()[0].decode().strip().splitlines()[-1]) for c in children]
+    return {k: sum(r[k] for r in results) for k in ("cpu", "wall")}
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    parser.add_argument("--steps", type=int, default=200)
-    parser.add_argument("--sizes", default="1,5,10,20")
+    parser.add_argument(
+        "--steps", type=int, default=300, help="counted steps of a bare run and the reference"
+    )
+    parser.add_argument("--sizes", default="10", help="cohort sizes S")
     parser.add_argument("--algos", default="DQN,DDPG")
-    parser.add_argument("--procs", default="1,2")
+    parser.add_argument("--paths", default="bare,real", help="bare: the training loop; real: run/work")
+    parser.add_argument("--rounds", type=int, default=3)
+    parser.add_argument("--procs", type=int, default=1)
+    parser.add_argument(
+        "--base", default=None, help="another checkout whose engine to measure beside this one"
+    )
     args = parser.parse_args()
     torch.set_num_threads(1)
-    torch.set_flush_denormal(True)
     rate = matmul_rate()
-    print(f"fp32 matmul, one thread: {rate:.1f} GFLOP/s")
-    print("| algorithm | processes | learner | seed-steps/s | vs reference | share of matmul rate |")
-    print("|---|---|---|---|---|---|")
+    load = os.getloadavg()
+    print(
+        f"fp32 matmul, one thread (CPU time): {rate:.1f} GFLOP/s; "
+        f"load average {load[0]:.1f} on {os.cpu_count()} CPUs"
+    )
+    engines = [("this", None)] + ([("base", args.base)] if args.base else [])
+    sizes = [int(s) for s in args.sizes.split(",")]
+    paths = args.paths.split(",")
+    print(
+        "| algorithm | learner | engine | seed-steps/CPU-s | vs reference | seed-steps/s (wall) "
+        "| vs reference | share of matmul rate |"
+    )
+    print("|---|---|---|---|---|---|---|---|")
     for algo in args.algos.split(","):
+        rows = [("reference (1 seed, plain, fused Adam)", "-", "reference", 1, None)]
+        rows += [(f"{p} S={S}", name, p, S, root) for S in sizes for p in paths for name, root in engines]
+        got: dict[int, list[dict[str, float]]] = {i: [] for i in range(len(rows))}
+        for _ in range(args.rounds):
+            for i, (_, _, kind, S, root) in enumerate(rows):
+                got[i].append(measure(kind, algo, S, args.steps, args.procs, root))
         flops = flops_per_seed_step(algo)
-        for procs in (int(p) for p in args.procs.split(",")):
-            ref = measure("reference", algo, 1, args.steps, procs)
-            rows = [("reference (1 seed, plain)", ref)]
-            for S in (int(s) for s in args.sizes.split(",")):
-                rows.append((f"cohort S={S}", measure("cohort", algo, S, args.steps, procs)))
-            for name, value in rows:
-                share = value * flops / (rate * 1e9 * procs)
-                print(
-                    f"| {algo} | {procs} | {name} | {value:.0f} | {value / ref:.2f}x | {share:.0%} |",
-                    flush=True,
-                )
+        for i, (label, engine, _, _, _) in enumerate(rows):
+            cpu = statistics.median(r["cpu"] for r in got[i])
+            wall = statistics.median(r["wall"] for r in got[i])
+            ratio_cpu = statistics.median(
+                r["cpu"] / ref["cpu"] for r, ref in zip(got[i], got[0], strict=True)
+            )
+            ratio_wall = statistics.median(
+                r["wall"] / ref["wall"] for r, ref in zip(got[i], got[0], strict=True)
+            )
+            share = cpu * flops / (rate * 1e9 * args.procs)
+            print(
+                f"| {algo} | {label} | {engine} | {cpu:.0f} | {ratio_cpu:.2f}x | {wall:.0f} "
+                f"| {ratio_wall:.2f}x | {share:.0%} |",
+                flush=True,
+            )
 
 
 if __name__ == "__main__":

@@ -24,7 +24,20 @@ import torch
 from torch import Tensor
 
 from lqrrepro.learn.dqn import bootstrapped
-from lqrrepro.learn.nets import Params, clone, critic, init_actor, init_critic, mlp
+from lqrrepro.learn.nets import (
+    Net,
+    Params,
+    clone,
+    critic,
+    critic_backward,
+    critic_forward,
+    gradient_buffer,
+    init_actor,
+    init_critic,
+    mlp,
+    mlp_backward,
+    mlp_forward,
+)
 from lqrrepro.learn.optim import AdamState, adam_init, adam_step
 from lqrrepro.learn.replay import Transitions
 
@@ -111,12 +124,6 @@ def actor_loss(actor: Params, crit: Params, batch: Transitions) -> Tensor:
     return -critic(crit, batch.feat, mlp(actor, batch.feat, out="tanh")).sum(dim=1)
 
 
-def _grads(loss: Tensor, params: Params) -> dict[str, Tensor]:
-    names = list(params)
-    grads = torch.autograd.grad(loss.sum(), [params[k] for k in names])
-    return dict(zip(names, grads, strict=True))
-
-
 def ddpg_update(
     learner: DdpgLearner,
     batch: Transitions,
@@ -138,15 +145,26 @@ def ddpg_update(
     extra = None if extra_candidates is None else encode(extra_candidates(batch.next_obs))
     y = ddpg_target(learner.actor_target, learner.critic_target, batch, gamma, reward_scale, extra)  # (S, B)
 
-    # ALGO LOGIC: critic step
-    loss_q = critic_loss(learner.critic, batch, encode(batch.action), y)  # (S,)
-    adam_step(
-        learner.critic, _grads(loss_q, learner.critic), learner.critic_adam, mask, critic_lr, *betas, eps
-    )
+    # The gradients are critic_loss's and actor_loss's, by the written-out backward passes (nets.py):
+    # d loss_q / d q = (1 / B) (2 (q - y)); d loss_mu / d Q(s, mu(s)) = -1, back through the critic's
+    # action input into the actor.
+    with torch.no_grad():
+        # ALGO LOGIC: critic step
+        q, inputs = critic_forward(learner.critic, batch.feat, encode(batch.action))  # (S, B)
+        diff = q - y
+        loss_q = (diff**2).mean(dim=1)  # (S,)
+        grad_q = torch.ones((), dtype=diff.dtype, device=diff.device) / diff.shape[1] * (2.0 * diff)
+        grads = gradient_buffer(learner.critic)
+        critic_backward(learner.critic, inputs, grad_q, grads)
+        adam_step(learner.critic, grads, learner.critic_adam, mask, critic_lr, *betas, eps)
 
-    # ALGO LOGIC: actor step through the updated critic, gradient summed over the minibatch
-    loss_mu = actor_loss(learner.actor, learner.critic, batch)  # (S,)
-    adam_step(learner.actor, _grads(loss_mu, learner.actor), learner.actor_adam, mask, actor_lr, *betas, eps)
+        # ALGO LOGIC: actor step through the updated critic, gradient summed over the minibatch
+        mu, actor_inputs = mlp_forward(learner.actor, batch.feat, out="tanh")  # (S, B, m)
+        q_mu, inputs = critic_forward(learner.critic, batch.feat, mu)  # (S, B)
+        grad_mu = critic_backward(learner.critic, inputs, torch.full_like(q_mu, -1.0), None, action_grad=True)
+        grads = gradient_buffer(learner.actor)
+        mlp_backward(learner.actor, actor_inputs, mu, grad_mu, grads, out="tanh")
+        adam_step(learner.actor, grads, learner.actor_adam, mask, actor_lr, *betas, eps)
 
     # ALGO LOGIC: soft target update every target_interval minibatches of that seed
     learner.updates += mask.to(torch.int64)
@@ -157,10 +175,14 @@ def ddpg_update(
                 (learner.actor, learner.actor_target),
                 (learner.critic, learner.critic_target),
             ):
+                if isinstance(net, Net) and isinstance(target, Net):  # one op per network, same bits
+                    p, t, keep = net.flat, target.flat, sync.view(-1, 1)
+                    t.copy_(torch.where(keep, tau * p + (1.0 - tau) * t, t))
+                    continue
                 for k, p in net.items():
                     keep = sync.view((-1,) + (1,) * (p.dim() - 1))
                     target[k].copy_(torch.where(keep, tau * p + (1.0 - tau) * target[k], target[k]))
-    return loss_q.detach()
+    return loss_q
 
 
 def actor_action(actor: Params, feat: Tensor, low: np.ndarray, high: np.ndarray) -> np.ndarray:

@@ -24,7 +24,16 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from lqrrepro.learn.nets import Params, clone, init_q_net, q_values
+from lqrrepro.learn.nets import (
+    Net,
+    Params,
+    clone,
+    gradient_buffer,
+    init_q_net,
+    mlp_backward,
+    mlp_forward,
+    q_values,
+)
 from lqrrepro.learn.optim import AdamState, adam_init, adam_step
 from lqrrepro.learn.replay import Transitions
 
@@ -128,23 +137,31 @@ def dqn_update(
     next_action_in = encode(candidates(batch.next_obs))  # (S, B, k, a_in)
     y = td_target(learner.q_target, batch, next_action_in, gamma, reward_scale)  # (S, B)
 
-    # ALGO LOGIC: regression of Q(s, a) on y, one Adam step per seed
-    loss = q_loss(learner.q_net, batch, encode(batch.action), y)  # (S,)
-    names = list(learner.q_net)
-    grads = torch.autograd.grad(loss.sum(), [learner.q_net[k] for k in names])
-    adam_step(
-        learner.q_net, dict(zip(names, grads, strict=True)), learner.adam, mask, learning_rate, *betas, eps
-    )
+    # ALGO LOGIC: regression of Q(s, a) on y, one Adam step per seed (d loss / d theta by the written-out
+    # backward of q_loss, autograd's formulas: d loss / d q = (1 / B) (2 (q - y)))
+    with torch.no_grad():
+        x = torch.cat([batch.feat, encode(batch.action)], dim=-1)  # (S, B, in), q_values with k = 1
+        q, inputs = mlp_forward(learner.q_net, x)  # (S, B, 1)
+        diff = q.squeeze(-1) - y  # (S, B)
+        loss = (diff**2).mean(dim=1)  # (S,)
+        grad_q = torch.ones((), dtype=diff.dtype, device=diff.device) / diff.shape[1] * (2.0 * diff)
+        grads = gradient_buffer(learner.q_net)
+        mlp_backward(learner.q_net, inputs, q, grad_q.unsqueeze(-1), grads)
+    adam_step(learner.q_net, grads, learner.adam, mask, learning_rate, *betas, eps)
 
     # ALGO LOGIC: hard target copy every target_interval updates of that seed
     learner.updates += mask.to(torch.int64)
     copy = mask & (learner.updates % target_interval == 0)  # (S,)
     if bool(copy.any()):
         with torch.no_grad():
-            for k, p in learner.q_net.items():
-                keep = copy.view((-1,) + (1,) * (p.dim() - 1))
-                learner.q_target[k].copy_(torch.where(keep, p, learner.q_target[k]))
-    return loss.detach()
+            if isinstance(learner.q_net, Net) and isinstance(learner.q_target, Net):
+                index = torch.nonzero(copy, as_tuple=True)[0]
+                learner.q_target.flat[index] = learner.q_net.flat[index]
+            else:
+                for k, p in learner.q_net.items():
+                    keep = copy.view((-1,) + (1,) * (p.dim() - 1))
+                    learner.q_target[k].copy_(torch.where(keep, p, learner.q_target[k]))
+    return loss
 
 
 def epsilon_greedy(

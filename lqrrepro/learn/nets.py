@@ -1,8 +1,19 @@
 """Batched multilayer perceptrons: one network per seed, all seeds in one tensor.
 
-A network is a plain dict of tensors (``Params``): weights ``w{i}`` shaped ``(S, in, out)`` and biases
+A network is a dict of tensors (``Params``): weights ``w{i}`` shaped ``(S, in, out)`` and biases
 ``b{i}`` shaped ``(S, 1, out)``. A layer is one ``torch.baddbmm`` over the seed axis (:func:`dense`), so
 S seeds cost one batched matrix product per layer, and seed ``s`` only ever reads slice ``[s]``.
+
+The networks the engine trains are :class:`Net` s: the same dict, whose tensors are views of one buffer
+``flat`` (S, P) holding every parameter of every seed, seed-major, each seed's segment padded to a
+multiple of :data:`ALIGN` floats. Gradients and Adam moments live in buffers of the same layout
+(:func:`zeros_like_net`), so one Adam step is one fused kernel call over contiguous memory, and a seed's
+segment always starts on a cache line and ends on a vector boundary whatever its place in the cohort:
+the kernel's vector path handles every element of every seed the same way (its scalar tail, which
+computes in double, never runs). :func:`mlp_forward` / :func:`mlp_backward` and :func:`critic_forward` /
+:func:`critic_backward` are the training passes: autograd's formulas for these layers written out, the
+parameter gradients written straight into the gradient buffer, no graph and no per-update allocation of
+gradients.
 
 Initialisation is Keras' ``Dense`` default, which GRL's TensorFlow networks used (grl-facts 4): weights
 Glorot-uniform, ``U(-l, l)`` with ``l = sqrt(6 / (fan_in + fan_out))``, biases zero. Every seed draws its
@@ -36,16 +47,72 @@ def glorot_uniform(fan_in: int, fan_out: int, generators: Sequence[torch.Generat
     return (torch.stack(draws) * 2.0 - 1.0) * limit
 
 
+ALIGN = 16
+"floats: a 64-byte cache line, and a whole number of the fused Adam kernel's vectors (AVX-512: 16, AVX2: 8)"
+
+
+class Net(dict[str, Tensor]):
+    """A batched network whose tensors are views of one buffer ``flat`` (S, P), seed-major.
+
+    ``layout`` maps each name to ``(offset, shape)`` inside a seed's segment of P floats (P a multiple of
+    :data:`ALIGN`; the padding stays zero). It iterates, indexes and checkpoints like a plain ``Params``.
+    """
+
+    flat: Tensor
+    layout: dict[str, tuple[int, tuple[int, ...]]]
+
+    @staticmethod
+    def from_flat(flat: Tensor, layout: dict[str, tuple[int, tuple[int, ...]]]) -> Net:
+        net = Net()
+        net.flat, net.layout = flat, layout
+        S = flat.shape[0]
+        for name, (offset, shape) in layout.items():
+            size = math.prod(shape)
+            net[name] = flat[:, offset : offset + size].view(S, *shape)
+        return net
+
+
+def net_layout(shapes: dict[str, tuple[int, ...]]) -> tuple[dict[str, tuple[int, tuple[int, ...]]], int]:
+    """Offsets of per-seed tensor shapes packed in order, and the padded segment length P."""
+    layout, offset = {}, 0
+    for name, shape in shapes.items():
+        layout[name] = (offset, tuple(shape))
+        offset += math.prod(shape)
+    return layout, -(-offset // ALIGN) * ALIGN
+
+
+def zeros_like_net(net: Params) -> Params:
+    """Zeros shaped like ``net``: a :class:`Net` of the same layout for a Net (gradients, moments)."""
+    if isinstance(net, Net):
+        return Net.from_flat(torch.zeros_like(net.flat), net.layout)
+    return {k: torch.zeros_like(p) for k, p in net.items()}
+
+
+def gradient_buffer(net: Params) -> Params:
+    """Where the training passes write ``net``'s gradients: kept with a :class:`Net` (made on first use),
+    a fresh zero dict for a plain one."""
+    if not isinstance(net, Net):
+        return zeros_like_net(net)
+    grads = getattr(net, "grad", None)
+    if grads is None:
+        grads = net.grad = zeros_like_net(net)
+    return grads
+
+
 def init_layers(
     fans: Sequence[tuple[int, int]], generators: Sequence[torch.Generator], device: str | torch.device = "cpu"
-) -> Params:
+) -> Net:
     """A batched stack of dense layers with Glorot weights and zero biases; ``fans[i] = (in_i, out_i)``."""
     S = len(generators)
-    params: Params = {}
+    shapes: dict[str, tuple[int, ...]] = {}
     for i, (fan_in, fan_out) in enumerate(fans):
-        params[f"w{i}"] = glorot_uniform(fan_in, fan_out, generators).to(device)
-        params[f"b{i}"] = torch.zeros((S, 1, fan_out), dtype=torch.float32, device=device)
-    return params
+        shapes[f"w{i}"], shapes[f"b{i}"] = (fan_in, fan_out), (1, fan_out)
+    layout, P = net_layout(shapes)
+    net = Net.from_flat(torch.zeros((S, P), dtype=torch.float32, device=device), layout)
+    with torch.no_grad():
+        for i, (fan_in, fan_out) in enumerate(fans):
+            net[f"w{i}"].copy_(glorot_uniform(fan_in, fan_out, generators))  # biases stay zero
+    return net
 
 
 def init_mlp(
@@ -69,6 +136,21 @@ def dense(b: Tensor, x: Tensor, w: Tensor) -> Tensor:
     if x.shape[0] == 1 and w.shape[-1] == 1:
         return torch.baddbmm(torch.cat([b, b]), torch.cat([x, x]), torch.cat([w, w]))[:1]
     return torch.baddbmm(b, x, w)
+
+
+def _bmm(a: Tensor, b: Tensor, out: Tensor | None = None) -> Tensor:
+    """``a @ b`` per seed, into ``out`` (a view of a :class:`Net` buffer) if given.
+
+    Into a buffer view, torch multiplies seed by seed (one ``mm`` each; a strided result rules out the
+    batched kernel), and a seed alone gives the same bits (measured for every layer shape of the paper's
+    networks). Into a new tensor, the batched kernel runs, and a batch of one seed with a unit dimension
+    is computed as a batch of two (the seed twice), as in :func:`dense`.
+    """
+    if out is not None:
+        return torch.bmm(a, b, out=out)
+    if a.shape[0] == 1 and 1 in (a.shape[1], a.shape[2], b.shape[2]):
+        return torch.bmm(torch.cat([a, a]), torch.cat([b, b]))[:1]
+    return torch.bmm(a, b)
 
 
 def mlp(params: Params, x: Tensor, out: str = "linear") -> Tensor:
@@ -141,11 +223,99 @@ def q_values(params: Params, features: Tensor, action_in: Tensor) -> Tensor:
     return mlp(params, x.reshape(S, B * k, -1)).reshape(S, B, k)  # (S, B, k)
 
 
+# ---- training passes: forward with the activations kept, backward into a gradient buffer ----------
+
+
+def mlp_forward(params: Params, x: Tensor, out: str = "linear") -> tuple[Tensor, list[Tensor]]:
+    """:func:`mlp` (same operations, same bits) that also returns each layer's input for the backward."""
+    n = len(params) // 2
+    inputs = []
+    for i in range(n):
+        inputs.append(x)
+        x = dense(params[f"b{i}"], x, params[f"w{i}"])
+        if i < n - 1:
+            x = torch.relu(x)
+    return (torch.tanh(x) if out == "tanh" else x), inputs
+
+
+def _dense_backward(params: Params, i: int, x: Tensor, g: Tensor, grads: Params | None) -> None:
+    """Layer i's parameter gradients for output gradient g (S, B, out): baddbmm's autograd formulas,
+    ``dW = x^T g`` and ``db = sum_b g`` (autograd's reduction of the broadcast bias)."""
+    if grads is not None:
+        _bmm(x.transpose(1, 2), g, out=grads[f"w{i}"])
+        grads[f"b{i}"].copy_(g.sum(dim=1, keepdim=True))
+
+
+def _relu_backward(g: Tensor, h: Tensor) -> Tensor:
+    """ReLU's autograd backward, ``threshold_backward``: g where the ReLU output h is positive, else 0."""
+    return torch.ops.aten.threshold_backward(g, h, 0)
+
+
+def mlp_backward(
+    params: Params,
+    inputs: list[Tensor],
+    y: Tensor,
+    grad_y: Tensor,
+    grads: Params | None,
+    out: str = "linear",
+    input_grad: bool = False,
+) -> Tensor | None:
+    """Backward of :func:`mlp_forward`: parameter gradients into ``grads`` (None: skip them); the gradient
+    of the input (S, B, in) if ``input_grad``. ``y`` is the forward's output (tanh's backward reads it)."""
+    n = len(params) // 2
+    g = torch.ops.aten.tanh_backward(grad_y, y) if out == "tanh" else grad_y
+    for i in reversed(range(n)):
+        _dense_backward(params, i, inputs[i], g, grads)
+        if i == 0 and not input_grad:
+            return None
+        g = _bmm(g, params[f"w{i}"].transpose(1, 2))  # (S, B, in_i)
+        if i > 0:
+            g = _relu_backward(g, inputs[i])
+    return g
+
+
+def critic_forward(params: Params, features: Tensor, action_in: Tensor) -> tuple[Tensor, list[Tensor]]:
+    """:func:`critic` (same bits) with the layer inputs kept. -> (S, B), inputs."""
+    n = len(params) // 2
+    h = torch.relu(dense(params["b0"], features, params["w0"]))
+    h = torch.cat([h, action_in], dim=-1)
+    inputs = [features, h]
+    for i in range(1, n):
+        h = dense(params[f"b{i}"], h, params[f"w{i}"])
+        if i < n - 1:
+            h = torch.relu(h)
+            inputs.append(h)
+    return h.squeeze(-1), inputs
+
+
+def critic_backward(
+    params: Params, inputs: list[Tensor], grad_q: Tensor, grads: Params | None, action_grad: bool = False
+) -> Tensor | None:
+    """Backward of :func:`critic_forward` for grad_q (S, B): parameter gradients into ``grads`` (None:
+    skip them, and the first layer too); the gradient of the action input (S, B, m) if ``action_grad``,
+    through the action's rows of the second layer only."""
+    n = len(params) // 2
+    g = grad_q.unsqueeze(-1)  # (S, B, 1)
+    for i in reversed(range(1, n)):
+        _dense_backward(params, i, inputs[i], g, grads)
+        if i == 1:
+            break
+        g = _relu_backward(_bmm(g, params[f"w{i}"].transpose(1, 2)), inputs[i])
+    h1 = params["b0"].shape[-1]
+    ga = _bmm(g, params["w1"][:, h1:].transpose(1, 2)) if action_grad else None
+    if grads is not None:
+        gh = _relu_backward(_bmm(g, params["w1"][:, :h1].transpose(1, 2)), inputs[1][..., :h1])
+        _dense_backward(params, 0, inputs[0], gh, grads)
+    return ga
+
+
 def select(params: Params, index: Tensor) -> Params:
     """The networks of a subset of seeds, as copies: ``index`` (S',) long."""
     return {k: v.index_select(0, index) for k, v in params.items()}
 
 
 def clone(params: Params) -> Params:
-    """A detached copy (a target network)."""
+    """A detached copy (a target network), in the same layout."""
+    if isinstance(params, Net):
+        return Net.from_flat(params.flat.detach().clone(), params.layout)
     return {k: v.detach().clone() for k, v in params.items()}

@@ -12,15 +12,17 @@ PyTorch's ``torch.optim.Adam`` uses ``m_hat / (sqrt(v_hat) + eps)``. The two are
 PyTorch's eps is ``eps_tf / sqrt(1 - beta2^t)``, so :func:`adam_step` runs PyTorch's fused CPU Adam
 kernel (``torch._fused_adam_``, what ``torch.optim.Adam(fused=True)`` calls) with that eps.
 
-Per-seed masks and step counts: the kernel takes a *list* of tensors, each with its own step. We pass
-each unmasked seed's slice ``p[s]`` (a view) as its own tensor, grouped by step count, and leave masked
-seeds out of the list, so their parameters, moments and step count stay bit-identical. Because every
-slice is processed as a separate tensor, a seed's result does not depend on the cohort it is in.
-``torch.optim.Adam(fused=True)`` itself cannot do this: it keeps one step count per parameter tensor
-and would decay a masked seed's moments. Measured on this 2-core machine (S = 10, [400, 300] Q net, one
-thread): slices through the fused kernel 1.1 ms per update, ``torch.optim.Adam(fused=True)`` on the
-whole tensors 0.85 ms (no masks), the default foreach Adam 4.8 ms, and :func:`adam_step_reference`
-(plain tensor ops with ``torch.where`` masking) 6.1 ms.
+Per-seed masks and step counts: the kernel takes a *list* of tensors, each with its own step. The
+engine's networks are :class:`~lqrrepro.learn.nets.Net` s, one buffer (S, P) per network with each
+seed's segment padded to whole vectors, and so are their gradients and moments. The updating seeds are
+grouped by step count; each group's runs of adjacent seeds go to the kernel as one flat tensor each, and
+masked seeds are left out, so their parameters, moments and step count stay bit-identical. When every
+seed updates at the same step (the usual case) that is one kernel call on one tensor per buffer, and no
+mask is looked at beyond ``mask.all()``. Every element goes through the kernel's vector path (segments
+are whole vectors), where each lane computes alike, so a seed's result does not depend on the cohort it
+is in. ``torch.optim.Adam(fused=True)`` itself cannot do this: it keeps one step count per parameter
+tensor and would decay a masked seed's moments. Plain dicts of (S, ...) tensors (tests, and code that
+builds its own) take the older path: each seed's slice of each tensor as its own kernel tensor.
 """
 
 from __future__ import annotations
@@ -31,7 +33,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from lqrrepro.learn.nets import Params
+from lqrrepro.learn.nets import Net, Params, zeros_like_net
 
 
 @dataclass
@@ -51,10 +53,37 @@ def adam_init(params: Params) -> AdamState:
     S = next(iter(params.values())).shape[0]
     device = next(iter(params.values())).device
     return AdamState(
-        m={k: torch.zeros_like(p) for k, p in params.items()},
-        v={k: torch.zeros_like(p) for k, p in params.items()},
+        m=zeros_like_net(params),
+        v=zeros_like_net(params),
         step=torch.zeros(S, dtype=torch.int64, device=device),
     )
+
+
+def _seed_runs(seeds: list[int]) -> list[tuple[int, int]]:
+    """Sorted seed indices as runs ``[start, stop)`` of adjacent seeds."""
+    runs: list[tuple[int, int]] = []
+    for s in seeds:
+        if runs and runs[-1][1] == s:
+            runs[-1] = (runs[-1][0], s + 1)
+        else:
+            runs.append((s, s + 1))
+    return runs
+
+
+def _step_groups(state: AdamState, mask: Tensor) -> tuple[Tensor, list[tuple[int, list[int]]]]:
+    """The step counts after this update, and the updating seeds grouped by their new step count."""
+    if bool(mask.all()):
+        new_step = state.step + 1
+        steps = new_step.tolist()
+        if steps.count(steps[0]) == len(steps):
+            return new_step, [(steps[0], list(range(len(steps))))]
+    else:
+        new_step = state.step + mask.to(torch.int64)
+    groups: dict[int, list[int]] = {}  # step count -> the updating seeds at it, one pass
+    for s, (t, chosen) in enumerate(zip(new_step.tolist(), mask.tolist(), strict=True)):
+        if chosen:
+            groups.setdefault(t, []).append(s)
+    return new_step, sorted(groups.items())
 
 
 @torch.no_grad()
@@ -71,21 +100,26 @@ def adam_step(
     """One masked TF1-Adam step in place. ``mask`` (S,) bool: which seeds update."""
     if not hasattr(torch, "_fused_adam_"):
         return adam_step_reference(params, grads, state, mask, lr, beta1, beta2, eps)
+    new_step, groups = _step_groups(state, mask)
+    flat = isinstance(params, Net) and isinstance(state.m, Net) and isinstance(state.v, Net)
+    if flat and not isinstance(grads, Net):  # gradients from elsewhere: into the buffer's layout
+        buffer = zeros_like_net(params)
+        with torch.no_grad():
+            for k in params:
+                buffer[k].copy_(grads[k])
+        grads = buffer
     names = list(params)
-    new_step = state.step + mask.to(torch.int64)
-    groups: dict[int, list[int]] = {}  # step count -> the updating seeds at it, one pass
-    for s, (t, chosen) in enumerate(zip(new_step.tolist(), mask.tolist(), strict=True)):
-        if chosen:
-            groups.setdefault(t, []).append(s)
-    for t, group in sorted(groups.items()):
+    for t, group in groups:
         count = torch.tensor(float(t), device=state.step.device)
+        if flat:
+            runs = _seed_runs(group)
+            tensors = [[b.flat[i:j].view(-1) for i, j in runs] for b in (params, grads, state.m, state.v)]
+        else:
+            tensors = [[b[k][s] for s in group for k in names] for b in (params, grads, state.m, state.v)]
         torch._fused_adam_(
-            [params[k][s] for s in group for k in names],
-            [grads[k][s] for s in group for k in names],
-            [state.m[k][s] for s in group for k in names],
-            [state.v[k][s] for s in group for k in names],
+            *tensors,
             [],
-            [count] * (len(group) * len(names)),
+            [count] * len(tensors[0]),
             lr=lr,
             beta1=beta1,
             beta2=beta2,
