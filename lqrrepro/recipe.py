@@ -19,7 +19,7 @@ import types
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from lqrrepro.errors import LqrreproError
 
@@ -228,6 +228,8 @@ class DdpgConfig:
     ou_theta: float = 0.15
     epsilon: float = 0.05
     "epsilon-greedy choice between mu(s) and LQR(s) in DDPG-LQR-IA"
+    target_init: Literal["grl", "copy"] = "grl"
+    "'grl': each target its own Glorot init blended once, tau theta + (1 - tau) theta'; 'copy': exact copies"
 
 
 @dataclass(frozen=True)
@@ -306,12 +308,23 @@ class Recipe:
         return d
 
     def run_content(self, variant: str, env: str) -> dict[str, Any]:
-        """The recipe content that affects a run of (variant, env): the shared sections and that task."""
+        """The recipe content that affects a run of (variant, env): the shared sections and that task.
+
+        Fields that only analysis reads (:data:`ANALYSIS_ONLY_FIELDS`) are left out, and a field added
+        after run keys were first issued enters only where it can change the run
+        (:data:`LATER_FIELDS`), so a database's runs keep their keys across lqrrepro versions.
+        """
         d = self.to_dict()
         content = {k: v for k, v in d.items() if k not in (*TASK_NAMES, "sweep", "name")}
         # How often a run checkpoints does not change its result (resume is bit-identical).
         content["protocol"] = {k: v for k, v in d["protocol"].items() if k != "checkpoint_interval_s"}
         content["task"] = d[env]
+        algorithm = variant.split("-", 1)[0].lower()
+        for path in ANALYSIS_ONLY_FIELDS:
+            _drop_path(content, path)
+        for path, (legacy, algorithms) in LATER_FIELDS.items():
+            if algorithm not in algorithms or _get_path(content, path) == legacy:
+                _drop_path(content, path)
         content["variant"] = variant
         content["env"] = env
         return content
@@ -340,6 +353,41 @@ class Recipe:
             _set_path(raw, path, value, self.source or "<recipe>")
         recipe = _build(Recipe, raw, self.source or "<recipe>", "")
         return dataclasses.replace(recipe, source=self.source)
+
+
+ANALYSIS_ONLY_FIELDS: tuple[str, ...] = (
+    "protocol.rise_at",
+    "task.protocol.rise_requires_full_episode",
+)
+"run-content paths (``task`` = the run's task section) that decide statistics, not training"
+
+LATER_FIELDS: dict[str, tuple[Any, tuple[str, ...]]] = {
+    "ddpg.target_init": ("copy", ("ddpg",)),
+}
+"""run-content path -> (the value that behaves as before the field existed, the algorithms it changes).
+
+A field added to the recipe after run keys were first issued (lqrrepro 0.1.0) enters a run's key only
+for those algorithms and only when its value differs from the old behaviour: a DQN run's key ignores
+``ddpg.target_init``, and a DDPG run with ``target_init = "copy"`` keeps the key it had before. Every
+new training field must be listed here (tests/test_recipe.py checks the paper recipe's DQN keys)."""
+
+
+def _get_path(tree: dict[str, Any], path: str) -> Any:
+    node: Any = tree
+    for part in path.split("."):
+        if not isinstance(node, dict) or part not in node:
+            return None
+        node = node[part]
+    return node
+
+
+def _drop_path(tree: dict[str, Any], path: str) -> None:
+    *parents, leaf = path.split(".")
+    node: Any = tree
+    for part in parents:
+        node = node.get(part) if isinstance(node, dict) else None
+    if isinstance(node, dict):
+        node.pop(leaf, None)
 
 
 # --------------------------------------------------------------------------------------------
@@ -466,6 +514,12 @@ def _coerce(tp: Any, value: Any, source: str, key: str) -> Any:
             raise RecipeError(f"{source}: {key} must have {len(args)} entries, found {len(value)}")
         pairs = enumerate(zip(args, value, strict=True))
         return tuple(_coerce(a, v, source, f"{key}[{i}]") for i, (a, v) in pairs)
+    if origin is typing.Literal:
+        choices = typing.get_args(tp)
+        if value not in choices:
+            valid = ", ".join(repr(c) for c in choices)
+            raise RecipeError(f"{source}: {key} must be one of {valid}, found {value!r}")
+        return value
     if origin in (typing.Union, types.UnionType):
         raise RecipeError(f"{source}: {key}: union types are not supported in recipes")
     if tp is bool:

@@ -20,6 +20,12 @@ def queue(
     seeds: str | None = typer.Option(None, "--seeds", help="seeds, e.g. 0-19 or 0,3,5-7"),
     dry_run: bool = typer.Option(False, "--dry-run", help="show what would be queued and its compute"),
     set_: list[str] = typer.Option([], "--set", help="recipe override path.to.key=value (repeatable)"),  # noqa: B008
+    grid: list[str] = typer.Option(  # noqa: B008
+        [],
+        "--grid",
+        help="sensitivity grid KEY=V1,V2,... (repeatable: the cartesian product; KEY1:KEY2=A1:A2,B1:B2 "
+        "varies keys together); one run set per point, each with its own run keys",
+    ),
 ) -> None:
     """Queue runs. Queueing is idempotent: runs already in the database are reported, not duplicated.
 
@@ -29,6 +35,7 @@ def queue(
         lqrrepro queue --all
         lqrrepro queue --recipe smoke --variant DQN --env pendulum --seeds 0-1
         lqrrepro queue --all --dry-run
+        lqrrepro queue --variant DDPG --env pendulum --seeds 0-4 --grid ddpg.actor_learning_rate=3e-4,1e-3
     """
     r = load_recipe(recipe, set_)
     if not (all_ or variant or env or seeds):
@@ -37,24 +44,31 @@ def queue(
             "or narrow it with --variant, --env, --seeds"
         )
     selection = sweep.select(r, variant, env, seeds)
-    specs = sweep.expand(r, selection)
-    shape = " x ".join(
-        f"{n} {word}{'' if n == 1 else 's'}"
-        for n, word in ((len(selection.variants), "variant"), (len(selection.envs), "task"),
-                        (len(selection.seeds), "seed"))
-    ) + f" = {len(specs)} runs"  # fmt: skip
+    points = sweep.grid_points(sweep.parse_grid(r, grid))
+    specs = [spec for point in points for spec in sweep.expand(r, selection, point)]
+    dims = [(len(selection.variants), "variant"), (len(selection.envs), "task"), (len(selection.seeds), "seed")]
+    if grid:
+        dims.append((len(points), "grid point"))
+    shape = " x ".join(f"{n} {word}{'' if n == 1 else 's'}" for n, word in dims) + f" = {len(specs)} runs"
     if dry_run:
-        est = sweep.estimate(r, selection)
         typer.echo(f"Would queue recipe {r.name} ({r.source}): {shape}")
-        for g in est.groups:
-            typer.echo(
-                f"  {g.variant:<15} {g.env:<9} seeds {sweep.format_seeds(g.seeds):<8} "
-                f"{len(g.seeds):>3} runs x {g.learning_steps:,} learning steps"
-            )
+        for point in points:
+            est = sweep.estimate(r.replace(point) if point else r, selection)
+            if grid:
+                typer.echo(f"grid point {sweep.grid_point_json(point) or '(the recipe itself)'}:")
+            for g in est.groups:
+                typer.echo(
+                    f"  {g.variant:<15} {g.env:<9} seeds {sweep.format_seeds(g.seeds):<8} "
+                    f"{len(g.seeds):>3} runs x {g.learning_steps:,} learning steps"
+                )
+        ests = [sweep.estimate(r.replace(p) if p else r, selection) for p in points]
+        steps = sum(e.learning_steps for e in ests)
+        updates = sum(e.updates for e in ests)
         typer.echo(
-            f"Compute: {est.learning_steps:,} learning steps, {est.updates:,} minibatch updates; roughly "
-            f"{est.core_hours:,.1f} core-hours for lone seeds at {sweep.UPDATES_PER_CORE_SECOND:.0f} "
-            "updates/s per core (an upper bound; cohorts of seeds run several times faster per run)"
+            f"Compute: {steps:,} learning steps, {updates:,} minibatch updates; roughly "
+            f"{sum(e.core_hours for e in ests):,.1f} core-hours for lone seeds at "
+            f"{sweep.UPDATES_PER_CORE_SECOND:.0f} updates/s per core (an upper bound; cohorts of seeds run "
+            "several times faster per run)"
         )
         return
     with Store.open(db_url(ctx)) as store:

@@ -28,6 +28,9 @@ from lqrrepro.learn.nets import Params, clone, critic, init_actor, init_critic, 
 from lqrrepro.learn.optim import AdamState, adam_init, adam_step
 from lqrrepro.learn.replay import Transitions
 
+TARGET_INITS = ("grl", "copy")
+"how DDPG's target networks start: GRL's blended own init, or an exact copy"
+
 ExtraCandidates = Callable[[Tensor], Tensor]
 "extra(next_obs (S, B, n)) -> (S, B, k, m): extra actions (action units) maxed into the target"
 
@@ -58,21 +61,45 @@ def ddpg_init(
     hidden: Sequence[int],
     generators: Sequence[torch.Generator],
     device: str,
+    *,
+    target_init: str = "copy",
+    tau: float = 1.0,
 ) -> DdpgLearner:
-    """Actor first, then critic, from each seed's init generator."""
+    """Actor first, then critic, then (``target_init="grl"``) each target's own init, per seed.
+
+    ``"copy"``: the targets start as exact copies of the online networks. ``"grl"``: GRL at paper time
+    builds each target as a network with its own random (Glorot) initialisation, and its first
+    ``synchronize()`` at reset blends it once, ``theta' = tau theta + (1 - tau) theta'_init`` (GRL
+    ``base/include/grl/representation.h`` ``synchronize``, which ignores its force flag since 997b0d3c).
+    The extra draws come after the online networks' from the same init generator, so the online networks
+    are the same in both modes.
+    """
+    if target_init not in TARGET_INITS:
+        raise ValueError(f"unknown target_init {target_init!r}; valid: {', '.join(TARGET_INITS)}")
     actor = init_actor(feature_dim, action_dim, hidden, generators, device)
     crit = init_critic(feature_dim, action_dim, hidden, generators, device)
     for p in [*actor.values(), *crit.values()]:
         p.requires_grad_(True)
+    if target_init == "grl":
+        actor_target = _blend(actor, init_actor(feature_dim, action_dim, hidden, generators, device), tau)
+        critic_target = _blend(crit, init_critic(feature_dim, action_dim, hidden, generators, device), tau)
+    else:
+        actor_target, critic_target = clone(actor), clone(crit)
     return DdpgLearner(
         actor=actor,
-        actor_target=clone(actor),
+        actor_target=actor_target,
         critic=crit,
-        critic_target=clone(crit),
+        critic_target=critic_target,
         actor_adam=adam_init(actor),
         critic_adam=adam_init(crit),
         updates=torch.zeros(len(generators), dtype=torch.int64, device=device),
     )
+
+
+def _blend(net: Params, target: Params, tau: float) -> Params:
+    """theta' <- tau theta + (1 - tau) theta', the soft update's arithmetic, as a new target."""
+    with torch.no_grad():
+        return {k: tau * p.detach() + (1.0 - tau) * target[k] for k, p in net.items()}
 
 
 def ddpg_target(

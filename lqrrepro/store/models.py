@@ -55,6 +55,8 @@ class RunModel(Base):
     recipe_name: Mapped[str] = mapped_column(String(128), nullable=False)
     recipe_content: Mapped[str] = mapped_column(Text, nullable=False)
     "the whole recipe as JSON (Recipe.to_dict()), enough to rebuild it on any host"
+    grid_point: Mapped[str | None] = mapped_column(Text)
+    "the sensitivity-grid point as JSON {dotted recipe key: value}; null for a recipe's own values"
     variant: Mapped[str] = mapped_column(String(64), nullable=False)
     env: Mapped[str] = mapped_column(String(32), nullable=False)
     seed: Mapped[int] = mapped_column(Integer, nullable=False)

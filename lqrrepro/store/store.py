@@ -79,6 +79,8 @@ class RunSpec:
     env: str
     seed: int
     max_attempts: int
+    grid_point: str | None = None
+    "JSON {dotted recipe key: value} of a sensitivity-grid run (``queue --grid``); None otherwise"
 
 
 @dataclass(frozen=True)
@@ -342,6 +344,7 @@ class Store:
                     "cohort_key": sp.cohort_key,
                     "recipe_name": sp.recipe_name,
                     "recipe_content": sp.recipe_content,
+                    "grid_point": sp.grid_point,
                     "variant": sp.variant,
                     "env": sp.env,
                     "seed": sp.seed,

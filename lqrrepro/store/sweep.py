@@ -9,6 +9,7 @@ import json
 import re
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 from lqrrepro.errors import LqrreproError
 from lqrrepro.recipe import TASK_NAMES, Recipe
@@ -158,8 +159,142 @@ def run_filter(
     )
 
 
-def expand(recipe: Recipe, selection: Selection) -> list[RunSpec]:
-    """One :class:`RunSpec` per (variant, env, seed) of the selection."""
+# ------------------------------------------------------------------------------------------------
+# Sensitivity grids: ``queue --grid KEY=V1,V2`` (repeatable; the cartesian product of the axes)
+# ------------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class GridAxis:
+    """One ``--grid`` option: a key (or ``:``-joined keys varied together) and its values."""
+
+    keys: tuple[str, ...]
+    values: tuple[tuple[Any, ...], ...]
+    "one tuple per value, an entry per key"
+
+    @property
+    def name(self) -> str:
+        return ":".join(self.keys)
+
+
+GridPoint = dict[str, Any]
+"{dotted recipe key: value}: one recipe variation of a grid"
+
+_NOT_GRIDDABLE = ("name", "sweep")
+
+
+def _split_outside_brackets(text: str, sep: str) -> list[str]:
+    """``"[1,2],3"`` split on ``,`` -> ``["[1,2]", "3"]``: separators inside [] or quotes do not count."""
+    parts, depth, quote, cur = [], 0, "", []
+    for ch in text:
+        if quote:
+            quote = "" if ch == quote else quote
+        elif ch in "\"'":
+            quote = ch
+        elif ch in "[{":
+            depth += 1
+        elif ch in "]}":
+            depth -= 1
+        elif ch == sep and depth == 0:
+            parts.append("".join(cur))
+            cur = []
+            continue
+        cur.append(ch)
+    parts.append("".join(cur))
+    return [p.strip() for p in parts]
+
+
+def grid_key_error(recipe: Recipe, key: str, item: str) -> str | None:
+    """Why ``key`` cannot be a grid key of ``recipe`` (None if it can)."""
+    from lqrrepro.recipe import ANALYSIS_ONLY_FIELDS
+
+    parts = key.split(".")
+    if parts[0] in _NOT_GRIDDABLE:
+        return f"bad --grid {item!r}: {key} selects runs, it is not a setting of them; use --variant/--env/--seeds"
+    node: Any = recipe.to_dict()
+    for i, part in enumerate(parts):
+        if not isinstance(node, dict) or part not in node:
+            here = ".".join(parts[:i]) or "the top level"
+            valid = ", ".join(sorted(node)) if isinstance(node, dict) else "none (not a table)"
+            return f"bad --grid {item!r}: no recipe key {key!r} ({here} has: {valid})"
+        node = node[part]
+    if isinstance(node, dict):
+        return f"bad --grid {item!r}: {key} is a table; name one of its keys: {', '.join(sorted(node))}"
+    generic = ".".join(["task", *parts[1:]]) if parts[0] in TASK_NAMES else key
+    if generic in ANALYSIS_ONLY_FIELDS or key.endswith(".threshold"):
+        return (
+            f"bad --grid {item!r}: {key} only changes the analysis, not the runs; pass it to "
+            "table/compare/sensitivity instead (--rise-at, --threshold)"
+        )
+    return None
+
+
+def parse_grid(recipe: Recipe, items: Sequence[str]) -> tuple[GridAxis, ...]:
+    """``["ddpg.tau=0.01,0.1", "replay.batch_size:replay.updates_per_step=16:4,64:1"]`` -> grid axes.
+
+    Values are TOML (``1e-3``, ``true``, ``[3, 3]``); each value of every axis is checked by building
+    the recipe with it, so a bad key or value is an error before anything is queued.
+    """
+    from lqrrepro.recipe import RecipeError, parse_override
+
+    axes: list[GridAxis] = []
+    seen: set[str] = set()
+    for item in items:
+        if "=" not in item:
+            raise UnknownSelection(f"bad --grid {item!r}: expected KEY=V1,V2,... (e.g. ddpg.tau=0.01,0.1)")
+        key_text, values_text = item.split("=", 1)
+        keys = tuple(k.strip() for k in key_text.split(":"))
+        for key in keys:
+            why = grid_key_error(recipe, key, item)
+            if why:
+                raise UnknownSelection(why)
+            if key in seen:
+                raise UnknownSelection(f"bad --grid {item!r}: {key} is already a grid key")
+            seen.add(key)
+        values: list[tuple[Any, ...]] = []
+        for text in _split_outside_brackets(values_text, ","):
+            fields = _split_outside_brackets(text, ":") if len(keys) > 1 else [text]
+            if not text or len(fields) != len(keys):
+                raise UnknownSelection(
+                    f"bad --grid {item!r}: value {text!r} needs {len(keys)} ':'-separated parts, one per key"
+                )
+            value = tuple(parse_override(f"{k}={f}")[1] for k, f in zip(keys, fields, strict=True))
+            try:
+                recipe.replace(dict(zip(keys, value, strict=True)))
+            except RecipeError as e:
+                raise UnknownSelection(f"bad --grid {item!r}: {str(e).split(': ', 1)[-1]}") from None
+            if value not in values:
+                values.append(value)
+        axes.append(GridAxis(keys, tuple(values)))
+    return tuple(axes)
+
+
+def grid_points(axes: Sequence[GridAxis]) -> list[GridPoint]:
+    """The cartesian product of the axes, as {key: value} points (one empty point for no axes)."""
+    points: list[GridPoint] = [{}]
+    for axis in axes:
+        points = [
+            {**p, **dict(zip(axis.keys, value, strict=True))} for p in points for value in axis.values
+        ]
+    return points
+
+
+def grid_point_json(point: GridPoint) -> str | None:
+    return json.dumps(point, sort_keys=True, separators=(",", ":")) if point else None
+
+
+def expand(recipe: Recipe, selection: Selection, grid_point: GridPoint | None = None) -> list[RunSpec]:
+    """One :class:`RunSpec` per (variant, env, seed) of the selection.
+
+    With ``grid_point``, the runs are those of ``recipe`` varied by the point (their own run keys), and
+    the point is stored with them; a point equal to the recipe's own values names the recipe's runs.
+    """
+    point_json = None
+    if grid_point:
+        base = recipe
+        recipe = recipe.replace(grid_point)
+        if recipe.to_dict() != base.to_dict():
+            point_json = grid_point_json(grid_point)
     content = json.dumps(recipe.to_dict(), sort_keys=True, separators=(",", ":"))
     specs = []
     for variant in selection.variants:
@@ -176,6 +311,7 @@ def expand(recipe: Recipe, selection: Selection) -> list[RunSpec]:
                         env=env,
                         seed=seed,
                         max_attempts=recipe.sweep.max_attempts,
+                        grid_point=point_json,
                     )
                 )
     return specs
