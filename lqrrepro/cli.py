@@ -28,6 +28,7 @@ _COMMAND_ORDER = (
     "variants",
     "table",
     "compare",
+    "sensitivity",
     "figures",
 )
 

@@ -83,6 +83,8 @@ class ProtocolConfig:
     "run length in learning steps (0: use learning_episodes)"
     discrete_steps: tuple[int, ...] = (3,)
     "points per action dimension of the uniform discretisation {min, ..., max}"
+    rise_requires_full_episode: bool = False
+    "analysis only: a test episode counts towards the rise only if it ran all steps_per_episode (flyer)"
 
 
 @dataclass(frozen=True)
@@ -267,6 +269,8 @@ class ProtocolShared:
     trace_every: int = 10
     "keep the full trace of every trace_every-th test episode (and always the last)"
     checkpoint_interval_s: float = 300.0
+    rise_at: Literal["first", "last"] = "last"
+    "analysis only: the rise is dated at the first or the last (third) of the consecutive tests above"
 
 
 @dataclass(frozen=True)

@@ -39,8 +39,9 @@ def fill_store(url: str, recipe: Recipe, returns: Returns, trace: Trace | None =
             records = {}
             for run in claim.runs:
                 points = returns(claim.variant, claim.env, run.seed)
+                full = recipe.task(claim.env).steps_per_episode  # full-length episodes: the flyer's rule
                 records[run.run_id] = [
-                    TestRecord(run.seed, i, 10 * (i + 1), int(t * 100), t, r, 100, 0.0, 1.0)
+                    TestRecord(run.seed, i, 10 * (i + 1), int(t * 100), t, r, full, 0.0, 1.0)
                     for i, (t, r) in enumerate(points)
                 ]
                 if trace is not None:

@@ -94,9 +94,11 @@ def test_test_episode_leaves_every_learner_tensor_and_stream_unchanged():
         assert run_test_episodes(algo, task, nets, "cpu")[0]["return"] == out[0]["return"]
 
 
-@pytest.mark.parametrize("variant", ["DQN", "DDPG"])
+@pytest.mark.parametrize("variant", ["DQN", "DDPG", "DDPG-copy-target"])
 def test_cohort_invariance_seed_7_alone_and_in_a_cohort_of_4(variant, tmp_path):
     recipe = tiny("pendulum.protocol.learning_episodes=4")
+    if variant == "DDPG-copy-target":  # the default target start is GRL's blend; the copy must hold too
+        variant, recipe = "DDPG", recipe.replace({"ddpg.target_init": "copy"})
     alone, together = ListSink(), ListSink()
     train_cohort(recipe, variant, "pendulum", [7], alone, checkpoint_dir=tmp_path / "a")
     train_cohort(recipe, variant, "pendulum", [5, 6, 7, 8], together, checkpoint_dir=tmp_path / "b")
@@ -110,10 +112,11 @@ def test_cohort_invariance_seed_7_alone_and_in_a_cohort_of_4(variant, tmp_path):
     assert a["rng"] == b["rng"]
 
 
-def test_stop_mid_episode_and_resume_in_another_cohort_is_bit_identical(tmp_path):
+@pytest.mark.parametrize("variant", ["DQN", "DDPG"])  # DDPG: with GRL's blended target start
+def test_stop_mid_episode_and_resume_in_another_cohort_is_bit_identical(variant, tmp_path):
     recipe = tiny()
     reference = ListSink()
-    train_cohort(recipe, "DQN", "pendulum", [0, 1, 2], reference)
+    train_cohort(recipe, variant, "pendulum", [0, 1, 2], reference)
     calls = {"n": 0}
 
     def stop_after_33_steps() -> bool:
@@ -122,20 +125,26 @@ def test_stop_mid_episode_and_resume_in_another_cohort_is_bit_identical(tmp_path
 
     first = ListSink()
     r1 = train_cohort(
-        recipe, "DQN", "pendulum", [0, 1, 2], first, checkpoint_dir=tmp_path, should_stop=stop_after_33_steps
+        recipe,
+        variant,
+        "pendulum",
+        [0, 1, 2],
+        first,
+        checkpoint_dir=tmp_path,
+        should_stop=stop_after_33_steps,
     )
     assert r1.finished == {0: False, 1: False, 2: False}
     # resume seed 1 alone and seeds 0, 2 together with a fresh seed 3
     second, third = ListSink(), ListSink()
-    r2 = train_cohort(recipe, "DQN", "pendulum", [1], second, checkpoint_dir=tmp_path)
-    r3 = train_cohort(recipe, "DQN", "pendulum", [3, 0, 2], third, checkpoint_dir=tmp_path)
+    r2 = train_cohort(recipe, variant, "pendulum", [1], second, checkpoint_dir=tmp_path)
+    r3 = train_cohort(recipe, variant, "pendulum", [3, 0, 2], third, checkpoint_dir=tmp_path)
     assert r2.resumed == {1: True} and r3.resumed == {3: False, 0: True, 2: True}
     for seed in (0, 1, 2):
         got = returns(first, seed) + returns(second, seed) + returns(third, seed)
         assert got == returns(reference, seed)
     # a finished run is not trained again
     again = ListSink()
-    r4 = train_cohort(recipe, "DQN", "pendulum", [1], again, checkpoint_dir=tmp_path)
+    r4 = train_cohort(recipe, variant, "pendulum", [1], again, checkpoint_dir=tmp_path)
     assert r4.finished == {1: True} and again.records == []
 
 

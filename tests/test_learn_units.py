@@ -331,3 +331,35 @@ def test_replay_grows_samples_own_memory_and_circular_capacity():
     restored = Replay.from_seed_states([mem.seed_state(1)], 2, 3, 1)
     assert torch.equal(restored.data["reward"][0, :500], mem.data["reward"][1, :500])
     assert int(restored.total[0]) == 500
+
+
+def test_ddpg_grl_target_start_blends_each_targets_own_init_once():
+    """GRL at paper time: target = tau * online + (1 - tau) * the target's own Glorot init (drawn after
+    the online networks from the same generator); "copy" gives exact copies and the same online nets."""
+    tau = 0.01
+    grl = ddpg.ddpg_init(3, 1, [16, 8], gens([4, 5]), "cpu", target_init="grl", tau=tau)
+    copy = ddpg.ddpg_init(3, 1, [16, 8], gens([4, 5]), "cpu", target_init="copy", tau=tau)
+    # the same online networks in both modes: the target draws come after them
+    for k in grl.actor:
+        assert torch.equal(grl.actor[k], copy.actor[k]) and torch.equal(grl.critic[k], copy.critic[k])
+        assert torch.equal(copy.actor_target[k], copy.actor[k])
+    # replay the draws by hand: actor, critic, then the targets' own actor and critic
+    g = gens([4, 5])
+    from lqrrepro.learn.nets import init_actor
+
+    actor = init_actor(3, 1, [16, 8], g)
+    init_critic(3, 1, [16, 8], g)
+    own_actor = init_actor(3, 1, [16, 8], g)
+    own_critic = init_critic(3, 1, [16, 8], g)
+    for k in actor:
+        assert torch.equal(actor[k], grl.actor[k])
+        torch.testing.assert_close(
+            grl.actor_target[k], tau * grl.actor[k] + (1 - tau) * own_actor[k], rtol=0, atol=0
+        )
+        torch.testing.assert_close(
+            grl.critic_target[k], tau * grl.critic[k] + (1 - tau) * own_critic[k], rtol=0, atol=0
+        )
+    # about 99 % independent: far from the online weights, unlike a copy
+    assert not torch.allclose(grl.actor_target["w0"], grl.actor["w0"], atol=1e-3)
+    with pytest.raises(ValueError, match="valid: grl, copy"):
+        ddpg.ddpg_init(3, 1, [16, 8], gens([4]), "cpu", target_init="fresh")

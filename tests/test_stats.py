@@ -12,12 +12,14 @@ from scipy import stats as sps
 
 from lqrrepro.analysis.stats import (
     AnalysisError,
+    RiseRule,
     bold_cells,
     cell_summaries,
     end_count,
     end_performance,
     mean_ci,
     published_cells,
+    rise_rule,
     rise_time,
     run_summaries,
     std_from_ci,
@@ -32,30 +34,77 @@ T = [0.0, 30.0, 60.0, 90.0, 120.0, 150.0, 180.0]
 
 
 def test_rise_at_the_first_test_episode() -> None:
-    assert rise_time(T, [-1, -1, -1, -9, -9, -9, -9], threshold=-5, run_length=210) == (0.0, False)
+    assert rise_time(T, [-1, -1, -1, -9, -9, -9, -9], threshold=-5, run_length=210, at="first") == (
+        0.0,
+        False,
+    )
 
 
 def test_dip_below_after_two_above_restarts_the_count() -> None:
     # above, above, dip, then three above from t=90: rise at 90, not at 0
-    r = rise_time(T, [-1, -1, -9, -1, -1, -1, -9], threshold=-5, run_length=210)
+    r = rise_time(T, [-1, -1, -9, -1, -1, -1, -9], threshold=-5, run_length=210, at="first")
     assert r.time == 90.0 and not r.censored
 
 
 def test_never_rises_is_censored_at_the_run_length() -> None:
-    r = rise_time(T, [-9, -1, -1, -9, -1, -1, -9], threshold=-5, run_length=210)
+    r = rise_time(T, [-9, -1, -1, -9, -1, -1, -9], threshold=-5, run_length=210, at="first")
     assert r.time == 210.0 and r.censored
 
 
 def test_a_tie_at_the_threshold_does_not_count() -> None:
     # strictly greater: -5 equals the threshold, so the first run of three above starts at t=30
-    r = rise_time(T, [-5, -4, -4, -4, -9, -9, -9], threshold=-5, run_length=210)
+    r = rise_time(T, [-5, -4, -4, -4, -9, -9, -9], threshold=-5, run_length=210, at="first")
     assert r.time == 30.0
-    assert rise_time(T[:3], [-5, -5, -5], threshold=-5, run_length=210).censored
+    assert rise_time(T[:3], [-5, -5, -5], threshold=-5, run_length=210, at="first").censored
 
 
 def test_rise_needs_three_in_a_row_even_at_the_end() -> None:
-    assert rise_time(T, [-9, -9, -9, -9, -9, -1, -1], threshold=-5, run_length=210).censored
-    assert rise_time(T, [-9, -9, -9, -9, -1, -1, -1], threshold=-5, run_length=210).time == 120.0
+    assert rise_time(T, [-9, -9, -9, -9, -9, -1, -1], threshold=-5, run_length=210, at="first").censored
+    assert rise_time(T, [-9, -9, -9, -9, -1, -1, -1], threshold=-5, run_length=210, at="first").time == 120.0
+
+
+def test_rise_at_last_is_the_third_of_the_three() -> None:
+    # the default reading: the rise is dated when "3 times in a row" is established
+    assert rise_time(T, [-1, -1, -1, -9, -9, -9, -9], threshold=-5, run_length=210) == (60.0, False)
+    r = rise_time(T, [-1, -1, -9, -1, -1, -1, -9], threshold=-5, run_length=210)
+    assert r == (150.0, False)
+    assert rise_time(T, [-9, -9, -9, -9, -1, -1, -1], threshold=-5, run_length=210) == (180.0, False)
+    assert rise_time(T, [-9, -1, -1, -9, -1, -1, -9], threshold=-5, run_length=210) == (210.0, True)
+
+
+@pytest.mark.parametrize("at", ["first", "last"])
+def test_episodes_cut_short_never_count_full_length_ones_do(at: str) -> None:
+    full = 400
+    returns = [-4, -4, -4, -5, -5, -5, -5]  # all above -10: crashes are cheap
+    steps = [23, 23, 400, 400, 17, 400, 400]  # tests 0, 1, 4 left the area early
+    r = rise_time(T, returns, -10, 210, at=at, steps=steps, full_episode_steps=full)
+    assert r.censored  # never 3 full-length ones in a row
+    steps = [23, 400, 400, 400, 17, 400, 400]
+    r = rise_time(T, returns, -10, 210, at=at, steps=steps, full_episode_steps=full)
+    assert r == ((30.0 if at == "first" else 90.0), False)
+    # without the rule the crashes count
+    assert rise_time(T, returns, -10, 210, at=at, steps=steps).time == (0.0 if at == "first" else 60.0)
+    # a full-length episode below the threshold does not count either
+    r = rise_time(T, [-4, -18, -4, -4, -4, -5, -5], -10, 210, at=at, steps=[400] * 7, full_episode_steps=full)
+    assert r == ((60.0 if at == "first" else 120.0), False)
+
+
+def test_rise_rule_from_the_recipe_and_its_analysis_overrides() -> None:
+    from lqrrepro.recipe import load_recipe
+
+    paper = load_recipe("paper")
+    assert rise_rule(paper, "flyer") == RiseRule(-10.0, "last", 400)
+    assert rise_rule(paper, "pendulum") == RiseRule(-1000.0, "last", 0)
+    assert rise_rule(paper, "cartpole", at="first", threshold=-300) == RiseRule(-300.0, "first", 0)
+    with pytest.raises(AnalysisError, match="valid: first, last"):
+        rise_rule(paper, "flyer", at="middle")
+    eps = _episodes([(1, "DQN", "flyer", 0, [-20, -5, -5, -5, -5])])
+    eps["steps"] = [400, 400, 12, 400, 400]
+    runs = run_summaries(eps, {"flyer": rise_rule(paper, "flyer")}, {"flyer": 50.0})
+    assert runs["censored"].iloc[0] and runs["rise"].iloc[0] == 50.0
+    eps["steps"] = 400
+    runs = run_summaries(eps, {"flyer": rise_rule(paper, "flyer")}, {"flyer": 50.0})
+    assert runs["rise"].iloc[0] == 30.0 and not runs["censored"].iloc[0]
 
 
 def test_rise_rejects_mismatched_lengths() -> None:
@@ -132,7 +181,7 @@ def test_run_and_cell_summaries_by_hand() -> None:
             (3, "DQN", "pendulum", 2, [-2000, -900, -2000, -900, -800]),  # never: censored at 100, end -800
         ]
     )
-    runs = run_summaries(eps, {"pendulum": -1000.0}, {"pendulum": 100.0})
+    runs = run_summaries(eps, {"pendulum": RiseRule(-1000.0, at="first")}, {"pendulum": 100.0})
     assert runs["rise"].tolist() == [10.0, 20.0, 100.0]
     assert runs["censored"].tolist() == [False, False, True]
     assert runs["end"].tolist() == [-600.0, -700.0, -800.0]
@@ -148,7 +197,7 @@ def test_run_and_cell_summaries_by_hand() -> None:
 
 def test_run_summaries_sorts_by_test_index() -> None:
     eps = _episodes([(1, "DQN", "flyer", 0, [-20, -5, -5, -5])]).iloc[::-1]
-    runs = run_summaries(eps, {"flyer": -10.0}, {"flyer": 50.0})
+    runs = run_summaries(eps, {"flyer": RiseRule(-10.0, at="first")}, {"flyer": 50.0})
     assert runs["rise"].iloc[0] == 10.0
 
 

@@ -57,12 +57,15 @@ def synthetic_returns(variant: str, env: str, seed: int) -> list[tuple[float, fl
     return list(zip(times, values, strict=True))
 
 
-def expected_rise(variant: str, env: str, seed: int) -> float:
+def expected_rise(variant: str, env: str, seed: int, at: str = "last") -> float:
+    """The first test of the first three in a row above the threshold, or (the recipe's default) the third."""
     k = rise_index(variant, seed)
     if k is None:
         return RUN_LENGTH[env]
     if variant == "DQN-LQR-IA" and seed == 0:
         k += 3
+    if at == "last":
+        k += 2
     return RUN_LENGTH[env] * k / 10
 
 
@@ -115,10 +118,11 @@ def test_every_table_number_from_the_store(filled: tuple[str, Path]) -> None:
 
 
 def test_hand_values_of_one_cell(filled: tuple[str, Path]) -> None:
-    # DQN on the pendulum: rise indices 0, 2 and never -> 0 s, 546 s, 2730 s (censored)
-    assert [expected_rise("DQN", "pendulum", s) for s in range(3)] == [0.0, 546.0, 2730.0]
+    # DQN on the pendulum, read at the first of the three: rise indices 0, 2 and never -> 0 s, 546 s,
+    # 2730 s (censored)
+    assert [expected_rise("DQN", "pendulum", s, at="first") for s in range(3)] == [0.0, 546.0, 2730.0]
     url, recipe = filled
-    md = _cli("--db", url, "table", "--recipe", str(recipe), "--format", "markdown")
+    md = _cli("--db", url, "table", "--recipe", str(recipe), "--format", "markdown", "--rise-at", "first")
     mean = (0 + 546 + 2730) / 3
     ci = sps.t.ppf(0.975, 2) * np.std([0, 546, 2730], ddof=1) / math.sqrt(3)
     m, c = format_mean_ci(mean, ci)
@@ -207,3 +211,26 @@ def test_welch_bold_rule_from_the_command(filled: tuple[str, Path]) -> None:
     assert "two-sided Welch t-test, p >= 0.05" in md
     res = CliRunner().invoke(app, ["--db", url, "table", "--recipe", str(recipe), "--bold", "t"])
     assert res.exit_code == 2 and "Error: unknown bold rule 't'; valid: ci, welch" in res.output
+
+
+def test_rise_at_last_is_two_test_intervals_after_first_for_every_run_that_rose(
+    filled: tuple[str, Path],
+) -> None:
+    """Analysis-only override on the same database: no rerun, every risen run moves by 2 test intervals."""
+    url, recipe = filled
+
+    def cells(at: str) -> pd.DataFrame:
+        out = _cli("--db", url, "table", "--recipe", str(recipe), "--format", "csv", "--rise-at", at)
+        return pd.read_csv(pd.io.common.StringIO(out)).set_index(["variant", "env"])
+
+    first, last = cells("first"), cells("last")
+    for (variant, env), row in last.iterrows():
+        interval = RUN_LENGTH[env] / 10  # the synthetic runs test every L/10
+        risen = row.n - row.rise_censored
+        shift = (row.rise_mean_s - first.loc[(variant, env), "rise_mean_s"]) * row.n
+        assert shift == pytest.approx(2 * interval * risen, rel=1e-12), (variant, env)
+        assert row.end_mean == first.loc[(variant, env), "end_mean"]
+    res = CliRunner().invoke(app, ["--db", url, "compare", "--recipe", str(recipe), "--rise-at", "first"])
+    assert res.exit_code == 0, res.output
+    res = CliRunner().invoke(app, ["--db", url, "table", "--recipe", str(recipe), "--threshold", "moon=1"])
+    assert res.exit_code == 2 and "bad --threshold 'moon=1'" in res.output

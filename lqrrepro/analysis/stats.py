@@ -4,10 +4,15 @@ Everything here is a pure function over numpy arrays or pandas frames; nothing r
 The definitions are those of ``shared/reference/decisions.md`` ("Statistics and outputs"):
 
 Rise time of a run
-    The learning time of the *first* of ``consecutive = 3`` consecutive test episodes whose returns all
-    *strictly* exceed the task's threshold (a return equal to the threshold does not count). A run that
-    never rises is *censored*: its rise time is its run length (the learning time the run was given), and
-    it is flagged, so that a cell mean containing censored runs is a lower bound and the table can say so.
+    The learning time at which ``consecutive = 3`` consecutive test episodes have returns that all
+    *strictly* exceed the task's threshold (a return equal to the threshold does not count): by default
+    the *third* of them (``rise_at = "last"``, when "consistently, 3 times in a row" is established),
+    or the first (``"first"``). Where the task's protocol sets ``rise_requires_full_episode`` (the flyer),
+    an episode that ended early (by leaving the area) never counts, whatever its return: crashing out is
+    cheap there (docs/fidelity.md, "the flyer's rise rule"). A run that never rises is *censored*: its
+    rise time is its run length (the learning time the run was given), and it is flagged, so that a cell
+    mean containing censored runs is a lower bound and the table can say so. :class:`RiseRule` holds
+    these settings; :func:`rise_rule` reads them from a recipe, the one place every command gets them.
 
 End performance of a run
     The mean return over the last 10 % of its test episodes. When the count is not a multiple of 10 the
@@ -30,14 +35,18 @@ Bold
 from __future__ import annotations
 
 import math
+import typing
 from collections.abc import Mapping
-from typing import Literal, NamedTuple
+from typing import TYPE_CHECKING, Literal, NamedTuple
 
 import numpy as np
 import pandas as pd
 from scipy import stats as sps
 
 from lqrrepro.errors import LqrreproError
+
+if TYPE_CHECKING:
+    from lqrrepro.recipe import Recipe
 
 PAPER_VARIANTS: tuple[str, ...] = (
     "DQN",
@@ -89,11 +98,68 @@ def higher_is_better(metric: str) -> bool:
 # --------------------------------------------------------------------------------------------
 
 
+RiseAt = Literal["first", "last"]
+RISE_AT: tuple[str, ...] = ("first", "last")
+"which of the consecutive test episodes above the threshold dates the rise"
+
+
 class RiseTime(NamedTuple):
     time: float
-    "learning time (s) of the first of the consecutive episodes above the threshold, or the run length"
+    "learning time (s) of the first or last of the consecutive episodes above, or the run length"
     censored: bool
     "True when the run never rose (time is then the run length, a lower bound)"
+
+
+class RiseRule(NamedTuple):
+    """How a task's rise time is read from its test episodes."""
+
+    threshold: float
+    "a return must be strictly greater than this to count"
+    at: RiseAt = "last"
+    "date the rise at the first or the last of the consecutive episodes"
+    full_episode_steps: int = 0
+    "when > 0, an episode counts only if it ran this many steps (the flyer: 400)"
+    consecutive: int = CONSECUTIVE
+
+    def rise(
+        self,
+        learning_time: np.ndarray,
+        returns: np.ndarray,
+        run_length: float,
+        steps: np.ndarray | None = None,
+    ) -> RiseTime:
+        """The rise time of one run under this rule (see :func:`rise_time`)."""
+        return rise_time(
+            learning_time, returns, self.threshold, run_length, self.consecutive, at=self.at, steps=steps,
+            full_episode_steps=self.full_episode_steps,
+        )  # fmt: skip
+
+    def describe(self) -> str:
+        """One phrase for captions: ``"third of 3 consecutive tests above -10, full-length (400 steps)"``."""
+        which = (
+            "first"
+            if self.at == "first"
+            else {1: "first", 2: "second", 3: "third"}.get(self.consecutive, f"{self.consecutive}th")
+        )
+        full = f", each running the full {self.full_episode_steps} steps" if self.full_episode_steps else ""
+        return f"the {which} of {self.consecutive} consecutive test episodes above {self.threshold:g}{full}"
+
+
+def rise_rule(recipe: Recipe, env: str, *, at: str | None = None, threshold: float | None = None) -> RiseRule:
+    """The rise rule of ``env`` in ``recipe`` (its protocol), with analysis-only overrides.
+
+    ``at`` and ``threshold`` replace the recipe's ``protocol.rise_at`` and the task's threshold without
+    touching the runs (``table --rise-at first --threshold flyer=-7``).
+    """
+    if at is not None and at not in RISE_AT:
+        raise AnalysisError(f"unknown --rise-at {at!r}; valid: {', '.join(RISE_AT)}")
+    task = recipe.task(env)
+    p = task.protocol
+    return RiseRule(
+        threshold=float(p.threshold if threshold is None else threshold),
+        at=typing.cast(RiseAt, at or recipe.protocol.rise_at),
+        full_episode_steps=task.steps_per_episode if p.rise_requires_full_episode else 0,
+    )
 
 
 def rise_time(
@@ -102,6 +168,10 @@ def rise_time(
     threshold: float,
     run_length: float,
     consecutive: int = CONSECUTIVE,
+    *,
+    at: str = "last",
+    steps: np.ndarray | None = None,
+    full_episode_steps: int = 0,
 ) -> RiseTime:
     """Rise time of one run from its test episodes, in test order.
 
@@ -117,11 +187,21 @@ def rise_time(
         the rise time reported for a run that never rises (censored)
     consecutive : int
         how many test episodes in a row must exceed the threshold
+    at : "first" or "last"
+        the rise is the learning time of the first or of the last of those episodes
+    steps : (T,) array_like, optional
+        each test episode's length in steps; needed when ``full_episode_steps`` > 0
+    full_episode_steps : int
+        when > 0, an episode shorter than this never counts, whatever its return
 
     >>> rise_time([0, 10, 20, 30, 40], [-5, 1, 2, -1, 3], 0.0, 50.0)
     RiseTime(time=50.0, censored=True)
     >>> rise_time([0, 10, 20, 30], [1, 1, 1, 1], 0.0, 50.0)
+    RiseTime(time=20.0, censored=False)
+    >>> rise_time([0, 10, 20, 30], [1, 1, 1, 1], 0.0, 50.0, at="first")
     RiseTime(time=0.0, censored=False)
+    >>> rise_time([0, 10, 20, 30], [1, 1, 1, 1], 0.0, 50.0, steps=[400, 9, 400, 400], full_episode_steps=400)
+    RiseTime(time=50.0, censored=True)
     """
     times = np.asarray(learning_time, dtype=float)
     above = np.asarray(returns, dtype=float) > threshold
@@ -131,11 +211,20 @@ def rise_time(
         )
     if consecutive < 1:
         raise AnalysisError(f"consecutive must be >= 1, found {consecutive}")
+    if at not in RISE_AT:
+        raise AnalysisError(f"unknown rise_at {at!r}; valid: {', '.join(RISE_AT)}")
+    if full_episode_steps > 0:
+        if steps is None:
+            raise AnalysisError("a full-episode rise rule needs each test episode's steps")
+        lengths = np.asarray(steps)
+        if lengths.shape != above.shape:
+            raise AnalysisError(f"steps must match returns, found {lengths.shape} and {above.shape}")
+        above &= lengths >= full_episode_steps
     run = 0
     for i, ok in enumerate(above):
         run = run + 1 if ok else 0
         if run == consecutive:
-            return RiseTime(float(times[i - consecutive + 1]), False)
+            return RiseTime(float(times[i if at == "last" else i - consecutive + 1]), False)
     return RiseTime(float(run_length), True)
 
 
@@ -243,30 +332,34 @@ def _require(frame: pd.DataFrame, columns: tuple[str, ...], what: str) -> None:
 
 def run_summaries(
     episodes: pd.DataFrame,
-    thresholds: Mapping[str, float],
+    rules: Mapping[str, RiseRule | float],
     run_lengths: Mapping[str, float],
-    consecutive: int = CONSECUTIVE,
     fraction: float = END_FRACTION,
 ) -> pd.DataFrame:
     """One row per run: its rise time (censored or not) and end performance.
 
-    ``episodes`` has one row per test episode (columns ``EPISODE_COLUMNS``); ``thresholds`` and
-    ``run_lengths`` map each env to its rise threshold and run length in learning seconds. Returns a frame
-    with columns ``RUN_COLUMNS`` sorted by variant, env and seed.
+    ``episodes`` has one row per test episode (columns ``EPISODE_COLUMNS``, and ``steps`` where a rule
+    needs full-length episodes); ``rules`` maps each env to its :class:`RiseRule` (a bare number is a
+    threshold with the default rule) and ``run_lengths`` to its run length in learning seconds. Returns a
+    frame with columns ``RUN_COLUMNS`` sorted by variant, env and seed.
     """
     _require(episodes, EPISODE_COLUMNS, "test-episode")
     rows: list[dict[str, object]] = []
     for run_id, g in episodes.groupby("run_id", sort=True):
         g = g.sort_values("test_index")
         env = str(g["env"].iloc[0])
-        if env not in thresholds or env not in run_lengths:
-            raise AnalysisError(f"no threshold or run length for env {env!r} (run {run_id})")
-        rt = rise_time(
+        if env not in rules or env not in run_lengths:
+            raise AnalysisError(f"no rise rule or run length for env {env!r} (run {run_id})")
+        rule = rules[env]
+        if not isinstance(rule, RiseRule):
+            rule = RiseRule(float(rule))
+        if rule.full_episode_steps:
+            _require(g, ("steps",), "test-episode")
+        rt = rule.rise(
             g["learning_time"].to_numpy(),
             g["return"].to_numpy(),
-            thresholds[env],
             run_lengths[env],
-            consecutive,
+            steps=g["steps"].to_numpy() if "steps" in g.columns else None,
         )
         rows.append(
             {

@@ -26,9 +26,11 @@ from lqrrepro.analysis.stats import (
     PAPER_VARIANTS,
     AnalysisError,
     BoldRule,
+    RiseRule,
     bold_cells,
     cell_summaries,
     family,
+    rise_rule,
     run_summaries,
 )
 from lqrrepro.recipe import Recipe
@@ -54,13 +56,18 @@ class TableSpec:
     "rows, in the paper's order"
     envs: tuple[str, ...]
     "column groups, in the paper's order"
-    thresholds: Mapping[str, float]
-    "rise threshold on the test return, per env"
+    rise_rules: Mapping[str, RiseRule]
+    "how the rise time is read, per env (threshold, first or last test, full-length episodes)"
     run_lengths: Mapping[str, float]
     "learning seconds a run is given, per env (the rise time of a censored run)"
     seeds: int
     "seeds per cell the recipe asks for"
     recipe_name: str = ""
+
+    @property
+    def thresholds(self) -> dict[str, float]:
+        "rise threshold on the test return, per env"
+        return {e: r.threshold for e, r in self.rise_rules.items()}
 
 
 def run_length_s(recipe: Recipe, env: str) -> float:
@@ -71,15 +78,43 @@ def run_length_s(recipe: Recipe, env: str) -> float:
     return steps * task.control_step
 
 
-def table_spec(recipe: Recipe) -> TableSpec:
-    """The table of a recipe: its variants and envs (in the paper's order), thresholds, run lengths, seeds."""
+def parse_thresholds(items: list[str] | tuple[str, ...]) -> dict[str, float]:
+    """``["flyer=-7", "pendulum=-900"]`` -> ``{"flyer": -7.0, "pendulum": -900.0}`` (``--threshold``)."""
+    out: dict[str, float] = {}
+    for item in items:
+        env, sep, text = item.partition("=")
+        env = env.strip().lower()
+        if not sep or env not in PAPER_ENVS:
+            raise AnalysisError(
+                f"bad --threshold {item!r}: expected ENV=VALUE with ENV one of {', '.join(PAPER_ENVS)}"
+            )
+        try:
+            out[env] = float(text)
+        except ValueError:
+            raise AnalysisError(f"bad --threshold {item!r}: {text.strip()!r} is not a number") from None
+    return out
+
+
+def table_spec(
+    recipe: Recipe, *, rise_at: str | None = None, thresholds: Mapping[str, float] | None = None
+) -> TableSpec:
+    """The table of a recipe: its variants and envs (in the paper's order), rise rules, run lengths, seeds.
+
+    ``rise_at`` and ``thresholds`` (per env) are analysis-only overrides of the recipe's rise rule.
+    """
     order = {v: i for i, v in enumerate(PAPER_VARIANTS)}
     variants = tuple(sorted(recipe.sweep.variants, key=lambda v: (order.get(v, len(order)), v)))
     envs = tuple(e for e in PAPER_ENVS if e in recipe.sweep.envs)
+    thresholds = thresholds or {}
+    for e in thresholds:
+        if e not in envs:
+            raise AnalysisError(
+                f"--threshold for {e!r}, which recipe {recipe.name} has not; valid: {', '.join(envs)}"
+            )
     return TableSpec(
         variants=variants,
         envs=envs,
-        thresholds={e: recipe.task(e).protocol.threshold for e in envs},
+        rise_rules={e: rise_rule(recipe, e, at=rise_at, threshold=thresholds.get(e)) for e in envs},
         run_lengths={e: run_length_s(recipe, e) for e in envs},
         seeds=recipe.sweep.seeds,
         recipe_name=recipe.name,
@@ -94,7 +129,7 @@ def table_cells(
     bold: BoldRule = "ci",
 ) -> pd.DataFrame:
     """Test episodes -> the table's cells (see :func:`build_table`)."""
-    runs = run_summaries(episodes, spec.thresholds, spec.run_lengths)
+    runs = run_summaries(episodes, spec.rise_rules, spec.run_lengths)
     return build_table(cell_summaries(runs), spec, allow_partial=allow_partial, bold=bold)
 
 
@@ -185,6 +220,21 @@ def caption_text(spec: TableSpec, cells: pd.DataFrame, bold: BoldRule, latex: bo
     thr = ", ".join(
         f"{ENV_TITLES.get(e, e)} {_fmt_threshold(spec.thresholds[e]).replace('-', minus)}" for e in spec.envs
     )
+    rules = list(spec.rise_rules.values())
+    which = (
+        "third"
+        if all(r.at == "last" for r in rules)
+        else "first"
+        if all(r.at == "first" for r in rules)
+        else "first or third (per task)"
+    )
+    full = [ENV_TITLES.get(e, e) for e, r in spec.rise_rules.items() if r.full_episode_steps]
+    full_txt = (
+        f" For the {', '.join(full)}, the episodes must also run their full length: leaving the area ends an "
+        "episode early at a small cost, so a crash can score above the threshold and never counts."
+        if full
+        else ""
+    )
     n_txt = f"{spec.seeds} seeds" if spec.seeds != 1 else "1 seed"
     if bool(cells["partial"].any()):
         n_txt += " (cells marked n=k have only k)"
@@ -202,10 +252,11 @@ def caption_text(spec: TableSpec, cells: pd.DataFrame, bold: BoldRule, latex: bo
     )
     return (
         f"Mean {pm} 95{pct} confidence half-width (Student t, n{minus}1 degrees of freedom) over {n_txt} "
-        f"of the rise time and the end performance. Rise time: the learning time of the first of "
+        f"of the rise time and the end performance. Rise time: the learning time of the {which} of the first "
         f"{CONSECUTIVE} consecutive test episodes whose returns all exceed the threshold ({thr}; these "
-        "thresholds are this reproduction's choice, the paper gives none). End performance: the mean test "
-        f"return over the last {round(END_FRACTION * 100)}{pct} of a run's test episodes (rounded up). "
+        f"thresholds are this reproduction's choice, the paper gives none).{full_txt} End performance: "
+        f"the mean test return over the last {round(END_FRACTION * 100)}{pct} of a run's test episodes "
+        "(rounded up). "
         f"Bold: {bold_txt}. {cens_txt}"
     )
 

@@ -1,4 +1,4 @@
-"""Run-filter options shared by ``status``, ``retry`` and ``cancel``."""
+"""Options shared by commands: run filters (``status``, ``retry``, ``cancel``) and rise-rule overrides."""
 
 from __future__ import annotations
 
@@ -10,3 +10,17 @@ RecipeFilter = Annotated[str | None, typer.Option("--recipe", help="only runs of
 VariantFilter = Annotated[list[str], typer.Option("--variant", help="only this variant (repeatable)")]
 EnvFilter = Annotated[list[str], typer.Option("--env", help="only this task (repeatable)")]
 SeedsFilter = Annotated[str | None, typer.Option("--seeds", help="seeds, e.g. 0-19 or 0,3,5-7")]
+
+# Analysis-only overrides of the recipe's rise rule, shared by table, compare and sensitivity: no rerun.
+RiseAtOption = Annotated[
+    str | None,
+    typer.Option(
+        "--rise-at", help="date the rise at the first or last (third) of the 3 tests; default: recipe's"
+    ),
+]
+ThresholdOption = Annotated[
+    list[str],
+    typer.Option(
+        "--threshold", help="rise threshold ENV=VALUE, e.g. flyer=-7 (repeatable); default: recipe's"
+    ),
+]

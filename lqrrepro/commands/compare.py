@@ -10,8 +10,9 @@ import typer
 from lqrrepro.analysis.compare import compare as compare_tables
 from lqrrepro.analysis.compare import render_comparison
 from lqrrepro.analysis.stats import published_cells
-from lqrrepro.analysis.table import table_cells, table_spec
+from lqrrepro.analysis.table import parse_thresholds, table_cells, table_spec
 from lqrrepro.cli import app, db_url
+from lqrrepro.commands._filters import RiseAtOption, ThresholdOption
 from lqrrepro.commands.table import check_choice, recipe_episodes
 from lqrrepro.recipe import load_recipe
 
@@ -30,6 +31,8 @@ def compare(
     allow_partial: bool = typer.Option(
         False, "--allow-partial", help="compare cells with fewer seeds than the recipe asks for"
     ),
+    rise_at: RiseAtOption = None,
+    threshold: ThresholdOption = [],  # noqa: B006
 ) -> None:
     """Compare our Table 1 with the published one; decide each of the paper's claims on both.
 
@@ -42,10 +45,11 @@ def compare(
     \b
     lqrrepro compare --format latex > paper/comparison.tex
     lqrrepro compare --recipe demo --allow-partial
+    lqrrepro compare --rise-at first
     """
     check_choice("format", fmt, ("latex", "markdown"))
     r = load_recipe(recipe)
-    spec = table_spec(r)
+    spec = table_spec(r, rise_at=rise_at, thresholds=parse_thresholds(threshold))
     ours = table_cells(recipe_episodes(db_url(ctx), r, spec), spec, allow_partial=allow_partial)
     result = compare_tables(ours, published_cells(read_published()))
     typer.echo(render_comparison(result, fmt), nl=False)

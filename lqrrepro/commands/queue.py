@@ -46,7 +46,8 @@ def queue(
     selection = sweep.select(r, variant, env, seeds)
     points = sweep.grid_points(sweep.parse_grid(r, grid))
     specs = [spec for point in points for spec in sweep.expand(r, selection, point)]
-    dims = [(len(selection.variants), "variant"), (len(selection.envs), "task"), (len(selection.seeds), "seed")]
+    dims = [(len(selection.variants), "variant"), (len(selection.envs), "task")]
+    dims.append((len(selection.seeds), "seed"))
     if grid:
         dims.append((len(points), "grid point"))
     shape = " x ".join(f"{n} {word}{'' if n == 1 else 's'}" for n, word in dims) + f" = {len(specs)} runs"

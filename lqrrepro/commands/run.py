@@ -65,9 +65,10 @@ def run(
     lqrrepro run DQN pendulum --seeds 0-4 --out dqn.jsonl --checkpoint-dir ckpt
     lqrrepro run DDPG pendulum --seeds 7 --episodes 50 --set protocol.checkpoint_interval_s=60
     """
+    import numpy as np
     import torch
 
-    from lqrrepro.analysis.stats import rise_time
+    from lqrrepro.analysis.stats import rise_rule
     from lqrrepro.learn.cohort import CohortProgress, train_cohort
 
     v = parse_variant(variant)
@@ -144,14 +145,14 @@ def run(
     for w in warnings:
         typer.echo(f"Warning: {w}", err=True)
     # per-seed summary over every record of the run (earlier sessions too, when --out has them)
-    by_seed: dict[int, dict[int, tuple[float, float]]] = {s: {} for s in seed_list}
+    by_seed: dict[int, dict[int, tuple[float, float, int]]] = {s: {} for s in seed_list}
     if out is not None and out.exists():
         for (seed, index), obj in read_jsonl_records(out).items():
             if seed in by_seed and obj.get("variant") == v.name and obj.get("env") == env:
-                by_seed[seed][index] = (obj["learning_time"], obj["return"])
+                by_seed[seed][index] = (obj["learning_time"], obj["return"], obj["steps"])
     for r in sink.records:
-        by_seed[r.seed][r.test_index] = (r.learning_time, r.return_)
-    threshold = rec.task(env).protocol.threshold
+        by_seed[r.seed][r.test_index] = (r.learning_time, r.return_, r.steps)
+    rule = rise_rule(rec, env)
     for seed in seed_list:
         rows = [by_seed[seed][i] for i in sorted(by_seed[seed])]
         state = "finished" if result.finished[seed] else "stopped"
@@ -159,9 +160,10 @@ def run(
         if not rows:
             typer.echo(f"seed {seed}: no test episode yet ({state}{resumed})")
             continue
-        rise = rise_time([t for t, _ in rows], [r for _, r in rows], threshold, math.inf)
-        rose = f"rose at {rise.time:.0f} s" if not rise.censored else f"did not rise above {threshold:g}"
-        last_time, last_return = rows[-1]
+        times, returns, lengths = zip(*rows, strict=True)
+        rise = rule.rise(np.asarray(times), np.asarray(returns), math.inf, steps=np.asarray(lengths))
+        rose = f"rose at {rise.time:.0f} s" if not rise.censored else f"did not rise ({rule.describe()})"
+        last_time, last_return, _ = rows[-1]
         typer.echo(
             f"seed {seed}: last test {last_return:.2f} after {last_time:.0f} s; {rose} ({state}{resumed})"
         )

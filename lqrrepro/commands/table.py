@@ -8,8 +8,16 @@ import pandas as pd
 import typer
 
 from lqrrepro.analysis.stats import BoldRule
-from lqrrepro.analysis.table import FORMATS, TableSpec, render_table, table_cells, table_spec
+from lqrrepro.analysis.table import (
+    FORMATS,
+    TableSpec,
+    parse_thresholds,
+    render_table,
+    table_cells,
+    table_spec,
+)
 from lqrrepro.cli import app, db_url
+from lqrrepro.commands._filters import RiseAtOption, ThresholdOption
 from lqrrepro.errors import LqrreproError
 from lqrrepro.recipe import Recipe, load_recipe
 
@@ -50,6 +58,8 @@ def table(
     allow_partial: bool = typer.Option(
         False, "--allow-partial", help="show cells with fewer seeds than the recipe asks for (with their n)"
     ),
+    rise_at: RiseAtOption = None,
+    threshold: ThresholdOption = [],  # noqa: B006
 ) -> None:
     """Print Table 1 (rise time and end performance, mean +- 95 % CI over seeds) to stdout.
 
@@ -61,11 +71,12 @@ def table(
     \b
     lqrrepro table > paper/results.tex
     lqrrepro table --recipe demo --format markdown --allow-partial
+    lqrrepro table --rise-at first --threshold flyer=-7
     """
     check_choice("format", fmt, FORMATS)
     check_choice("bold rule", bold, ("ci", "welch"))
     rule: BoldRule = "ci" if bold == "ci" else "welch"
     r = load_recipe(recipe)
-    spec = table_spec(r)
+    spec = table_spec(r, rise_at=rise_at, thresholds=parse_thresholds(threshold))
     cells = table_cells(recipe_episodes(db_url(ctx), r, spec), spec, allow_partial=allow_partial, bold=rule)
     typer.echo(render_table(cells, spec, fmt, rule), nl=False)

@@ -163,7 +163,13 @@ def make_algorithm(recipe: Recipe, variant: Variant, task: Task, device: str) ->
 
     return Algorithm(
         init=lambda gens: ddpg.ddpg_init(
-            task.feature_dim, task.action_dim, hidden, gens, device, target_init=cfg_d.target_init, tau=cfg_d.tau
+            task.feature_dim,
+            task.action_dim,
+            hidden,
+            gens,
+            device,
+            target_init=cfg_d.target_init,
+            tau=cfg_d.tau,
         ),
         act=act_d,
         greedy=lambda actor, obs, feat: ddpg.actor_action(actor, feat, low, high),

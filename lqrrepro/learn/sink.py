@@ -88,14 +88,17 @@ class JsonlSink:
 
     Traces go to ``<stem>.traces.jsonl`` and diagnostics to ``<stem>.diagnostics.jsonl`` beside it.
     ``extra`` (e.g. ``{"variant": "DQN", "env": "pendulum"}``) is added to every object. Each line is
-    flushed as written, so a killed run leaves whole lines; a resumed run may write a test episode
-    again (identical, since resume is bit-exact): readers keep one per ``(seed, test_index)``.
+    flushed as written, so a killed run leaves whole lines. The records and traces files hold each
+    ``(seed, test_index)`` once: a seed that starts over (its checkpoint unusable) or a resume that
+    re-tests writes its test episodes again, and those replace the earlier lines (the file is rewritten
+    atomically then; appending is the common case).
     """
 
     def __init__(self, path: str | Path, extra: dict[str, Any] | None = None) -> None:
         self.path = Path(path)
         self.extra = dict(extra or {})
         self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._keys: dict[Path, set[tuple[int, int]]] = {}
 
     def _sibling(self, kind: str) -> Path:
         return self.path.with_name(f"{self.path.stem}.{kind}.jsonl")
@@ -106,14 +109,41 @@ class JsonlSink:
                 f.write(json.dumps({**self.extra, **obj}) + "\n")
             f.flush()
 
+    def _write_keyed(self, path: Path, objects: list[dict[str, Any]]) -> None:
+        """Append objects keyed by (seed, test_index), replacing earlier lines with the same key."""
+        if path not in self._keys:
+            self._keys[path] = set(_jsonl_keys(path))
+        keys = self._keys[path]
+        new = {(o["seed"], o["test_index"]) for o in objects}
+        if new & keys:
+            kept = [
+                line for line in path.read_text().splitlines() if line.strip() and _line_key(line) not in new
+            ]
+            tmp = path.with_name(path.name + ".tmp")
+            tmp.write_text("".join(f"{line}\n" for line in kept))
+            tmp.replace(path)
+        self._append(path, objects)
+        keys |= new
+
     def write_records(self, records: list[TestRecord]) -> None:
-        self._append(self.path, [r.to_json() for r in records])
+        self._write_keyed(self.path, [r.to_json() for r in records])
 
     def write_diagnostics(self, seed: int, diag: dict[str, Any]) -> None:
         self._append(self._sibling("diagnostics"), [{"seed": seed, **diag}])
 
     def write_trace(self, seed: int, test_index: int, trace: dict[str, list]) -> None:
-        self._append(self._sibling("traces"), [{"seed": seed, "test_index": test_index, **trace}])
+        self._write_keyed(self._sibling("traces"), [{"seed": seed, "test_index": test_index, **trace}])
+
+
+def _line_key(line: str) -> tuple[int, int]:
+    obj = json.loads(line)
+    return (obj["seed"], obj["test_index"])
+
+
+def _jsonl_keys(path: Path) -> list[tuple[int, int]]:
+    if not path.exists():
+        return []
+    return [_line_key(line) for line in path.read_text().splitlines() if line.strip()]
 
 
 def read_jsonl_records(path: str | Path) -> dict[tuple[int, int], dict[str, Any]]:

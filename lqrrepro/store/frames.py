@@ -39,6 +39,7 @@ RUN_COLUMNS = [
     "learning_steps",
     "learning_time",
     "last_error",
+    "grid_point",
 ]
 EPISODE_COLUMNS = [
     "run_id",
@@ -127,6 +128,7 @@ def runs_frame(
             RunModel.learning_steps,
             RunModel.learning_time,
             RunModel.last_error,
+            RunModel.grid_point,
         ).where(_where(recipe, variants, envs, seeds, states))
         return _read(store, stmt.order_by(RunModel.run_id), RUN_COLUMNS)
 

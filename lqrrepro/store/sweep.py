@@ -210,7 +210,7 @@ def grid_key_error(recipe: Recipe, key: str, item: str) -> str | None:
 
     parts = key.split(".")
     if parts[0] in _NOT_GRIDDABLE:
-        return f"bad --grid {item!r}: {key} selects runs, it is not a setting of them; use --variant/--env/--seeds"
+        return f"bad --grid {item!r}: {key} selects runs, not a setting of them; use --variant/--env/--seeds"
     node: Any = recipe.to_dict()
     for i, part in enumerate(parts):
         if not isinstance(node, dict) or part not in node:
@@ -273,9 +273,7 @@ def grid_points(axes: Sequence[GridAxis]) -> list[GridPoint]:
     """The cartesian product of the axes, as {key: value} points (one empty point for no axes)."""
     points: list[GridPoint] = [{}]
     for axis in axes:
-        points = [
-            {**p, **dict(zip(axis.keys, value, strict=True))} for p in points for value in axis.values
-        ]
+        points = [{**p, **dict(zip(axis.keys, value, strict=True))} for p in points for value in axis.values]
     return points
 
 

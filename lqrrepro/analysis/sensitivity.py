@@ -1,0 +1,226 @@
+"""Sensitivity of each published cell to one setting: the grid runs of ``queue --grid``, row by value.
+
+A run belongs to recipe R's grid when its stored run key is the key of R varied by its stored grid
+point (``runs.grid_point``; none for R's own runs). :func:`grid_membership` checks that from the keys,
+so a run queued with other ``--set`` overrides under the same recipe name never mixes in. For a key (or
+``:``-joined keys varied together) the rows are the runs whose grid point varies only that key, grouped
+by (variant, task, value); R's own runs are the row of R's value. Each row carries rise time and end
+performance (mean +- 95 % CI, n, censored runs) under the recipe's rise rule, the published cell, and
+whether they are consistent (the cell rule of ``compare``: ``|ours - paper| <= sqrt(ci^2 + ci_paper^2)``).
+All pure: :mod:`lqrrepro.commands.sensitivity` reads the database.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import pandas as pd
+
+from lqrrepro.analysis.stats import PAPER_ENVS, PAPER_VARIANTS, AnalysisError, cell_summaries, run_summaries
+from lqrrepro.analysis.table import ENV_TITLES, format_mean_ci, run_length_s, table_spec
+from lqrrepro.recipe import Recipe, RecipeError
+
+SENSITIVITY_FORMATS = ("markdown", "csv", "latex")
+SENSITIVITY_COLUMNS = (
+    "variant",
+    "env",
+    "key",
+    "value",
+    "recipe_value",
+    "n",
+    "rise_mean",
+    "rise_ci",
+    "n_censored",
+    "end_mean",
+    "end_ci",
+    "paper_rise_mean",
+    "paper_rise_ci",
+    "paper_end_mean",
+    "paper_end_ci",
+    "rise_consistent",
+    "end_consistent",
+)
+
+
+def _value_of(recipe_dict: dict[str, Any], key: str) -> Any:
+    node: Any = recipe_dict
+    for part in key.split("."):
+        node = node[part]
+    return node
+
+
+def grid_membership(runs: pd.DataFrame, recipe: Recipe) -> pd.DataFrame:
+    """The runs of ``runs`` (a ``runs_frame``) that are ``recipe``'s own or its grid's, with ``point``.
+
+    Adds a ``point`` column (dict, empty for the recipe's own runs); drops every other run.
+    """
+    keep, points = [], []
+    varied: dict[str, Recipe | None] = {}
+    for row in runs.itertuples(index=False):
+        text = row.grid_point if isinstance(row.grid_point, str) and row.grid_point else "{}"
+        if text not in varied:
+            try:
+                varied[text] = recipe.replace(json.loads(text)) if text != "{}" else recipe
+            except RecipeError:
+                varied[text] = None  # a point this lqrrepro cannot build (an older recipe schema)
+        r = varied[text]
+        ok = r is not None and r.run_key(row.variant, row.env, int(row.seed)) == row.run_key
+        keep.append(ok)
+        points.append(json.loads(text) if ok else None)
+    out = runs[keep].copy()
+    out["point"] = [p for p, k in zip(points, keep, strict=True) if k]
+    return out
+
+
+def sensitivity_table(
+    runs: pd.DataFrame,
+    episodes: pd.DataFrame,
+    recipe: Recipe,
+    keys: Sequence[str],
+    published: pd.DataFrame,
+    *,
+    rise_at: str | None = None,
+    thresholds: Mapping[str, float] | None = None,
+) -> pd.DataFrame:
+    """One row per (variant, env, value of ``keys``): our cells under that value and the published ones.
+
+    ``runs``: the output of :func:`grid_membership` for finished runs; ``episodes``: their test episodes;
+    ``published``: ``stats.published_cells`` (long). Rows in the paper's order, values ascending.
+    """
+    key_set = set(keys)
+    name = ":".join(keys)
+    base = recipe.to_dict()
+    recipe_value = tuple(_value_of(base, k) for k in keys)
+    spec = table_spec(recipe, rise_at=rise_at, thresholds=thresholds)
+    rows: list[dict[str, Any]] = []
+    sel = runs[[set(p) <= key_set for p in runs["point"]]]
+    groups: dict[tuple[Any, ...], list[int]] = {}
+    for row in sel.itertuples(index=False):
+        value = tuple(row.point.get(k, base_v) for k, base_v in zip(keys, recipe_value, strict=True))
+        groups.setdefault(tuple(json.dumps(v) for v in value), []).append(int(row.run_id))
+    paper = published.set_index(["variant", "env", "metric"])
+    for value_key, run_ids in groups.items():
+        value = tuple(json.loads(v) for v in value_key)
+        varied = recipe.replace(dict(zip(keys, value, strict=True)))
+        eps = episodes[episodes["run_id"].isin(run_ids)]
+        if eps.empty:
+            continue
+        lengths = {e: run_length_s(varied, e) for e in spec.envs}
+        cells = cell_summaries(run_summaries(eps, spec.rise_rules, lengths))
+        for (variant, env), g in cells.groupby(["variant", "env"], sort=False):
+            c = g.set_index("metric")
+            row: dict[str, Any] = {
+                "variant": variant,
+                "env": env,
+                "key": name,
+                "value": _fmt_value(value),
+                "recipe_value": value == recipe_value,
+                "n": int(c.loc["rise", "n"]),
+                "rise_mean": float(c.loc["rise", "mean"]),
+                "rise_ci": float(c.loc["rise", "ci"]),
+                "n_censored": int(c.loc["rise", "n_censored"]),
+                "end_mean": float(c.loc["end", "mean"]),
+                "end_ci": float(c.loc["end", "ci"]),
+                "_sort": value,
+            }
+            for metric in ("rise", "end"):
+                pm, pc = (float("nan"), float("nan"))
+                if (variant, env, metric) in paper.index:
+                    pm, pc = (float(x) for x in paper.loc[(variant, env, metric), ["mean", "ci"]])
+                row[f"paper_{metric}_mean"], row[f"paper_{metric}_ci"] = pm, pc
+                ours, ci = row[f"{metric}_mean"], row[f"{metric}_ci"]
+                bound = (ci**2 + pc**2) ** 0.5
+                row[f"{metric}_consistent"] = (
+                    pd.NA if pd.isna(bound) or pd.isna(pm) else bool(abs(ours - pm) <= bound)
+                )
+            rows.append(row)
+    out = pd.DataFrame(rows, columns=[*SENSITIVITY_COLUMNS, "_sort"])
+    if out.empty:
+        return out.drop(columns="_sort")
+    v_order = {v: i for i, v in enumerate(PAPER_VARIANTS)}
+    e_order = {e: i for i, e in enumerate(PAPER_ENVS)}
+    out["_v"] = out["variant"].map(lambda v: v_order.get(v, len(v_order)))
+    out["_e"] = out["env"].map(lambda e: e_order.get(e, len(e_order)))
+    out["_s"] = out["_sort"].map(_sortable)
+    out = out.sort_values(["_v", "_e", "_s"], kind="stable")
+    return out.drop(columns=["_sort", "_v", "_e", "_s"]).reset_index(drop=True)
+
+
+def _sortable(value: tuple[Any, ...]) -> tuple[Any, ...]:
+    return tuple(
+        (0, v) if isinstance(v, int | float) and not isinstance(v, bool) else (1, str(v)) for v in value
+    )
+
+
+def _fmt_value(value: tuple[Any, ...]) -> str:
+    def one(v: Any) -> str:
+        return json.dumps(v) if isinstance(v, str | list) else f"{v:g}" if isinstance(v, float) else str(v)
+
+    return ":".join(one(v) for v in value)
+
+
+def check_keys(recipe: Recipe, key_spec: str) -> tuple[str, ...]:
+    """``"a.b:c.d"`` -> ``("a.b", "c.d")``, each a leaf key of ``recipe`` (else a one-line error)."""
+    keys = tuple(k.strip() for k in key_spec.split(":"))
+    base = recipe.to_dict()
+    for key in keys:
+        try:
+            v = _value_of(base, key)
+        except (KeyError, TypeError):
+            raise AnalysisError(f"bad --key {key_spec!r}: recipe {recipe.name} has no key {key!r}") from None
+        if isinstance(v, dict):
+            raise AnalysisError(
+                f"bad --key {key_spec!r}: {key} is a table; name one of: {', '.join(sorted(v))}"
+            )
+    return keys
+
+
+# --------------------------------------------------------------------------------------------
+# Rendering.
+# --------------------------------------------------------------------------------------------
+
+
+def _word(x: object) -> str:
+    return "-" if x is pd.NA or x is None or (isinstance(x, float) and pd.isna(x)) else "yes" if x else "no"
+
+
+def _pair(mean: float, ci: float, censored: int = 0) -> str:
+    m, c = format_mean_ci(mean, ci)
+    cell = m if c == "-" else f"{m} ± {c}"
+    return cell + (f" †{censored}" if censored else "")
+
+
+def render_sensitivity(table: pd.DataFrame, fmt: str) -> str:
+    """The table as markdown (one row per value, the recipe's own value marked), csv or latex."""
+    if fmt not in SENSITIVITY_FORMATS:
+        raise AnalysisError(f"unknown sensitivity format {fmt!r}; valid: {', '.join(SENSITIVITY_FORMATS)}")
+    if fmt == "csv":
+        return table.to_csv(index=False)
+    head = ["variant", "task", "value", "n", "rise (s)", "paper rise", "consistent", "end perf", "paper end",
+            "consistent"]  # fmt: skip
+    body = []
+    for r in table.itertuples(index=False):
+        value = f"{r.value} (recipe)" if r.recipe_value else r.value
+        body.append([
+            r.variant, ENV_TITLES.get(r.env, r.env), value, str(r.n),
+            _pair(r.rise_mean, r.rise_ci, r.n_censored), _pair(r.paper_rise_mean, r.paper_rise_ci),
+            _word(r.rise_consistent), _pair(r.end_mean, r.end_ci), _pair(r.paper_end_mean, r.paper_end_ci),
+            _word(r.end_consistent),
+        ])  # fmt: skip
+    if fmt == "markdown":
+        lines = ["| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|"]
+        lines += ["| " + " | ".join(row) + " |" for row in body]
+        return "\n".join(lines) + "\n"
+    from lqrrepro.analysis.compare import tex_escape
+
+    def tex(cell: str) -> str:
+        return tex_escape(cell).replace("±", "$\\pm$").replace("†", "$^\\dagger$")
+
+    lines = ["\\begin{tabular}{lll" + "r" * (len(head) - 3) + "}", "\\hline"]
+    lines.append(" & ".join(tex(h) for h in head) + " \\\\")
+    lines.append("\\hline")
+    lines += [" & ".join(tex(c) for c in row) + " \\\\" for row in body]
+    lines += ["\\hline", "\\end{tabular}"]
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,67 @@
+"""``lqrrepro sensitivity``: how each cell moves with one setting, from the runs of ``queue --grid``."""
+
+from __future__ import annotations
+
+import typer
+
+from lqrrepro.cli import app, db_url
+from lqrrepro.commands._filters import RiseAtOption, ThresholdOption
+from lqrrepro.recipe import load_recipe
+
+
+@app.command()
+def sensitivity(
+    ctx: typer.Context,
+    recipe: str = typer.Option("paper", "--recipe", help="recipe name or .toml path"),
+    key: str = typer.Option(
+        ..., "--key", help="the grid key, e.g. ddpg.actor_learning_rate (KEY1:KEY2 joint)"
+    ),
+    variant: list[str] = typer.Option([], "--variant", help="only this variant (repeatable)"),  # noqa: B008
+    env: list[str] = typer.Option([], "--env", help="only this task (repeatable)"),  # noqa: B008
+    fmt: str = typer.Option("markdown", "--format", help="output format: markdown, csv or latex"),
+    rise_at: RiseAtOption = None,
+    threshold: ThresholdOption = [],  # noqa: B006
+) -> None:
+    """One row per (variant, task, value of --key): rise and end performance with the published cell.
+
+    The rows come from the finished runs of the recipe and of its grid (``queue --grid KEY=...``) whose
+    grid point varies --key only; the recipe's own runs are the row of its value. A row is consistent
+    with the paper when |ours - paper| <= sqrt(ci_ours^2 + ci_paper^2), as in ``compare``.
+
+    Example:
+
+    \b
+    lqrrepro sensitivity --recipe sensitivity-ddpg --key ddpg.actor_learning_rate
+    lqrrepro sensitivity --recipe smoke --key ddpg.actor_learning_rate --format csv
+    """
+    from lqrrepro.analysis.sensitivity import (
+        SENSITIVITY_FORMATS,
+        check_keys,
+        grid_membership,
+        render_sensitivity,
+        sensitivity_table,
+    )
+    from lqrrepro.analysis.stats import AnalysisError, published_cells
+    from lqrrepro.analysis.table import parse_thresholds
+    from lqrrepro.commands.compare import read_published
+    from lqrrepro.commands.table import check_choice
+    from lqrrepro.store.frames import runs_frame, test_episodes_frame
+    from lqrrepro.store.sweep import canonical_envs, canonical_variants
+
+    check_choice("format", fmt, SENSITIVITY_FORMATS)
+    r = load_recipe(recipe)
+    keys = check_keys(r, key)
+    thresholds = parse_thresholds(threshold)
+    variants = canonical_variants(r, variant) if variant else tuple(r.sweep.variants)
+    envs = canonical_envs(r, env) if env else tuple(r.sweep.envs)
+    url = db_url(ctx)
+    runs = grid_membership(runs_frame(url, recipe=r.name, variants=variants, envs=envs, states=("done",)), r)
+    episodes = test_episodes_frame(url, recipe=r.name, variants=variants, envs=envs, states=("done",))
+    table = sensitivity_table(
+        runs, episodes, r, keys, published_cells(read_published()), rise_at=rise_at, thresholds=thresholds
+    )
+    if table.empty:
+        raise AnalysisError(
+            f"no finished runs of recipe {r.name} or of its grid over {key} for the selection"
+        )
+    typer.echo(render_sensitivity(table, fmt), nl=False)
