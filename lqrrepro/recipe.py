@@ -415,7 +415,15 @@ def resolve_recipe_path(name_or_path: str | Path) -> Path:
 def load_recipe(name_or_path: str | Path = "paper", overrides: list[str] | None = None) -> Recipe:
     """Load and validate a recipe, then apply ``key=value`` overrides."""
     path = resolve_recipe_path(name_or_path)
-    raw = _read_with_base(path, seen=())
+    if (
+        path.suffix == ".json"
+    ):  # a resolved recipe as stored with runs (Recipe.to_dict(), e.g. beside exports)
+        try:
+            raw = json.loads(path.read_text())
+        except (OSError, json.JSONDecodeError) as e:
+            raise RecipeError(f"recipe {path}: not a readable JSON recipe: {e}") from None
+    else:
+        raw = _read_with_base(path, seen=())
     for item in overrides or []:
         key, value = parse_override(item)
         _set_path(raw, key, value, str(path))

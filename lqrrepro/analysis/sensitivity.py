@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Mapping, Sequence
+from pathlib import Path
 from typing import Any
 
 import pandas as pd
@@ -42,6 +43,27 @@ SENSITIVITY_COLUMNS = (
     "rise_consistent",
     "end_consistent",
 )
+
+
+def read_export(
+    directory: Path, recipe_name: str, variants: Sequence[str], envs: Sequence[str]
+) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """The finished runs and their test episodes from ``lqrrepro export`` CSVs (no database needed)."""
+    paths = [directory / "runs.csv", directory / "test_episodes.csv"]
+    for p in paths:
+        if not p.is_file():
+            raise AnalysisError(
+                f"--from-export {directory}: no {p.name} there (write it with lqrrepro export)"
+            )
+    runs, episodes = (pd.read_csv(p, dtype={"grid_point": "string"}) for p in paths)
+
+    def pick(frame: pd.DataFrame) -> pd.DataFrame:
+        keep = (frame["recipe"] == recipe_name) & (frame["state"] == "done")
+        return frame[keep & frame["variant"].isin(variants) & frame["env"].isin(envs)]
+
+    runs = pick(runs).astype({"grid_point": object})
+    runs["grid_point"] = runs["grid_point"].where(runs["grid_point"].notna(), None)
+    return runs, pick(episodes)
 
 
 def _value_of(recipe_dict: dict[str, Any], key: str) -> Any:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import typer
 
 from lqrrepro.cli import app, db_url
@@ -21,6 +23,11 @@ def sensitivity(
     fmt: str = typer.Option("markdown", "--format", help="output format: markdown, csv or latex"),
     rise_at: RiseAtOption = None,
     threshold: ThresholdOption = [],  # noqa: B006
+    from_export: Path | None = typer.Option(  # noqa: B008
+        None,
+        "--from-export",
+        help="read runs.csv and test_episodes.csv written by `lqrrepro export` instead of --db",
+    ),
 ) -> None:
     """One row per (variant, task, value of --key): rise and end performance with the published cell.
 
@@ -33,11 +40,14 @@ def sensitivity(
     \b
     lqrrepro sensitivity --recipe sensitivity-ddpg --key ddpg.actor_learning_rate
     lqrrepro sensitivity --recipe smoke --key ddpg.actor_learning_rate --format csv
+    lqrrepro sensitivity --from-export results/sensitivity-ddpg --recipe results/sensitivity-ddpg/recipe.json \\
+        --key ddpg.warmup_transitions
     """
     from lqrrepro.analysis.sensitivity import (
         SENSITIVITY_FORMATS,
         check_keys,
         grid_membership,
+        read_export,
         render_sensitivity,
         sensitivity_table,
     )
@@ -54,9 +64,13 @@ def sensitivity(
     thresholds = parse_thresholds(threshold)
     variants = canonical_variants(r, variant) if variant else tuple(r.sweep.variants)
     envs = canonical_envs(r, env) if env else tuple(r.sweep.envs)
-    url = db_url(ctx)
-    runs = grid_membership(runs_frame(url, recipe=r.name, variants=variants, envs=envs, states=("done",)), r)
-    episodes = test_episodes_frame(url, recipe=r.name, variants=variants, envs=envs, states=("done",))
+    if from_export is None:
+        url = db_url(ctx)
+        found = runs_frame(url, recipe=r.name, variants=variants, envs=envs, states=("done",))
+        episodes = test_episodes_frame(url, recipe=r.name, variants=variants, envs=envs, states=("done",))
+    else:
+        found, episodes = read_export(from_export, r.name, variants, envs)
+    runs = grid_membership(found, r)
     table = sensitivity_table(
         runs, episodes, r, keys, published_cells(read_published()), rise_at=rise_at, thresholds=thresholds
     )
