@@ -40,8 +40,8 @@ def sensitivity(
     \b
     lqrrepro sensitivity --recipe sensitivity-ddpg --key ddpg.actor_learning_rate
     lqrrepro sensitivity --recipe smoke --key ddpg.actor_learning_rate --format csv
-    lqrrepro sensitivity --from-export results/sensitivity-ddpg --recipe results/sensitivity-ddpg/recipe.json \\
-        --key ddpg.warmup_transitions
+    lqrrepro sensitivity --from-export results/sensitivity-ddpg \\
+        --recipe results/sensitivity-ddpg/recipe.json --key ddpg.warmup_transitions
     """
     from lqrrepro.analysis.sensitivity import (
         SENSITIVITY_FORMATS,
