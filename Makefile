@@ -68,3 +68,32 @@ demo: setup
 	$(BIN)/lqrrepro --db $(DEMO_DB) table --recipe demo --format markdown > demo/results.md
 	$(BIN)/lqrrepro --db $(DEMO_DB) compare --recipe demo --format markdown > demo/comparison.md
 	$(BIN)/lqrrepro --db $(DEMO_DB) figures --recipe demo --out demo/figures
+
+# ---- sensitivity studies (docs/sensitivity.md) ----------------------------------------------------
+# The DDPG study: every grid point of recipes/sensitivity-ddpg.toml's runs, worked, exported with the
+# resolved recipe and the commit under results/sensitivity-ddpg/. About an hour of 2 cores.
+SENS_DB ?= sqlite:///sensitivity-ddpg.db
+SENS_DIR := results/sensitivity-ddpg
+SENS_Q = $(BIN)/lqrrepro --db $(SENS_DB) queue --recipe sensitivity-ddpg --env pendulum --seeds 0-4
+SENS_KEYS := ddpg.actor_learning_rate pendulum.protocol.ddpg_target_interval ddpg.warmup_transitions \
+	replay.batch_size:replay.updates_per_step dqn.learning_rate
+
+.PHONY: sensitivity-ddpg sensitivity-tables
+sensitivity-ddpg: setup
+	$(SENS_Q) --variant DDPG --variant DQN
+	$(SENS_Q) --variant DDPG --grid ddpg.actor_learning_rate=1e-3,3e-4
+	$(SENS_Q) --variant DDPG --grid pendulum.protocol.ddpg_target_interval=10
+	$(SENS_Q) --variant DDPG --grid ddpg.warmup_transitions=64
+	$(SENS_Q) --variant DDPG --grid replay.batch_size:replay.updates_per_step=64:1
+	$(SENS_Q) --variant DQN --grid dqn.learning_rate=3e-3
+	$(BIN)/lqrrepro --db $(SENS_DB) work -j $(JOBS) --checkpoint-dir sensitivity-checkpoints
+	$(BIN)/lqrrepro --db $(SENS_DB) export $(SENS_DIR)
+	$(BIN)/python -c 'import json; from lqrrepro.recipe import load_recipe; \
+	  print(json.dumps(load_recipe("sensitivity-ddpg").to_dict(), indent=1))' > $(SENS_DIR)/recipe.json
+	git rev-parse HEAD > $(SENS_DIR)/commit.txt
+
+# The tables of docs/sensitivity.md, from the committed CSVs alone (no database, no rerun).
+sensitivity-tables: setup
+	@for key in $(SENS_KEYS); do echo "### $$key"; echo; \
+	  $(BIN)/lqrrepro sensitivity --from-export $(SENS_DIR) --recipe $(SENS_DIR)/recipe.json --key $$key \
+	  || exit 1; echo; done
