@@ -185,5 +185,14 @@ def test_sensitivity_rows_per_value_from_real_runs(tmp_path: Path) -> None:
     assert (table["paper_rise_mean"] == 213.0).all() and (table["paper_end_mean"] == -731.0).all()
     md = _cli("--db", url, "sensitivity", "--recipe", "smoke", "--key", "ddpg.actor_learning_rate")
     assert "| DDPG | pendulum swing-up | 0.0001 (recipe) | 2 |" in md
+    # the other commands see the recipe's own runs only (2 seeds, not the 4 + 1 runs of the database)
+    table = pd.read_csv(
+        pd.io.common.StringIO(
+            _cli("--db", url, "table", "--recipe", "smoke", "--format", "csv", "--allow-partial")
+        )
+    )
+    ddpg = table[(table["variant"] == "DDPG") & (table["env"] == "pendulum")]
+    assert ddpg["n"].tolist() == [2] and (table.loc[table.index != ddpg.index[0], "n"] == 0).all()
+    assert "DDPG" in _cli("--db", url, "status")  # status lists every run, grid runs included
     res = CliRunner().invoke(app, ["--db", url, "sensitivity", "--recipe", "smoke", "--key", "ddpg.actr"])
     assert res.exit_code == 2 and "no key 'ddpg.actr'" in res.output
