@@ -76,7 +76,7 @@ SENS_DB ?= sqlite:///sensitivity-ddpg.db
 SENS_DIR := results/sensitivity-ddpg
 SENS_Q = $(BIN)/lqrrepro --db $(SENS_DB) queue --recipe sensitivity-ddpg --env pendulum --seeds 0-4
 SENS_KEYS := ddpg.actor_learning_rate pendulum.protocol.ddpg_target_interval ddpg.warmup_transitions \
-	replay.batch_size:replay.updates_per_step dqn.learning_rate
+	replay.batch_size:replay.updates_per_step dqn.learning_rate ddpg.target_init
 
 .PHONY: sensitivity-ddpg sensitivity-tables
 sensitivity-ddpg: setup
@@ -86,6 +86,7 @@ sensitivity-ddpg: setup
 	$(SENS_Q) --variant DDPG --grid ddpg.warmup_transitions=64
 	$(SENS_Q) --variant DDPG --grid replay.batch_size:replay.updates_per_step=64:1
 	$(SENS_Q) --variant DQN --grid dqn.learning_rate=3e-3
+	$(SENS_Q) --variant DDPG --grid ddpg.target_init=copy
 	$(BIN)/lqrrepro --db $(SENS_DB) work -j $(JOBS) --checkpoint-dir sensitivity-checkpoints
 	$(BIN)/lqrrepro --db $(SENS_DB) export $(SENS_DIR)
 	$(BIN)/python -c 'import json; from lqrrepro.recipe import load_recipe; \
