@@ -112,6 +112,8 @@ def ddpg_init(
 def _blend(net: Params, target: Params, tau: float) -> Params:
     """theta' <- tau theta + (1 - tau) theta', the soft update's arithmetic, as a new target."""
     with torch.no_grad():
+        if isinstance(net, Net) and isinstance(target, Net):  # the same arithmetic on the whole buffer
+            return Net.from_flat(tau * net.flat + (1.0 - tau) * target.flat, net.layout)
         return {k: tau * p.detach() + (1.0 - tau) * target[k] for k, p in net.items()}
 
 
