@@ -363,3 +363,66 @@ def test_ddpg_grl_target_start_blends_each_targets_own_init_once():
     assert not torch.allclose(grl.actor_target["w0"], grl.actor["w0"], atol=1e-3)
     with pytest.raises(ValueError, match="valid: grl, copy"):
         ddpg.ddpg_init(3, 1, [16, 8], gens([4]), "cpu", target_init="fresh")
+
+
+# ---- the flat buffers and the written-out backward passes ---------------------------------------
+
+
+def test_written_out_backward_equals_autograd_for_the_paper_networks():
+    from lqrrepro.learn import nets
+
+    S, B = 3, 16
+    q_net = init_q_net(4, [400, 300], gens([1, 2, 3]))
+    assert isinstance(q_net, nets.Net) and q_net.flat.shape[1] % nets.ALIGN == 0
+    x, gy = torch.rand(S, B, 4), torch.randn(S, B, 1)
+    auto = {k: v.detach().clone().requires_grad_(True) for k, v in q_net.items()}
+    ref = torch.autograd.grad((nets.mlp(auto, x) * gy).sum(), list(auto.values()))
+    with torch.no_grad():
+        y, inputs = nets.mlp_forward(q_net, x)
+        assert torch.equal(y, nets.mlp(q_net, x))
+        grads = nets.gradient_buffer(q_net)
+        nets.mlp_backward(q_net, inputs, y, gy, grads)
+    for k, r in zip(auto, ref, strict=True):
+        torch.testing.assert_close(grads[k], r, rtol=1e-6, atol=1e-7)
+    # the DDPG critic: parameter gradients and the action-input gradient; the actor through tanh
+    crit = init_critic(3, 1, [400, 300], gens([4, 5, 6]))
+    actor = nets.init_actor(3, 1, [400, 300], gens([7, 8, 9]))
+    feat, gq = torch.rand(S, B, 3), torch.randn(S, B)
+    c_auto = {k: v.detach().clone().requires_grad_(True) for k, v in crit.items()}
+    a_auto = {k: v.detach().clone().requires_grad_(True) for k, v in actor.items()}
+    mu_auto = nets.mlp(a_auto, feat, out="tanh")
+    q_auto = nets.critic(c_auto, feat, mu_auto)
+    ref = torch.autograd.grad((q_auto * gq).sum(), [*c_auto.values(), *a_auto.values()])
+    with torch.no_grad():
+        mu, a_inputs = nets.mlp_forward(actor, feat, out="tanh")
+        q, c_inputs = nets.critic_forward(crit, feat, mu)
+        assert torch.equal(q, nets.critic(crit, feat, mu))
+        c_grads, a_grads = nets.gradient_buffer(crit), nets.gradient_buffer(actor)
+        g_mu = nets.critic_backward(crit, c_inputs, gq, c_grads, action_grad=True)
+        nets.mlp_backward(actor, a_inputs, mu, g_mu, a_grads, out="tanh")
+    got = [*c_grads.values(), *a_grads.values()]
+    for name, g, r in zip([*crit, *actor], got, ref, strict=True):
+        torch.testing.assert_close(g, r, rtol=1e-5, atol=1e-7, msg=name)
+
+
+def test_flat_adam_a_seed_alone_equals_that_seed_among_others_at_other_step_counts():
+    from lqrrepro.learn import nets
+
+    cohort = init_q_net(4, [400, 300], gens([0, 1, 2, 3]))
+    alone = init_q_net(4, [400, 300], gens([2]))
+    state, state_alone = adam_init(cohort), adam_init(alone)
+    state.step.copy_(torch.tensor([5, 0, 0, 9]))  # seed 2 shares its step count with seed 1 only
+    g = torch.Generator().manual_seed(1)
+    for t in range(3):
+        grads = nets.zeros_like_net(cohort)  # the padding of each segment stays zero
+        for k in grads:
+            grads[k].normal_(generator=g)
+        one = nets.zeros_like_net(alone)
+        one.flat.copy_(grads.flat[2:3])
+        mask = torch.tensor([True, t != 1, True, t == 0])
+        adam_step(cohort, grads, state, mask, 1e-3)
+        adam_step(alone, one, state_alone, torch.tensor([True]), 1e-3)
+    for k in cohort:
+        assert torch.equal(cohort[k][2], alone[k][0]), k
+        assert torch.equal(state.m[k][2], state_alone.m[k][0]), k
+    assert state.step.tolist() == [8, 2, 3, 10] and state_alone.step.tolist() == [3]
