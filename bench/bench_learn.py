@@ -22,7 +22,7 @@ from the first step (``ddpg.warmup_transitions = 1``):
 Each row is measured ``--rounds`` times, the rows interleaved round by round, and the table shows the
 median. Two clocks: the process's CPU time (``time.process_time``: robust when other work shares the
 machine, what a dedicated core would do) and wall time. Each ratio is against the reference of the
-same round and clock. The first 10 steps of a run (allocation, the first updates) are not counted.
+same round and clock. The first 50 steps of a run (allocation, the first updates) are not counted.
 With ``--procs P``, P copies of each child run at once and the rates are summed (whole machine; only
 meaningful on an otherwise idle machine). The last column is the share of one core's fp32
 matrix-multiply rate (a 1024 x 1024 ``torch.mm``) that the CPU-time rate achieves, counting the
@@ -46,6 +46,8 @@ import torch
 from torch import nn
 
 HIDDEN = (400, 300)
+SKIP = 50
+"steps of a run not counted (allocation, the first updates); the loop reports progress every 50 steps"
 BENCH_DIR = Path(__file__).resolve().parent
 
 
@@ -143,8 +145,8 @@ def reference(algo: str, steps: int) -> np.ndarray:
     updates = 0
     x = task.test_start(1)
     t0 = None
-    for step in range(steps + 10):
-        if step == 10:
+    for step in range(steps + SKIP):
+        if step == SKIP:
             t0 = _clock()
         feat = torch.as_tensor(task.features(task.observe(x)), dtype=torch.float32)  # (1, 3)
         with torch.no_grad():
@@ -192,7 +194,7 @@ def reference(algo: str, steps: int) -> np.ndarray:
 
 
 def cohort(algo: str, S: int, steps: int, real: bool) -> np.ndarray:
-    """Seed-steps per second [CPU, wall] of train_cohort with S seeds, after its first 10 steps."""
+    """Seed-steps per second [CPU, wall] of train_cohort with S seeds, after its first SKIP steps."""
     from lqrrepro.learn.cohort import train_cohort
     from lqrrepro.learn.sink import JsonlSink, NullSink
     from lqrrepro.recipe import load_recipe
@@ -202,7 +204,7 @@ def cohort(algo: str, S: int, steps: int, real: bool) -> np.ndarray:
         if real
         else [
             "pendulum.protocol.learning_episodes=0",
-            f"pendulum.protocol.learning_steps={steps + 10}",
+            f"pendulum.protocol.learning_steps={steps + SKIP}",
             "protocol.test_interval=1000000",
         ]
     )
@@ -220,9 +222,11 @@ def cohort(algo: str, S: int, steps: int, real: bool) -> np.ndarray:
             recipe, algo, "pendulum", list(range(S)), sink, checkpoint_dir=ckpt, on_progress=on_progress
         )
         end = _clock()
-    total = 300 if real else steps + 10
-    start_step = min((k for k in marks if k >= 10), default=0)
-    return S * (total - start_step) / (end - marks.get(start_step, t0))
+    del t0
+    total = 300 if real else steps + SKIP
+    if SKIP not in marks or total <= SKIP:
+        raise SystemExit(f"a run of {total} steps has no progress mark at step {SKIP}; use --steps >= {SKIP}")
+    return S * (total - SKIP) / (end - marks[SKIP])
 
 
 def _clock() -> np.ndarray:
