@@ -124,7 +124,7 @@ def reference(algo: str, steps: int) -> np.ndarray:
     gamma, scale = proto.gamma, proto.reward_scale
     actions = torch.tensor(np.asarray(task.discrete_actions), dtype=torch.float32)  # (3, 1)
     high = float(task.action_high[0])
-    cap = steps + 16
+    cap = steps + SKIP
     obs_buf, next_buf = torch.zeros(cap, task.feature_dim), torch.zeros(cap, task.feature_dim)
     act_buf, rew_buf = torch.zeros(cap, 1), torch.zeros(cap)
     if algo == "DQN":
