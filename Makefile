@@ -98,3 +98,7 @@ sensitivity-tables: setup
 	@for key in $(SENS_KEYS); do echo "### $$key"; echo; \
 	  $(BIN)/lqrrepro sensitivity --from-export $(SENS_DIR) --recipe $(SENS_DIR)/recipe.json --key $$key \
 	  || exit 1; echo; done
+	@for opt in "--rise-at first" "--threshold pendulum=-1100" "--threshold pendulum=-1200" "--threshold pendulum=-1500"; do \
+	  echo "### pendulum.protocol.ddpg_target_interval, read with $$opt"; echo; \
+	  $(BIN)/lqrrepro sensitivity --from-export $(SENS_DIR) --recipe $(SENS_DIR)/recipe.json \
+	  --key pendulum.protocol.ddpg_target_interval $$opt || exit 1; echo; done

@@ -4,7 +4,8 @@ A run belongs to recipe R's grid when its stored run key is the key of R varied 
 point (``runs.grid_point``; none for R's own runs). :func:`grid_membership` checks that from the keys,
 so a run queued with other ``--set`` overrides under the same recipe name never mixes in. For a key (or
 ``:``-joined keys varied together) the rows are the runs whose grid point varies only that key, grouped
-by (variant, task, value); R's own runs are the row of R's value. Each row carries rise time and end
+by (variant, task, value); R's own runs are the row of R's value (a variant and task with no run at
+another value is left out when others have one: the key did not vary there). Each row carries rise time and end
 performance (mean +- 95 % CI, n, censored runs) under the recipe's rise rule, the published cell, and
 whether they are consistent (the cell rule of ``compare``: ``|ours - paper| <= sqrt(ci^2 + ci_paper^2)``).
 All pure: :mod:`lqrrepro.commands.sensitivity` reads the database.
@@ -161,6 +162,11 @@ def sensitivity_table(
     out = pd.DataFrame(rows, columns=[*SENSITIVITY_COLUMNS, "_sort"])
     if out.empty:
         return out.drop(columns="_sort")
+    # A (variant, task) with only the recipe's own value says nothing about the key (a DQN row for a DDPG
+    # setting) once another one was varied; it is left out then.
+    values = out.groupby(["variant", "env"])["value"].transform("nunique")
+    if (values > 1).any():
+        out = out[values > 1]
     v_order = {v: i for i, v in enumerate(PAPER_VARIANTS)}
     e_order = {e: i for i, e in enumerate(PAPER_ENVS)}
     out["_v"] = out["variant"].map(lambda v: v_order.get(v, len(v_order)))
