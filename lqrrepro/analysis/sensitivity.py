@@ -5,9 +5,9 @@ point (``runs.grid_point``; none for R's own runs). :func:`grid_membership` chec
 so a run queued with other ``--set`` overrides under the same recipe name never mixes in. For a key (or
 ``:``-joined keys varied together) the rows are the runs whose grid point varies only that key, grouped
 by (variant, task, value); R's own runs are the row of R's value (a variant and task with no run at
-another value is left out when others have one: the key did not vary there). Each row carries rise time and end
-performance (mean +- 95 % CI, n, censored runs) under the recipe's rise rule, the published cell, and
-whether they are consistent (the cell rule of ``compare``: ``|ours - paper| <= sqrt(ci^2 + ci_paper^2)``).
+another value is left out when others have one: the key did not vary there). Each row carries rise time
+and end performance (mean +- 95 % CI, n, censored runs) under the recipe's rise rule, the published cell,
+and whether they are consistent (the cell rule of ``compare``: ``|ours - paper| <= sqrt(ci^2 + ci_paper^2)``).
 All pure: :mod:`lqrrepro.commands.sensitivity` reads the database.
 """
 
