@@ -15,8 +15,8 @@ from lqrrepro.control.llr import state_change
 from lqrrepro.control.lqr import known_model_lqr, lqr_action
 from lqrrepro.envs import make_task
 from lqrrepro.errors import LqrreproError
-from lqrrepro.learn import cohort, dqn, embed
-from lqrrepro.learn.cohort import learner_snapshot, new_cohort_state
+from lqrrepro.learn import build, dqn, embed
+from lqrrepro.learn.algorithm import learner_snapshot, new_cohort_state
 from lqrrepro.learn.nets import init_q_net, q_values
 from lqrrepro.learn.replay import Replay
 from lqrrepro.learn.variants import VARIANTS, parse_variant, variant_from_parts
@@ -31,7 +31,7 @@ def _setup(variant: str, env: str, seeds=(0, 1), overrides=()):
     recipe = load_recipe("paper", [*SMALL, *overrides])
     v = VARIANTS[variant]
     task = make_task(recipe, env)
-    base = cohort.make_algorithm(recipe, v._replace(embedding="none", learned_dynamics=False), task, "cpu")
+    base = build.make_algorithm(recipe, v._replace(embedding="none", learned_dynamics=False), task, "cpu")
     algo, hooks = embed.embed_algorithm(base, recipe, v, task)
     state = new_cohort_state(algo, task, recipe, v.name, env, list(seeds), "cpu")
     return recipe, task, algo, hooks, state

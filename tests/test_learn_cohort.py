@@ -17,13 +17,10 @@ from typer.testing import CliRunner
 
 from lqrrepro.cli import app
 from lqrrepro.envs import make_task
-from lqrrepro.learn.cohort import (
-    learner_snapshot,
-    make_algorithm,
-    new_cohort_state,
-    run_test_episodes,
-    train_cohort,
-)
+from lqrrepro.learn.algorithm import learner_snapshot, new_cohort_state
+from lqrrepro.learn.build import make_algorithm
+from lqrrepro.learn.cohort import train_cohort
+from lqrrepro.learn.evaluate import run_test_episodes
 from lqrrepro.learn.sink import ListSink
 from lqrrepro.learn.variants import UnknownVariant, parse_variant
 from lqrrepro.recipe import load_recipe

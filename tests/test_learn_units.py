@@ -166,7 +166,7 @@ def _dqn_update(learner, batch, mask, interval=1000):
 
 
 def _snapshot(learner):
-    from lqrrepro.learn.cohort import learner_snapshot
+    from lqrrepro.learn.algorithm import learner_snapshot
 
     return learner_snapshot(learner)
 

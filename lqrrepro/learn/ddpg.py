@@ -18,15 +18,22 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 import torch
 from torch import Tensor
 
+from lqrrepro.learn import dqn
+from lqrrepro.learn.algorithm import Algorithm, CohortState, TestPolicy
 from lqrrepro.learn.dqn import bootstrapped
-from lqrrepro.learn.nets import Params, clone, critic, init_actor, init_critic, mlp
+from lqrrepro.learn.nets import Params, clone, critic, init_actor, init_critic, mlp, select
 from lqrrepro.learn.optim import AdamState, adam_init, adam_step
 from lqrrepro.learn.replay import Transitions
+
+if TYPE_CHECKING:
+    from lqrrepro.envs import Task
+    from lqrrepro.recipe import Recipe
 
 ExtraCandidates = Callable[[Tensor], Tensor]
 "extra(next_obs (S, B, n)) -> (S, B, k, m): extra actions (action units) maxed into the target"
@@ -183,3 +190,88 @@ def ou_step(
         if active[s]:
             out[s] = (1.0 - theta) * noise[s] + sigma * rng.standard_normal(noise.shape[1])
     return out
+
+
+# ------------------------------------------------------------------------------------------------
+# The candidate set: the one thing an LQR embedding changes in DDPG
+# ------------------------------------------------------------------------------------------------
+
+
+class Options(Protocol):
+    """Actions offered beside mu(s): behaviour picks among ``[mu(s), extra...]`` epsilon-greedily by Q, the
+    target maxes over them. Plain DDPG has none (``options=None``); DDPG-LQR-IA offers LQR(s)."""
+
+    def behaviour(
+        self, learner: DdpgLearner, obs: np.ndarray, rngs: Sequence[np.random.Generator], active: np.ndarray
+    ) -> Tensor:
+        """(S, k, m) f64 extra actions at one obs per seed (may draw random LQR actions for ``active``)."""
+        ...
+
+    def test(self, policy: TestPolicy, obs: np.ndarray) -> Tensor:
+        """(S', k, m) f64 the extra actions of a test episode."""
+        ...
+
+    def target(self, learner: DdpgLearner, batch: Transitions) -> ExtraCandidates:
+        """The extra actions maxed into the target at s', with the current gains."""
+        ...
+
+
+# ------------------------------------------------------------------------------------------------
+# DDPG as the cohort loop runs it
+# ------------------------------------------------------------------------------------------------
+
+
+def make_algorithm(
+    recipe: Recipe, task: Task, options: Options | None = None, device: str = "cpu"
+) -> Algorithm:
+    """DDPG on ``task`` with the recipe's ``ddpg``, ``adam`` and network settings (and ``options`` beside
+    mu(s)): init, behaviour, test policy and update."""
+    cfg, adam, proto = recipe.ddpg, recipe.adam, task.config.protocol
+    low, high = np.asarray(task.action_low), np.asarray(task.action_high)
+    betas = (adam.beta1, adam.beta2)
+    encode = signed_encoder(high, device)
+    sigma = np.asarray(proto.ou_sigma, dtype=np.float64)
+
+    def init(generators: Sequence[torch.Generator]) -> DdpgLearner:
+        return ddpg_init(task.feature_dim, task.action_dim, recipe.network.hidden, generators, device)
+
+    def best_of(crit: Params, feat: Tensor, mu: np.ndarray, extra: Tensor) -> tuple[Tensor, np.ndarray]:
+        """The candidates ``[mu(s), extra...]`` (S, 1+k, m) and their Q (S, 1+k)."""
+        cand = torch.cat([torch.as_tensor(mu, device=device).unsqueeze(1), extra.to(device)], dim=1)
+        with torch.no_grad():
+            q = critic(crit, feat.unsqueeze(1).expand(-1, cand.shape[1], -1), encode(cand))
+        return cand, q.cpu().numpy()
+
+    # ALGO LOGIC: mu(s) (or the epsilon-greedy pick by Q among the options), plus OU noise
+    def act(state: CohortState, obs: np.ndarray, feat: Tensor, active: np.ndarray):
+        learner = state.learner
+        mu = actor_action(learner.actor, feat, low, high)  # (S, m)
+        chosen, choice = mu, np.zeros(len(mu), dtype=np.int64)
+        if options is not None:
+            explore = state.rngs["explore"]
+            cand, q = best_of(learner.critic, feat, mu, options.behaviour(learner, obs, explore, active))
+            choice = dqn.epsilon_greedy(q, explore, cfg.epsilon, active)  # 0: mu(s)
+            chosen = dqn.pick(cand, choice)
+        state.ou_noise = ou_step(state.ou_noise, state.rngs["ou"], cfg.ou_theta, sigma, active)
+        return np.clip(chosen + state.ou_noise, low, high), choice
+
+    def greedy(policy: TestPolicy, obs: np.ndarray, feat: Tensor) -> np.ndarray:
+        mu = actor_action(policy.nets["actor"], feat, low, high)
+        if options is None:
+            return mu
+        cand, q = best_of(policy.nets["critic"], feat, mu, options.test(policy, obs))
+        return dqn.pick(cand, np.argmax(q, axis=1))  # the first maximum: no random tie-break in tests
+
+    def test_nets(learner: DdpgLearner, idx: Tensor) -> TestPolicy:
+        return TestPolicy({"actor": select(learner.actor, idx), "critic": select(learner.critic, idx)})
+
+    def update(learner: DdpgLearner, batch: Transitions, mask: Tensor) -> Tensor:
+        return ddpg_update(
+            learner, batch, mask, encode=encode, gamma=proto.gamma, reward_scale=proto.reward_scale,
+            critic_lr=cfg.critic_learning_rate, actor_lr=cfg.actor_learning_rate, tau=cfg.tau,
+            target_interval=proto.ddpg_target_interval,
+            extra_candidates=None if options is None else options.target(learner, batch), betas=betas,
+            eps=adam.eps,
+        )  # fmt: skip
+
+    return Algorithm(init, act, greedy, test_nets, update, cfg.warmup_transitions)

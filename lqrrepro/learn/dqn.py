@@ -19,14 +19,20 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 import torch
 from torch import Tensor
 
-from lqrrepro.learn.nets import Params, clone, init_q_net, q_values
+from lqrrepro.learn.algorithm import Algorithm, CohortState, TestPolicy
+from lqrrepro.learn.nets import Params, clone, init_q_net, q_values, select
 from lqrrepro.learn.optim import AdamState, adam_init, adam_step
 from lqrrepro.learn.replay import Transitions
+
+if TYPE_CHECKING:
+    from lqrrepro.envs import Task
+    from lqrrepro.recipe import Recipe
 
 Candidates = Callable[[Tensor], Tensor]
 "candidates(obs (S, B, n) f64) -> (S, B, k, m) f64: the actions to max over / choose among at each state"
@@ -75,6 +81,43 @@ def dqn_init(
         adam=adam_init(q_net),
         updates=torch.zeros(len(generators), dtype=torch.int64, device=device),
     )
+
+
+# ------------------------------------------------------------------------------------------------
+# ALGO LOGIC: act (behaviour and the test policy's Q)
+# ------------------------------------------------------------------------------------------------
+
+
+def epsilon_greedy(
+    q: np.ndarray, rngs: Sequence[np.random.Generator], epsilon: float, active: np.ndarray
+) -> np.ndarray:
+    """(S,) chosen option per seed from q (S, k): w.p. epsilon uniform over all k, else argmax, ties random.
+
+    Seeds with ``active`` false choose 0 and draw nothing from their generator.
+    """
+    S, k = q.shape
+    choice = np.zeros(S, dtype=np.int64)
+    for s in range(S):
+        if not active[s]:
+            continue
+        rng = rngs[s]
+        if rng.random() < epsilon:
+            choice[s] = rng.integers(k)
+        else:
+            best = np.flatnonzero(q[s] == q[s].max())
+            choice[s] = best[0] if best.size == 1 else best[rng.integers(best.size)]
+    return choice
+
+
+def greedy_q(q_net: Params, feat: Tensor, action_in: Tensor) -> Tensor:
+    """Q at each candidate for one state per seed. feat (S, f), action_in (S, k, a_in) -> (S, k)."""
+    with torch.no_grad():
+        return q_values(q_net, feat.unsqueeze(1), action_in.unsqueeze(1)).squeeze(1)
+
+
+# ------------------------------------------------------------------------------------------------
+# ALGO LOGIC: train (the target, the loss, one update)
+# ------------------------------------------------------------------------------------------------
 
 
 def td_target(
@@ -147,28 +190,134 @@ def dqn_update(
     return loss.detach()
 
 
-def epsilon_greedy(
-    q: np.ndarray, rngs: Sequence[np.random.Generator], epsilon: float, active: np.ndarray
-) -> np.ndarray:
-    """(S,) chosen option per seed from q (S, k): w.p. epsilon uniform over all k, else argmax, ties random.
-
-    Seeds with ``active`` false choose 0 and draw nothing from their generator.
-    """
-    S, k = q.shape
-    choice = np.zeros(S, dtype=np.int64)
-    for s in range(S):
-        if not active[s]:
-            continue
-        rng = rngs[s]
-        if rng.random() < epsilon:
-            choice[s] = rng.integers(k)
-        else:
-            best = np.flatnonzero(q[s] == q[s].max())
-            choice[s] = best[0] if best.size == 1 else best[rng.integers(best.size)]
-    return choice
+# ------------------------------------------------------------------------------------------------
+# The candidate set: the one thing an LQR embedding changes in DQN
+# ------------------------------------------------------------------------------------------------
 
 
-def greedy_q(q_net: Params, feat: Tensor, action_in: Tensor) -> Tensor:
-    """Q at each candidate for one state per seed. feat (S, f), action_in (S, k, a_in) -> (S, k)."""
-    with torch.no_grad():
-        return q_values(q_net, feat.unsqueeze(1), action_in.unsqueeze(1)).squeeze(1)
+class Options(Protocol):
+    """The options DQN chooses among and maxes over. Plain DQN: the discrete set (:class:`DiscreteOptions`);
+    the abstract and integrated LQR actions add one option (``lqrrepro.learn.embed``)."""
+
+    width: int
+    "columns of one candidate (m, or m + 1 with the abstract action's id)"
+    encode: Encode
+    "candidate (..., width) -> the network's action input"
+
+    def behaviour(
+        self, learner: DqnLearner, obs: np.ndarray, rngs: Sequence[np.random.Generator], active: np.ndarray
+    ) -> Tensor:
+        """(S, k, width) the options at one obs per seed (may draw random LQR actions for ``active``)."""
+        ...
+
+    def applied(
+        self, learner: DqnLearner, cand: Tensor, choice: np.ndarray, obs: np.ndarray,
+        rngs: Sequence[np.random.Generator], active: np.ndarray,
+    ) -> np.ndarray:  # fmt: skip
+        """(S, m) f64 the action executed for the chosen options."""
+        ...
+
+    def test(self, policy: TestPolicy, obs: np.ndarray) -> Tensor:
+        """(S', k, width) the options of a test episode."""
+        ...
+
+    def test_applied(
+        self, policy: TestPolicy, cand: Tensor, choice: np.ndarray, obs: np.ndarray
+    ) -> np.ndarray:
+        """(S', m) f64 the action a test episode executes."""
+        ...
+
+    def target(self, learner: DqnLearner) -> Candidates:
+        """D(s') of the target's max, recomputed at every minibatch."""
+        ...
+
+    def stored(self, batch: Transitions) -> Tensor:
+        """(S, B, width) the option each stored transition took, in candidate form."""
+        ...
+
+
+def pick(cand: Tensor, choice: np.ndarray) -> np.ndarray:
+    """cand (S, k, m), choice (S,) -> the chosen rows (S, m) f64."""
+    rows = torch.arange(len(choice), device=cand.device)
+    return cand[rows, torch.as_tensor(choice, device=cand.device)].cpu().numpy().astype(np.float64)
+
+
+class DiscreteOptions:
+    """The task's discrete action set at every state; the network sees GRL's unsigned normaliser."""
+
+    def __init__(self, actions: np.ndarray, low: np.ndarray, high: np.ndarray, device: str) -> None:
+        self.width = actions.shape[1]
+        self.encode = unsigned_encoder(low, high, device)
+        self._candidates = discrete_candidates(actions, device)
+        self._device = device
+
+    def behaviour(
+        self, learner: DqnLearner, obs: np.ndarray, rngs: Sequence[np.random.Generator], active: np.ndarray
+    ) -> Tensor:
+        return self.test(TestPolicy({}), obs)
+
+    def applied(
+        self, learner: DqnLearner, cand: Tensor, choice: np.ndarray, obs: np.ndarray,
+        rngs: Sequence[np.random.Generator], active: np.ndarray,
+    ) -> np.ndarray:  # fmt: skip
+        return pick(cand, choice)
+
+    def test(self, policy: TestPolicy, obs: np.ndarray) -> Tensor:
+        return self._candidates(torch.as_tensor(obs, device=self._device).unsqueeze(1)).squeeze(1)
+
+    def test_applied(
+        self, policy: TestPolicy, cand: Tensor, choice: np.ndarray, obs: np.ndarray
+    ) -> np.ndarray:
+        return pick(cand, choice)
+
+    def target(self, learner: DqnLearner) -> Candidates:
+        return self._candidates
+
+    def stored(self, batch: Transitions) -> Tensor:
+        return batch.action
+
+
+# ------------------------------------------------------------------------------------------------
+# DQN as the cohort loop runs it
+# ------------------------------------------------------------------------------------------------
+
+
+def make_algorithm(
+    recipe: Recipe, task: Task, options: Options | None = None, device: str = "cpu"
+) -> Algorithm:
+    """DQN on ``task`` with the recipe's ``dqn``, ``adam`` and network settings, over ``options`` (default:
+    the task's discrete set): init, behaviour, test policy and update."""
+    cfg, adam, proto = recipe.dqn, recipe.adam, task.config.protocol
+    low, high = np.asarray(task.action_low), np.asarray(task.action_high)
+    if options is None:
+        options = DiscreteOptions(np.asarray(task.discrete_actions), low, high, device)
+    betas = (adam.beta1, adam.beta2)
+
+    def init(generators: Sequence[torch.Generator]) -> DqnLearner:
+        return dqn_init(task.feature_dim + options.width, recipe.network.hidden, generators, device)
+
+    # ALGO LOGIC: epsilon-greedy over every option, each seed from its own stream
+    def act(state: CohortState, obs: np.ndarray, feat: Tensor, active: np.ndarray):
+        learner, explore = state.learner, state.rngs["explore"]
+        cand = options.behaviour(learner, obs, explore, active)  # (S, k, width)
+        q = greedy_q(learner.q_net, feat, options.encode(cand)).cpu().numpy()  # (S, k)
+        choice = epsilon_greedy(q, explore, cfg.epsilon, active)
+        return options.applied(learner, cand, choice, obs, explore, active), choice
+
+    def greedy(policy: TestPolicy, obs: np.ndarray, feat: Tensor) -> np.ndarray:
+        cand = options.test(policy, obs)  # (S', k, width)
+        q = greedy_q(policy.nets["q_net"], feat, options.encode(cand))  # (S', k)
+        best = torch.argmax(q, dim=1).cpu().numpy()  # the first maximum: no random tie-break in tests
+        return options.test_applied(policy, cand, best, obs)
+
+    def test_nets(learner: DqnLearner, idx: Tensor) -> TestPolicy:
+        return TestPolicy({"q_net": select(learner.q_net, idx)})
+
+    def update(learner: DqnLearner, batch: Transitions, mask: Tensor) -> Tensor:
+        return dqn_update(
+            learner, batch._replace(action=options.stored(batch)), mask, candidates=options.target(learner),
+            encode=options.encode, gamma=proto.gamma, reward_scale=proto.reward_scale,
+            learning_rate=cfg.learning_rate, target_interval=cfg.target_interval, betas=betas, eps=adam.eps,
+        )  # fmt: skip
+
+    return Algorithm(init, act, greedy, test_nets, update, cfg.warmup_transitions)

@@ -43,7 +43,7 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 import torch
@@ -53,13 +53,14 @@ from lqrrepro.control.llr import llr_jacobian, state_change
 from lqrrepro.control.lqr import LqrController, feedforward, known_model_lqr, lqr_gain
 from lqrrepro.errors import LqrreproError
 from lqrrepro.learn import ddpg, dqn
-from lqrrepro.learn.nets import Params, critic, mlp, select
+from lqrrepro.learn.algorithm import Algorithm, CohortState, StepData, TestPolicy, plain_rows
+from lqrrepro.learn.nets import mlp
+from lqrrepro.learn.replay import Transitions
 from lqrrepro.learn.variants import Variant
 from lqrrepro.recipe import LearnedDynamicsConfig, Recipe
 
-if TYPE_CHECKING:  # the cohort imports this module; only the types come back
+if TYPE_CHECKING:
     from lqrrepro.envs import Task
-    from lqrrepro.learn.cohort import Algorithm, CohortState
 
 OBS_WRAPPING: dict[str, tuple[float, ...]] = {
     "pendulum": (2 * np.pi, 0.0),
@@ -263,40 +264,6 @@ def smdp_tensors(S: int, n: int, f: int, m: int) -> dict[str, Tensor]:
     }
 
 
-class StepData(NamedTuple):
-    """One control step of every seed, as the loop saw it (the input of the store hook)."""
-
-    active: np.ndarray
-    "(S,) bool seeds that stepped"
-    obs: np.ndarray
-    "(S, n) where the action was chosen"
-    feat: Tensor
-    "(S, f)"
-    action: np.ndarray
-    "(S, m) the action applied"
-    choice: np.ndarray
-    "(S,) int64 the option picked"
-    reward: np.ndarray
-    "(S,)"
-    next_obs: np.ndarray
-    "(S, n)"
-    next_feat: Tensor
-    "(S, f)"
-    ended: np.ndarray
-    "(S,) bool the episode ends after this step (timeout or non-absorbing termination)"
-
-
-def plain_rows(step: StepData) -> dict[str, Tensor]:
-    """The replay rows of ordinary one-step transitions (n_steps 1, not absorbing)."""
-    S = len(step.active)
-    return {
-        "obs": torch.as_tensor(step.obs), "feat": step.feat, "action": torch.as_tensor(step.action),
-        "choice": torch.as_tensor(step.choice), "reward": torch.as_tensor(step.reward),
-        "n_steps": torch.ones(S, dtype=torch.int64), "next_obs": torch.as_tensor(step.next_obs),
-        "next_feat": step.next_feat, "absorbing": torch.zeros(S, dtype=torch.bool),
-    }  # fmt: skip
-
-
 def smdp_step(
     acc: dict[str, Tensor],
     step: StepData,
@@ -436,19 +403,17 @@ class LqrDdpgLearner(ddpg.DdpgLearner):
     smdp: dict[str, Tensor]
 
 
-def lqr_view(learner: Any) -> LqrState:
+LqrLearner = LqrDqnLearner | LqrDdpgLearner
+
+
+def lqr_view(learner: LqrLearner) -> LqrState:
     return LqrState(**learner.lqr)
 
 
-class Embedding(NamedTuple):
-    """The loop hooks of an LQR embedding (the engine calls them; see module docstring)."""
-
-    on_episode_start: Callable[[CohortState, np.ndarray], None]
-    "(state, starting (S,) bool): -LD refits and re-solves; a pending capture transition is dropped"
-    store: Callable[[CohortState, StepData], tuple[np.ndarray, dict[str, Tensor]]]
-    "(state, step) -> (which seeds add a replay row (S,), the rows): the sMDP store; feeds the LLR memory"
-    learn_mask: Callable[[CohortState, np.ndarray, np.ndarray], np.ndarray]
-    "(state, obs (S, n), active (S,)) -> (S,) seeds that may run minibatch updates at this step"
+def policy_lqr(policy: TestPolicy) -> LqrState:
+    """The gains a test policy carries (a copy made by ``test_nets``)."""
+    assert policy.lqr is not None  # an embedded algorithm's test_nets always sets them
+    return LqrState(**policy.lqr)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -464,7 +429,7 @@ def _test_rngs(lqr: LqrState, llr: dict[str, Tensor], idx: Tensor) -> list[np.ra
 
 
 class _Setting(NamedTuple):
-    """What every embedding builder reads: the recipe, the task and their derived constants."""
+    """What every embedding reads: the recipe, the task and their derived constants."""
 
     recipe: Recipe
     variant: Variant
@@ -475,30 +440,25 @@ class _Setting(NamedTuple):
     "(k, m) the discrete action set"
     low: np.ndarray
     high: np.ndarray
-    betas: tuple[float, float]
 
     def lqr_at(
-        self, learner: Any, obs: np.ndarray, rngs: Sequence[np.random.Generator], draw: np.ndarray
+        self, learner: LqrLearner, obs: np.ndarray, rngs: Sequence[np.random.Generator], draw: np.ndarray
     ) -> Tensor:
         """LQR(s) (S, m) at one obs per seed, drawing random actions for unsolved seeds with ``draw``."""
         o = torch.as_tensor(obs, dtype=torch.float64, device=self.device).unsqueeze(1)
         return lqr_actions(lqr_view(learner), o, self.space, rngs, draw).squeeze(1)
 
-    def bundle_lqr(self, bundle: dict[str, Any], obs: np.ndarray) -> Tensor:
-        """LQR(s) (S', m) of a test bundle (random from the test generators while unsolved)."""
-        lqr = LqrState(bundle["K"], bundle["u_ff"], bundle["solved"], bundle["failures"], bundle["attempts"])
+    def policy_lqr_at(self, policy: TestPolicy, obs: np.ndarray) -> Tensor:
+        """LQR(s) (S', m) of a test policy (random from the test generators while unsolved)."""
         o = torch.as_tensor(obs, dtype=torch.float64, device=self.device).unsqueeze(1)
-        return lqr_actions(lqr, o, self.space, bundle["rngs"], np.ones(len(obs), dtype=bool)).squeeze(1)
-
-
-def _pick(cand: Tensor, choice: np.ndarray) -> np.ndarray:
-    """cand (S, k, m), choice (S,) -> the chosen rows (S, m) f64."""
-    rows = torch.arange(len(choice), device=cand.device)
-    return cand[rows, torch.as_tensor(choice, device=cand.device)].cpu().numpy().astype(np.float64)
+        draw = np.ones(len(obs), dtype=bool)
+        return lqr_actions(policy_lqr(policy), o, self.space, policy.rngs, draw).squeeze(1)
 
 
 def _capture(base: Algorithm, cx: _Setting) -> Algorithm:
-    """-LQR: RL outside the box (its own behaviour, drawing nothing for captured seeds), the LQR inside."""
+    """-LQR: RL outside the box (its own behaviour, drawing nothing for captured seeds), the LQR inside.
+
+    Not a candidate set but a switch of who acts, so it wraps the plain algorithm's act and greedy."""
     task = cx.task
 
     def act(state: CohortState, obs: np.ndarray, feat: Tensor, active: np.ndarray):
@@ -507,219 +467,168 @@ def _capture(base: Algorithm, cx: _Setting) -> Algorithm:
         u = cx.lqr_at(state.learner, obs, state.rngs["explore"], active & captured).cpu().numpy()
         return np.where(captured[:, None], u, action), np.where(captured, -1, choice)
 
-    def greedy(bundle: dict[str, Any], obs: np.ndarray, feat: Tensor) -> np.ndarray:
-        action = base.greedy(bundle["nets"], obs, feat)
+    def greedy(policy: TestPolicy, obs: np.ndarray, feat: Tensor) -> np.ndarray:
+        action = base.greedy(policy, obs, feat)
         captured = task.in_capture(obs)
         if not captured.any():
             return action
-        return np.where(captured[:, None], cx.bundle_lqr(bundle, obs).cpu().numpy(), action)
+        return np.where(captured[:, None], cx.policy_lqr_at(policy, obs).cpu().numpy(), action)
 
     return base._replace(act=act, greedy=greedy)
 
 
-def _dqn_options(base: Algorithm, cx: _Setting) -> Algorithm:
-    """DQN-LQR-A and DQN-LQR-IA: the candidate set gains the LQR option (index k)."""
-    recipe, cfg, proto = cx.recipe, cx.recipe.dqn, cx.task.config.protocol
-    discrete, device = cx.discrete, cx.device
-    k, m = discrete.shape
-    dtable = torch.as_tensor(discrete, dtype=torch.float64, device=device)  # (k, m)
-    abstract = cx.variant.embedding == "abstract"
-    if abstract:
-        table = abstract_table(discrete, recipe.embedding.abstract_neutral_action).to(device)  # (k+1, m+1)
-        encode = abstract_encoder(cx.low, cx.high, device)
-    else:
-        encode = dqn.unsigned_encoder(cx.low, cx.high, device)
+class AbstractOptions:
+    """DQN-LQR-A's candidates ``[a, id]``: the discrete actions (id 0) and the LQR option (index k, id 1,
+    ``a = embedding.abstract_neutral_action``), which executes LQR(s). The memory stores the choice."""
 
-    def candidates_at(learner: Any, obs: np.ndarray, rngs: Any, active: np.ndarray) -> Tensor:
-        """The options at one obs per seed: (S, k+1, m+1) abstract, (S, k+1, m) integrated."""
-        S = len(obs)
-        if abstract:
-            return table.expand(S, *table.shape)
-        u = cx.lqr_at(learner, obs, rngs, active)  # (S, m): random for unsolved seeds
-        return torch.cat([dtable.expand(S, k, m), u.unsqueeze(1)], dim=1)
+    def __init__(self, cx: _Setting) -> None:
+        self._cx = cx
+        self._discrete = cx.discrete
+        self._table = abstract_table(cx.discrete, cx.recipe.embedding.abstract_neutral_action).to(cx.device)
+        self.width = cx.discrete.shape[1] + 1
+        self.encode = abstract_encoder(cx.low, cx.high, cx.device)
 
-    def applied(cand: Tensor, choice: np.ndarray, lqr: Callable[[np.ndarray], np.ndarray]) -> np.ndarray:
-        """The action to execute (S, m): abstract option k applies LQR(s); integrated options are actions."""
-        if not abstract:
-            return _pick(cand, choice)
-        out = discrete[np.minimum(choice, k - 1)].copy()
+    def _applied(self, choice: np.ndarray, lqr: Callable[[np.ndarray], np.ndarray]) -> np.ndarray:
+        k = len(self._discrete)
+        out = self._discrete[np.minimum(choice, k - 1)].copy()
         lqr_pick = choice == k
-        if lqr_pick.any():
+        if lqr_pick.any():  # LQR(s) only where chosen: an unsolved seed draws its random action only then
             out[lqr_pick] = lqr(lqr_pick)[lqr_pick]
         return out
 
-    def target_candidates(learner: Any) -> dqn.Candidates:
-        if abstract:
-            return lambda next_obs: table.expand(*next_obs.shape[:2], *table.shape)  # (S, B, k+1, m+1)
+    def behaviour(
+        self, learner: LqrDqnLearner, obs: np.ndarray, rngs: Sequence[np.random.Generator], active: np.ndarray
+    ) -> Tensor:
+        return self._table.expand(len(obs), *self._table.shape)  # (S, k+1, m+1)
+
+    def applied(
+        self, learner: LqrDqnLearner, cand: Tensor, choice: np.ndarray, obs: np.ndarray,
+        rngs: Sequence[np.random.Generator], active: np.ndarray,
+    ) -> np.ndarray:  # fmt: skip
+        return self._applied(
+            choice, lambda pick: self._cx.lqr_at(learner, obs, rngs, active & pick).cpu().numpy()
+        )
+
+    def test(self, policy: TestPolicy, obs: np.ndarray) -> Tensor:
+        return self._table.expand(len(obs), *self._table.shape)
+
+    def test_applied(
+        self, policy: TestPolicy, cand: Tensor, choice: np.ndarray, obs: np.ndarray
+    ) -> np.ndarray:
+        return self._applied(choice, lambda pick: self._cx.policy_lqr_at(policy, obs).cpu().numpy())
+
+    def target(self, learner: LqrDqnLearner) -> dqn.Candidates:
+        return lambda next_obs: self._table.expand(
+            *next_obs.shape[:2], *self._table.shape
+        )  # (S, B, k+1, m+1)
+
+    def stored(self, batch: Transitions) -> Tensor:
+        return self._table[batch.choice]  # (S, B, m+1): the stored abstract choice
+
+
+class IntegratedOptions:
+    """DQN-LQR-IA's candidates: the discrete set plus the point LQR(s) of the ordinary action space; the
+    target recomputes LQR(s') with the *current* gains at every minibatch."""
+
+    def __init__(self, cx: _Setting) -> None:
+        self._cx = cx
+        self._dtable = torch.as_tensor(cx.discrete, dtype=torch.float64, device=cx.device)  # (k, m)
+        self.width = cx.discrete.shape[1]
+        self.encode = dqn.unsigned_encoder(cx.low, cx.high, cx.device)
+
+    def _with(self, u: Tensor) -> Tensor:
+        S, (k, m) = len(u), self._dtable.shape
+        return torch.cat([self._dtable.expand(S, k, m), u.unsqueeze(1)], dim=1)  # (S, k+1, m)
+
+    def behaviour(
+        self, learner: LqrDqnLearner, obs: np.ndarray, rngs: Sequence[np.random.Generator], active: np.ndarray
+    ) -> Tensor:
+        return self._with(self._cx.lqr_at(learner, obs, rngs, active))  # random for unsolved seeds
+
+    def applied(
+        self, learner: LqrDqnLearner, cand: Tensor, choice: np.ndarray, obs: np.ndarray,
+        rngs: Sequence[np.random.Generator], active: np.ndarray,
+    ) -> np.ndarray:  # fmt: skip
+        return dqn.pick(cand, choice)
+
+    def test(self, policy: TestPolicy, obs: np.ndarray) -> Tensor:
+        return self._with(self._cx.policy_lqr_at(policy, obs))
+
+    def test_applied(
+        self, policy: TestPolicy, cand: Tensor, choice: np.ndarray, obs: np.ndarray
+    ) -> np.ndarray:
+        return dqn.pick(cand, choice)
+
+    def target(self, learner: LqrDqnLearner) -> dqn.Candidates:
         lqr = lqr_view(learner)
-        return lambda next_obs: integrated_candidates(lqr, next_obs, cx.space, dtable)
+        return lambda next_obs: integrated_candidates(lqr, next_obs, self._cx.space, self._dtable)
 
-    # ALGO LOGIC: epsilon-greedy over every option, the LQR one included
-    def act(state: CohortState, obs: np.ndarray, feat: Tensor, active: np.ndarray):
-        explore = state.rngs["explore"]
-        cand = candidates_at(state.learner, obs, explore, active)
-        q = dqn.greedy_q(state.learner.q_net, feat, encode(cand)).cpu().numpy()  # (S, k+1)
-        choice = dqn.epsilon_greedy(q, explore, cfg.epsilon, active)
-        lqr = lambda pick: cx.lqr_at(state.learner, obs, explore, active & pick).cpu().numpy()  # noqa: E731
-        return applied(cand, choice, lqr), choice
-
-    def greedy(bundle: dict[str, Any], obs: np.ndarray, feat: Tensor) -> np.ndarray:
-        S = len(obs)
-        if abstract:
-            cand = table.expand(S, *table.shape)
-        else:
-            cand = torch.cat([dtable.expand(S, k, m), cx.bundle_lqr(bundle, obs).unsqueeze(1)], dim=1)
-        best = (
-            torch.argmax(dqn.greedy_q(bundle["nets"], feat, encode(cand)), dim=1).cpu().numpy()
-        )  # first max
-        return applied(cand, best, lambda pick: cx.bundle_lqr(bundle, obs).cpu().numpy())
-
-    def update(learner: Any, batch: Any, mask: Tensor) -> Tensor:
-        if abstract:
-            batch = batch._replace(action=table[batch.choice])  # (S, B, m+1): the stored abstract choice
-        return dqn.dqn_update(
-            learner, batch, mask, candidates=target_candidates(learner), encode=encode, gamma=proto.gamma,
-            reward_scale=proto.reward_scale, learning_rate=cfg.learning_rate,
-            target_interval=cfg.target_interval, betas=cx.betas, eps=recipe.adam.eps,
-        )  # fmt: skip
-
-    input_dim = cx.task.feature_dim + m + (1 if abstract else 0)
-    return base._replace(
-        init=lambda gens: dqn.dqn_init(input_dim, recipe.network.hidden, gens, device),
-        act=act,
-        greedy=greedy,
-        test_nets=lambda learner, idx: select(learner.q_net, idx),
-        update=update,
-    )
+    def stored(self, batch: Transitions) -> Tensor:
+        return batch.action
 
 
-def _ddpg_integrated(base: Algorithm, cx: _Setting) -> Algorithm:
-    """DDPG-LQR-IA: epsilon-greedy by Q between mu(s) and LQR(s), OU noise on the chosen one; the target
-    maxes over Q'(s', mu'(s')) and Q'(s', LQR(s'))."""
-    recipe, cfg, proto, device = cx.recipe, cx.recipe.ddpg, cx.task.config.protocol, cx.device
-    low, high = cx.low, cx.high
-    encode = ddpg.signed_encoder(high, device)
-    sigma = np.asarray(proto.ou_sigma, dtype=np.float64)
+class DdpgIntegratedOptions:
+    """DDPG-LQR-IA: LQR(s) beside mu(s) (epsilon-greedy by Q, then OU noise); the target maxes over
+    ``Q'(s', mu'(s'))`` and ``Q'(s', LQR(s'))``."""
 
-    def q_pair(crit: Params, feat: Tensor, cand: Tensor) -> Tensor:
-        """Q(s, mu(s)) and Q(s, LQR(s)): feat (S, f), cand (S, 2, m) -> (S, 2)."""
-        with torch.no_grad():
-            return critic(crit, feat.unsqueeze(1).expand(-1, 2, -1), encode(cand))
+    def __init__(self, cx: _Setting) -> None:
+        self._cx = cx
 
-    def act(state: CohortState, obs: np.ndarray, feat: Tensor, active: np.ndarray):
-        learner = state.learner
-        mu = ddpg.actor_action(learner.actor, feat, low, high)  # (S, m)
-        u = cx.lqr_at(learner, obs, state.rngs["explore"], active)  # (S, m) f64
-        cand = torch.stack([torch.as_tensor(mu, device=device), u.to(device)], dim=1)  # (S, 2, m)
-        q = q_pair(learner.critic, feat, cand).cpu().numpy()
-        choice = dqn.epsilon_greedy(q, state.rngs["explore"], cfg.epsilon, active)  # 1: the LQR
-        chosen = np.where(choice[:, None] == 1, u.cpu().numpy(), mu)
-        state.ou_noise = ddpg.ou_step(state.ou_noise, state.rngs["ou"], cfg.ou_theta, sigma, active)
-        return np.clip(chosen + state.ou_noise, low, high), choice
+    def behaviour(
+        self,
+        learner: LqrDdpgLearner,
+        obs: np.ndarray,
+        rngs: Sequence[np.random.Generator],
+        active: np.ndarray,
+    ) -> Tensor:
+        return self._cx.lqr_at(learner, obs, rngs, active).unsqueeze(1)  # (S, 1, m) f64
 
-    def greedy(bundle: dict[str, Any], obs: np.ndarray, feat: Tensor) -> np.ndarray:
-        nets = bundle["nets"]
-        mu = ddpg.actor_action(nets["actor"], feat, low, high)
-        u = cx.bundle_lqr(bundle, obs)
-        cand = torch.stack([torch.as_tensor(mu, device=device), u.to(device)], dim=1)
-        best = torch.argmax(q_pair(nets["critic"], feat, cand), dim=1).cpu().numpy()
-        return np.where(best[:, None] == 1, u.cpu().numpy(), mu)
+    def test(self, policy: TestPolicy, obs: np.ndarray) -> Tensor:
+        return self._cx.policy_lqr_at(policy, obs).unsqueeze(1)
 
-    def update(learner: Any, batch: Any, mask: Tensor) -> Tensor:
-        lqr = lqr_view(learner)
+    def target(self, learner: LqrDdpgLearner, batch: Transitions) -> ddpg.ExtraCandidates:
+        lqr, space = lqr_view(learner), self._cx.space
         with torch.no_grad():
             mu_next = mlp(learner.actor_target, batch.next_feat, out="tanh").double()  # (S, B, m), [-1, 1]
-        mu_next = mu_next * cx.space.high.to(mu_next.device)  # action units (a symmetric range)
+        mu_next = mu_next * space.high.to(mu_next.device)  # action units (a symmetric range)
 
         def extra(next_obs: Tensor) -> Tensor:
             # ALGO LOGIC: LQR(s') with the current gains; an unsolved seed repeats mu'(s') (max unchanged)
-            u = lqr_actions(lqr, next_obs, cx.space)  # (S, B, m)
+            u = lqr_actions(lqr, next_obs, space)  # (S, B, m)
             solved = lqr.solved.to(u.device).view(-1, 1, 1)
             return torch.where(solved, u, mu_next).unsqueeze(2)  # (S, B, 1, m)
 
-        return ddpg.ddpg_update(
-            learner, batch, mask, encode=encode, gamma=proto.gamma, reward_scale=proto.reward_scale,
-            critic_lr=cfg.critic_learning_rate, actor_lr=cfg.actor_learning_rate, tau=cfg.tau,
-            target_interval=proto.ddpg_target_interval, extra_candidates=extra, betas=cx.betas,
-            eps=recipe.adam.eps,
-        )  # fmt: skip
-
-    def test_nets(learner: Any, idx: Tensor) -> dict[str, Params]:
-        return {"actor": select(learner.actor, idx), "critic": select(learner.critic, idx)}
-
-    return base._replace(act=act, greedy=greedy, test_nets=test_nets, update=update)
+        return extra
 
 
-def embed_algorithm(
-    base: Algorithm, recipe: Recipe, variant: Variant, task: Task, device: str = "cpu"
-) -> tuple[Algorithm, Embedding]:
-    """The engine's algorithm for ``variant`` with its LQR embedding, and the embedding's loop hooks.
+class LqrHooks:
+    """The loop hooks of an LQR embedding (:class:`~lqrrepro.learn.algorithm.LoopHooks`): the capture
+    embedding's sMDP store and update mask, the -LD memory and refit, the diagnostics."""
 
-    ``base`` is the plain DQN or DDPG algorithm of the same recipe and task: the capture embedding reuses its
-    behaviour, test policy and update; the abstract and integrated actions replace its candidate sets. The
-    learner is the base learner plus ``lqr``, ``llr`` and ``smdp`` tensors (:class:`LqrDqnLearner`,
-    :class:`LqrDdpgLearner`); the test policy reads a copy of the gains (``test_nets`` returns a bundle).
-    """
-    if variant.embedding == "none":
-        raise LqrreproError(f"variant {variant.name!r} has no LQR embedding")
-    if variant.algorithm == "ddpg" and variant.embedding == "abstract":
-        raise LqrreproError("the abstract LQR action needs a discrete action set (DQN); DDPG cannot use it")
-    cx = _Setting(
-        recipe=recipe, variant=variant, task=task, device=device, space=lqr_space(task),
-        discrete=np.array(task.discrete_actions), low=np.array(task.action_low),
-        high=np.array(task.action_high),
-        betas=(recipe.adam.beta1, recipe.adam.beta2),
-    )  # fmt: skip
-    n, m, f = task.obs_dim, task.action_dim, task.feature_dim
-    known = known_model_lqr(task)
-    ld_cfg = recipe.learned_dynamics
-    learned = variant.learned_dynamics
-    capture = variant.embedding == "capture"
-    wrapping = np.array(OBS_WRAPPING[task.name])
-    gamma, absorbing_end = task.config.protocol.gamma, recipe.embedding.capture_terminal_absorbing
-    k = cx.discrete.shape[0]
-    lqr_index = {"capture": -1, "abstract": k, "integrated": k if variant.algorithm == "dqn" else 1}
-    "the choice value that means 'the LQR option was chosen' (capture: the LQR acts while captured)"
+    def __init__(self, cx: _Setting, known: LqrController) -> None:
+        task, variant, recipe = cx.task, cx.variant, cx.recipe
+        self._task, self._known, self._ld_cfg = task, known, recipe.learned_dynamics
+        self._capture = variant.embedding == "capture"
+        self._learned = variant.learned_dynamics
+        self._wrapping = np.array(OBS_WRAPPING[task.name])
+        self._gamma = task.config.protocol.gamma
+        self._absorbing_end = recipe.embedding.capture_terminal_absorbing
+        k = len(cx.discrete)
+        lqr_index = {"capture": -1, "abstract": k, "integrated": k if variant.algorithm == "dqn" else 1}
+        self._lqr_index = lqr_index[variant.embedding]
+        "the choice value that means 'the LQR option was chosen' (capture: the LQR acts while captured)"
 
-    if capture:
-        algo = _capture(base, cx)
-    elif variant.algorithm == "dqn":
-        algo = _dqn_options(base, cx)
-    else:
-        algo = _ddpg_integrated(base, cx)
-
-    def init(gens: Sequence[torch.Generator]) -> Any:
-        inner = inner_init(gens)
-        cls = LqrDqnLearner if variant.algorithm == "dqn" else LqrDdpgLearner
-        S = len(gens)
-        return cls(
-            **{fl.name: getattr(inner, fl.name) for fl in dataclasses.fields(inner)},
-            lqr=lqr_tensors(S, n, m, None if learned else known),
-            llr=llr_tensors(S, n, m, ld_cfg.memory) if learned else {},
-            smdp=smdp_tensors(S, n, f, m) if capture else {},
-        )
-
-    def test_nets(learner: Any, idx: Tensor) -> dict[str, Any]:
-        cpu = idx.cpu()
-        lqr = lqr_view(learner)
-        return {  # the first value is (S', ...): the engine reads the test batch size from it
-            "K": lqr.K[cpu].clone(), "u_ff": lqr.u_ff[cpu].clone(), "solved": lqr.solved[cpu].clone(),
-            "failures": lqr.failures[cpu].clone(), "attempts": lqr.attempts[cpu].clone(),
-            "rngs": _test_rngs(lqr, learner.llr, cpu), "nets": inner_test_nets(learner, idx),
-        }  # fmt: skip
-
-    inner_init, inner_test_nets = algo.init, algo.test_nets
-    algo = algo._replace(init=init, test_nets=test_nets)
-
-    # ---- the loop hooks -----------------------------------------------------------------------------------
-
-    def on_episode_start(state: CohortState, starting: np.ndarray) -> None:
+    def on_episode_start(self, state: CohortState, starting: np.ndarray) -> None:
+        """-LD refits and re-solves the LQR; a pending capture transition is dropped (defensive: an episode
+        end has already flushed it)."""
         learner = state.learner
-        if capture:  # defensive: an episode end has already flushed it
+        if self._capture:
             learner.smdp["pending"][torch.as_tensor(np.flatnonzero(starting), dtype=torch.int64)] = False
-        if not learned:
+        if not self._learned:
             return
-        results = refit_lqr(lqr_view(learner), learner.llr, np.flatnonzero(starting), task, ld_cfg, known)
+        results = refit_lqr(
+            lqr_view(learner), learner.llr, np.flatnonzero(starting), self._task, self._ld_cfg, self._known
+        )
         for s, res in results.items():
             diag = state.diagnostics[s]
             diag.setdefault("resolve_learning_steps", []).append(int(state.learning_steps[s]))
@@ -727,17 +636,22 @@ def embed_algorithm(
             diag["lqr_failures"] = int(learner.lqr["failures"][s])
             diag["lqr_attempts"] = int(learner.lqr["attempts"][s])
 
-    def store(state: CohortState, step: StepData) -> tuple[np.ndarray, dict[str, Tensor]]:
-        learner = state.learner
+    def store(self, state: CohortState, step: StepData) -> tuple[np.ndarray, dict[str, Tensor]]:
+        """The sMDP store (capture) or the plain rows; every primitive step feeds the -LD memory."""
+        learner, task = state.learner, self._task
         captured = task.in_capture(step.obs)
-        if capture:
+        if self._capture:
             next_captured = task.in_capture(step.next_obs)
-            mask, rows = smdp_step(learner.smdp, step, captured, next_captured, gamma, absorbing_end)
+            mask, rows = smdp_step(
+                learner.smdp, step, captured, next_captured, self._gamma, self._absorbing_end
+            )
         else:
             mask, rows = step.active, plain_rows(step)
-        if learned:  # every primitive learning step, with the action applied (GRL's sMDP master predictor)
-            llr_add(learner.llr, step.active, step.obs, step.action, step.next_obs, wrapping)
-        lqr_acted = captured if capture else step.choice == lqr_index[variant.embedding]
+        if (
+            self._learned
+        ):  # every primitive learning step, with the action applied (GRL's sMDP master predictor)
+            llr_add(learner.llr, step.active, step.obs, step.action, step.next_obs, self._wrapping)
+        lqr_acted = captured if self._capture else step.choice == self._lqr_index
         for s in np.flatnonzero(step.active):
             diag = state.diagnostics[s]
             diag["steps"] = diag.get("steps", 0) + 1
@@ -745,7 +659,57 @@ def embed_algorithm(
             diag["lqr_share"] = diag["lqr_steps"] / diag["steps"]
         return mask, rows
 
-    def learn_mask(state: CohortState, obs: np.ndarray, active: np.ndarray) -> np.ndarray:
-        return capture_learn_mask(active, task.in_capture(obs)) if capture else active
+    def learn_mask(self, state: CohortState, obs: np.ndarray, active: np.ndarray) -> np.ndarray:
+        """Capture: only seeds whose RL agent acted learn; otherwise every active seed."""
+        return capture_learn_mask(active, self._task.in_capture(obs)) if self._capture else active
 
-    return algo, Embedding(on_episode_start=on_episode_start, store=store, learn_mask=learn_mask)
+
+def embed_algorithm(
+    base: Algorithm, recipe: Recipe, variant: Variant, task: Task, device: str = "cpu"
+) -> tuple[Algorithm, LqrHooks]:
+    """The algorithm for an embedded ``variant`` and the embedding's loop hooks.
+
+    ``base`` is the plain DQN or DDPG algorithm of the same recipe and task: the capture embedding switches
+    its behaviour and test policy to the LQR inside the box; the abstract and integrated actions give the
+    algorithm another candidate set (:class:`AbstractOptions`, :class:`IntegratedOptions`,
+    :class:`DdpgIntegratedOptions`). The learner is the base learner plus ``lqr``, ``llr`` and ``smdp``
+    tensors (:class:`LqrDqnLearner`, :class:`LqrDdpgLearner`); the test policy carries a copy of the gains.
+    """
+    cx = _Setting(
+        recipe=recipe, variant=variant, task=task, device=device, space=lqr_space(task),
+        discrete=np.array(task.discrete_actions), low=np.array(task.action_low),
+        high=np.array(task.action_high),
+    )  # fmt: skip
+    n, m, f = task.obs_dim, task.action_dim, task.feature_dim
+    known = known_model_lqr(task)
+    learned, capture = variant.learned_dynamics, variant.embedding == "capture"
+    if capture:
+        algo = _capture(base, cx)
+    elif variant.algorithm == "dqn":
+        options = AbstractOptions(cx) if variant.embedding == "abstract" else IntegratedOptions(cx)
+        algo = dqn.make_algorithm(recipe, task, options, device)
+    else:
+        algo = ddpg.make_algorithm(recipe, task, DdpgIntegratedOptions(cx), device)
+    inner_init, inner_test_nets = algo.init, algo.test_nets
+    learner_class = LqrDqnLearner if variant.algorithm == "dqn" else LqrDdpgLearner
+
+    def init(gens: Sequence[torch.Generator]) -> LqrLearner:
+        inner = inner_init(gens)
+        S = len(gens)
+        return learner_class(
+            **{fl.name: getattr(inner, fl.name) for fl in dataclasses.fields(inner)},
+            lqr=lqr_tensors(S, n, m, None if learned else known),
+            llr=llr_tensors(S, n, m, recipe.learned_dynamics.memory) if learned else {},
+            smdp=smdp_tensors(S, n, f, m) if capture else {},
+        )
+
+    def test_nets(learner: LqrLearner, idx: Tensor) -> TestPolicy:
+        cpu = idx.cpu()
+        lqr = lqr_view(learner)
+        return TestPolicy(
+            nets=inner_test_nets(learner, idx).nets,
+            lqr={name: t[cpu].clone() for name, t in lqr._asdict().items()},
+            rngs=_test_rngs(lqr, learner.llr, cpu),
+        )
+
+    return algo._replace(init=init, test_nets=test_nets), LqrHooks(cx, known)
