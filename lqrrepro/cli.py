@@ -2,34 +2,34 @@
 
 Every domain error (``LqrreproError``) raised below the CLI becomes one line on stderr and exit
 code 2, in one place (:class:`_Group`), so users never see a traceback for their own mistakes.
-Commands register themselves from the modules in ``lqrrepro/commands/``.
+The commands live in ``lqrrepro/commands/``, one module each; this file imports them and registers them
+in the order of a sweep. A command module imports its heavy libraries (torch, pandas, scipy, matplotlib)
+inside the command, so ``lqrrepro --help`` and ``--version`` load none of them.
 """
 
 from __future__ import annotations
-
-from dataclasses import dataclass
 
 import typer
 from typer.core import TyperGroup
 
 from lqrrepro import __version__
+from lqrrepro.commands._context import DEFAULT_DB, AppContext
+from lqrrepro.commands.cancel import cancel
+from lqrrepro.commands.compare import compare
+from lqrrepro.commands.export import export
+from lqrrepro.commands.figures import figures
+from lqrrepro.commands.queue import queue
+from lqrrepro.commands.retry import retry
+from lqrrepro.commands.rollout import rollout
+from lqrrepro.commands.run import run
+from lqrrepro.commands.status import status
+from lqrrepro.commands.table import table
+from lqrrepro.commands.variants import variants
+from lqrrepro.commands.work import work
 from lqrrepro.errors import LqrreproError
 
-DEFAULT_DB = "sqlite:///lqrrepro.db"
-_COMMAND_ORDER = (
-    "queue",
-    "work",
-    "status",
-    "retry",
-    "cancel",
-    "export",
-    "run",
-    "rollout",
-    "variants",
-    "table",
-    "compare",
-    "figures",
-)
+COMMANDS = (queue, work, status, retry, cancel, export, run, rollout, variants, table, compare, figures)
+"the order of a sweep, which ``--help`` keeps: queue it, work it, watch it, then look at the results"
 
 
 class _Group(TyperGroup):
@@ -41,9 +41,7 @@ class _Group(TyperGroup):
             raise typer.Exit(2) from None
 
     def list_commands(self, ctx: typer.Context) -> list[str]:
-        # The order of a sweep: queue it, work it, watch it, then look at the results.
-        known = [c for c in _COMMAND_ORDER if c in self.commands]
-        return known + sorted(c for c in self.commands if c not in _COMMAND_ORDER)
+        return list(self.commands)  # registration order (click sorts by name)
 
 
 app = typer.Typer(
@@ -53,11 +51,6 @@ app = typer.Typer(
     help="Reproduce Caarls (2020), Deep Reinforcement Learning with Embedded LQR Controllers.",
     pretty_exceptions_enable=False,
 )
-
-
-@dataclass(frozen=True)
-class AppContext:
-    db_url: str
 
 
 def _version(value: bool) -> None:
@@ -79,24 +72,8 @@ def _main(
     ctx.obj = AppContext(db_url=db)
 
 
-def db_url(ctx: typer.Context) -> str:
-    """The --db URL of the running command."""
-    obj = ctx.find_root().obj
-    return obj.db_url if isinstance(obj, AppContext) else DEFAULT_DB
-
-
-def _register() -> None:
-    # Each module adds its commands to ``app``; importing them here keeps cli.py free of logic.
-    import importlib
-    import pkgutil
-
-    import lqrrepro.commands as commands
-
-    for info in sorted(pkgutil.iter_modules(commands.__path__), key=lambda m: m.name):
-        importlib.import_module(f"lqrrepro.commands.{info.name}")
-
-
-_register()
+for _command in COMMANDS:
+    app.command()(_command)
 
 
 def main() -> None:

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 
 import pandas as pd
 
+from lqrrepro.analysis import FORMATS
 from lqrrepro.analysis.stats import (
     CONSECUTIVE,
     END_FRACTION,
@@ -39,7 +40,6 @@ ENV_TITLES: dict[str, str] = {
     "flyer": "2d flyer",
 }
 METRIC_TITLES: dict[str, str] = {"rise": "rise (s)", "end": "end perf"}
-FORMATS = ("latex", "markdown", "csv")
 
 
 class PartialCellError(AnalysisError):

@@ -1,4 +1,5 @@
-"""CLI commands, one module per group; each imports ``app`` from ``lqrrepro.cli`` and adds to it.
+"""CLI commands, one module per command (or group): plain functions whose Typer annotations are the options.
 
-Modules are imported in name order; ``lqrrepro --help`` lists commands in ``cli._COMMAND_ORDER``.
+``lqrrepro.cli`` imports them and registers them in its ``COMMANDS`` order; a module loads its heavy
+libraries inside the command function, so importing it stays cheap.
 """

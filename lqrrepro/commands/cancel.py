@@ -4,13 +4,12 @@ from __future__ import annotations
 
 import typer
 
-from lqrrepro.cli import app, db_url
+from lqrrepro.commands._context import db_url
 from lqrrepro.commands._filters import EnvFilter, RecipeFilter, SeedsFilter, VariantFilter
 from lqrrepro.errors import LqrreproError
 from lqrrepro.store import Store, sweep
 
 
-@app.command()
 def cancel(
     ctx: typer.Context,
     all_: bool = typer.Option(False, "--all", help="every queued and running run"),

@@ -3,26 +3,26 @@
 from __future__ import annotations
 
 from importlib import resources
+from typing import TYPE_CHECKING
 
-import pandas as pd
 import typer
 
-from lqrrepro.analysis.compare import compare as compare_tables
-from lqrrepro.analysis.compare import render_comparison
-from lqrrepro.analysis.stats import published_cells
-from lqrrepro.analysis.table import table_cells, table_spec
-from lqrrepro.cli import app, db_url
+from lqrrepro.commands._context import db_url
 from lqrrepro.commands.table import check_choice, recipe_episodes
 from lqrrepro.recipe import load_recipe
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 
 def read_published() -> pd.DataFrame:
     """The paper's Table 1 (``lqrrepro/data/published-table1.csv``, package data)."""
+    import pandas as pd
+
     with resources.files("lqrrepro").joinpath("data/published-table1.csv").open() as f:
         return pd.read_csv(f)
 
 
-@app.command()
 def compare(
     ctx: typer.Context,
     recipe: str = typer.Option("paper", "--recipe", help="recipe name or .toml path"),
@@ -43,6 +43,11 @@ def compare(
     lqrrepro compare --format latex > paper/comparison.tex
     lqrrepro compare --recipe demo --allow-partial
     """
+    from lqrrepro.analysis.compare import compare as compare_tables
+    from lqrrepro.analysis.compare import render_comparison
+    from lqrrepro.analysis.stats import published_cells
+    from lqrrepro.analysis.table import table_cells, table_spec
+
     check_choice("format", fmt, ("latex", "markdown"))
     r = load_recipe(recipe)
     spec = table_spec(r)

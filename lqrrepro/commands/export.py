@@ -6,11 +6,9 @@ from pathlib import Path
 
 import typer
 
-from lqrrepro.cli import app, db_url
-from lqrrepro.store.frames import export_csv
+from lqrrepro.commands._context import db_url
 
 
-@app.command()
 def export(
     ctx: typer.Context,
     directory: Path = typer.Argument(..., help="directory to write runs.csv and test_episodes.csv into"),  # noqa: B008
@@ -22,5 +20,7 @@ def export(
     \b
         lqrrepro export results/
     """
+    from lqrrepro.store.frames import export_csv
+
     runs_path, episodes_path, n_runs, n_episodes = export_csv(db_url(ctx), directory)
     typer.echo(f"Wrote {runs_path} ({n_runs} runs) and {episodes_path} ({n_episodes} test episodes)")

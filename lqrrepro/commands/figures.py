@@ -3,22 +3,16 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import typer
-from matplotlib.figure import Figure
 
-from lqrrepro.analysis.figures import (
-    figure_learning_curves,
-    figure_state_evolution,
-    last_test_trace,
-    learning_curves,
-    style,
-    trace_arrays,
-)
-from lqrrepro.analysis.table import table_spec
-from lqrrepro.cli import app, db_url
+from lqrrepro.commands._context import db_url
 from lqrrepro.commands.table import recipe_episodes, recipe_run_ids
 from lqrrepro.recipe import load_recipe
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
 STATE_FIGURES = {
     "flyer_state_dqn": ("DQN", "DQN-LQR-IA"),
@@ -29,6 +23,8 @@ STATE_FIGURES = {
 
 def save_figure(fig: Figure, directory: Path, stem: str) -> list[Path]:
     """Write ``stem.pdf`` and ``stem.png`` (200 dpi) into ``directory``; return both paths."""
+    from lqrrepro.analysis.figures import style
+
     directory.mkdir(parents=True, exist_ok=True)
     paths = [directory / f"{stem}.pdf", directory / f"{stem}.png"]
     with style():
@@ -37,7 +33,6 @@ def save_figure(fig: Figure, directory: Path, stem: str) -> list[Path]:
     return paths
 
 
-@app.command()
 def figures(
     ctx: typer.Context,
     recipe: str = typer.Option("paper", "--recipe", help="recipe name or .toml path"),
@@ -56,6 +51,14 @@ def figures(
     lqrrepro figures --out paper/figures
     lqrrepro figures --recipe demo --out demo/figures --seed 1
     """
+    from lqrrepro.analysis.figures import (
+        figure_learning_curves,
+        figure_state_evolution,
+        last_test_trace,
+        learning_curves,
+        trace_arrays,
+    )
+    from lqrrepro.analysis.table import table_spec
     from lqrrepro.store.frames import traces
 
     url = db_url(ctx)

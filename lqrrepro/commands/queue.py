@@ -4,13 +4,12 @@ from __future__ import annotations
 
 import typer
 
-from lqrrepro.cli import app, db_url
+from lqrrepro.commands._context import db_url
 from lqrrepro.errors import LqrreproError
 from lqrrepro.recipe import load_recipe
 from lqrrepro.store import Store, sweep
 
 
-@app.command()
 def queue(
     ctx: typer.Context,
     all_: bool = typer.Option(False, "--all", help="the recipe's whole sweep (variants x tasks x seeds)"),

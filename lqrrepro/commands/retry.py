@@ -4,12 +4,11 @@ from __future__ import annotations
 
 import typer
 
-from lqrrepro.cli import app, db_url
+from lqrrepro.commands._context import db_url
 from lqrrepro.commands._filters import EnvFilter, RecipeFilter, SeedsFilter, VariantFilter
 from lqrrepro.store import RunState, Store, sweep
 
 
-@app.command()
 def retry(
     ctx: typer.Context,
     failed: bool = typer.Option(False, "--failed", help="only failed runs (default: failed and cancelled)"),

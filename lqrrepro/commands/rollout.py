@@ -6,16 +6,15 @@ import json
 
 import typer
 
-from lqrrepro.cli import app
-from lqrrepro.control.rollout import CONTROLLERS, run_test_episode
 from lqrrepro.errors import LqrreproError
 from lqrrepro.recipe import TASK_NAMES, load_recipe
 
 
-@app.command()
 def rollout(
     env: str = typer.Argument(..., help=f"task: {', '.join(TASK_NAMES)}"),
-    controller: str = typer.Option("lqr", "--controller", help=f"controller: {', '.join(CONTROLLERS)}"),
+    controller: str = typer.Option(
+        "lqr", "--controller", help="controller: zero or lqr (the known-model LQR)"
+    ),
     overrides: list[str] = typer.Option(  # noqa: B008
         [], "--set", help="recipe override path.to.key=value (repeatable)"
     ),
@@ -35,8 +34,8 @@ def rollout(
     """
     if env not in TASK_NAMES:
         raise LqrreproError(f"unknown environment {env!r}; valid: {', '.join(TASK_NAMES)}")
-    if controller not in CONTROLLERS:
-        raise LqrreproError(f"unknown controller {controller!r}; valid: {', '.join(CONTROLLERS)}")
+    from lqrrepro.control.rollout import run_test_episode  # raises for an unknown controller
+
     result = run_test_episode(load_recipe(recipe, overrides), env, controller)
     if as_json:
         out: dict[str, object] = {

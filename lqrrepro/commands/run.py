@@ -10,7 +10,6 @@ from typing import Any
 
 import typer
 
-from lqrrepro.cli import app
 from lqrrepro.errors import LqrreproError
 from lqrrepro.learn.sink import JsonlSink, ListSink, Sink, TestRecord, read_jsonl_records
 from lqrrepro.learn.variants import VARIANTS, parse_variant
@@ -36,7 +35,6 @@ class _TeeSink:
         self.inner.write_trace(seed, test_index, trace)
 
 
-@app.command()
 def run(
     variant: str = typer.Argument(..., help=f"variant: {', '.join(VARIANTS)}"),
     env: str = typer.Argument(..., help=f"task: {', '.join(TASK_NAMES)}"),

@@ -9,7 +9,7 @@ from rich.console import Console, Group
 from rich.live import Live
 from rich.table import Table
 
-from lqrrepro.cli import app, db_url
+from lqrrepro.commands._context import db_url
 from lqrrepro.commands._filters import EnvFilter, RecipeFilter, VariantFilter
 from lqrrepro.store import FailedRun, RunState, StatusReport, Store, sweep
 
@@ -62,7 +62,6 @@ def render_status(report: StatusReport, where: str) -> Group:
     return Group(*parts)
 
 
-@app.command()
 def status(
     ctx: typer.Context,
     watch: bool = typer.Option(False, "--watch", help="refresh every 2 s until Ctrl-C"),

@@ -2,16 +2,20 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import pandas as pd
 import typer
 
-from lqrrepro.analysis.stats import BoldRule
-from lqrrepro.analysis.table import FORMATS, TableSpec, render_table, table_cells, table_spec
-from lqrrepro.cli import app, db_url
+from lqrrepro.analysis import FORMATS
+from lqrrepro.commands._context import db_url
 from lqrrepro.errors import LqrreproError
 from lqrrepro.recipe import Recipe, load_recipe
+
+if TYPE_CHECKING:
+    import pandas as pd
+
+    from lqrrepro.analysis.stats import BoldRule
+    from lqrrepro.analysis.table import TableSpec
 
 
 def _selection(recipe: Recipe, spec: TableSpec) -> dict[str, Any]:
@@ -41,7 +45,6 @@ def check_choice(name: str, value: str, valid: tuple[str, ...]) -> None:
         raise LqrreproError(f"unknown {name} {value!r}; valid: {', '.join(valid)}")
 
 
-@app.command()
 def table(
     ctx: typer.Context,
     recipe: str = typer.Option("paper", "--recipe", help="recipe name or .toml path"),
@@ -62,6 +65,8 @@ def table(
     lqrrepro table > paper/results.tex
     lqrrepro table --recipe demo --format markdown --allow-partial
     """
+    from lqrrepro.analysis.table import render_table, table_cells, table_spec
+
     check_choice("format", fmt, FORMATS)
     check_choice("bold rule", bold, ("ci", "welch"))
     rule: BoldRule = "ci" if bold == "ci" else "welch"

@@ -6,11 +6,9 @@ import json
 
 import typer
 
-from lqrrepro.cli import app
 from lqrrepro.learn.variants import VARIANTS
 
 
-@app.command()
 def variants(as_json: bool = typer.Option(False, "--json", help="print one JSON object per variant")) -> None:
     """List the variants: algorithm, LQR embedding (none, capture, abstract, integrated) and dynamics.
 

@@ -11,7 +11,7 @@ from rich.progress_bar import ProgressBar
 from rich.table import Table
 from rich.text import Text
 
-from lqrrepro.cli import app, db_url
+from lqrrepro.commands._context import db_url
 from lqrrepro.store import sweep
 from lqrrepro.work import DEFAULT_LEASE_S, Pool, PoolEvent, WorkOptions
 
@@ -56,7 +56,6 @@ def _event_line(ev: PoolEvent) -> str | None:
     return None
 
 
-@app.command()
 def work(
     ctx: typer.Context,
     jobs: int = typer.Option(1, "-j", "--jobs", help="worker processes (one torch thread each)"),
