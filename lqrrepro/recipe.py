@@ -19,7 +19,7 @@ import types
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, NamedTuple
 
 from lqrrepro.errors import LqrreproError
 
@@ -186,6 +186,41 @@ class FlyerConfig:
 
 
 TaskConfig = PendulumConfig | CartPoleConfig | FlyerConfig
+
+
+class RunLength(NamedTuple):
+    """How long a run of a task learns: exactly one of ``episodes`` and ``steps`` is nonzero."""
+
+    episodes: int
+    "learning episodes (0: the run is step-limited)"
+    steps: int
+    "learning steps (0: the run is episode-limited)"
+    expected_steps: int
+    "learning steps of a whole run (episodes x steps per episode for episode-limited runs)"
+
+
+def run_length(task: TaskConfig) -> RunLength:
+    """The run length of ``task``'s protocol (the loader refuses a recipe that sets both)."""
+    p = task.protocol
+    if p.learning_episodes > 0:
+        return RunLength(p.learning_episodes, 0, p.learning_episodes * task.steps_per_episode)
+    return RunLength(0, p.learning_steps, p.learning_steps)
+
+
+def _check_task(task: TaskConfig, source: str, prefix: str) -> None:
+    """What a task section's types cannot say: one run length, one discretisation count per action."""
+    p, where = task.protocol, f"{prefix}protocol"
+    if p.learning_episodes > 0 and p.learning_steps > 0:
+        raise RecipeError(
+            f"{source}: {where} sets both learning_episodes ({p.learning_episodes}) and learning_steps "
+            f"({p.learning_steps}); set one of them and the other to 0"
+        )
+    m = len(task.action_max)
+    if len(p.discrete_steps) != m:
+        raise RecipeError(
+            f"{source}: {where}.discrete_steps must have {m} {'entry' if m == 1 else 'entries'} (one per "
+            f"action dimension), found {list(p.discrete_steps)}"
+        )
 
 
 # --------------------------------------------------------------------------------------------
@@ -497,7 +532,10 @@ def _build(cls: type, raw: Any, source: str, prefix: str) -> Any:
                 continue
             raise RecipeError(f"{source}: missing key {key!r}")
         values[name] = _coerce(hints[name], raw[name], source, key)
-    return cls(**values)
+    built = cls(**values)
+    if isinstance(built, PendulumConfig | CartPoleConfig | FlyerConfig):
+        _check_task(built, source, prefix)
+    return built
 
 
 def _coerce(tp: Any, value: Any, source: str, key: str) -> Any:

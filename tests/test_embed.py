@@ -342,7 +342,7 @@ def test_learned_gain_on_the_pendulum_approaches_the_known_gain():
     lqr = embed.LqrState(**embed.lqr_tensors(1, 2, 1, None))
     llr = embed.llr_tensors(1, 2, 1, recipe.learned_dynamics.memory)
     rng = np.random.default_rng(4)
-    wrapping = np.array(embed.OBS_WRAPPING["pendulum"])
+    wrapping = task.obs_wrapping
     distances = []
     seen = 0
     for target in (100, 1000, 10_000):
@@ -381,7 +381,7 @@ def test_failed_refit_keeps_the_previous_gains_and_is_counted():
     lqr.solved[1] = False
     lqr.K[1] = 0.0
     llr = embed.llr_tensors(2, 2, 1, 100)
-    wrapping = np.array(embed.OBS_WRAPPING["pendulum"])
+    wrapping = task.obs_wrapping
     obs = np.tile(task.goal_obs, (2, 1))
     embed.llr_add(llr, np.array([True, True]), obs, np.zeros((2, 1)), np.full((2, 2), np.nan), wrapping)
     res = embed.refit_lqr(lqr, llr, np.array([0, 1]), task, recipe.learned_dynamics, known)
@@ -400,7 +400,7 @@ def test_learned_dynamics_episode_start_refits_and_records_the_gain_distance():
     assert not bool(state.learner.lqr["solved"][0])
     rng = np.random.default_rng(5)
     obs, act, nxt = _pendulum_transitions(task, 500, rng)
-    wrapping = np.array(embed.OBS_WRAPPING["pendulum"])
+    wrapping = task.obs_wrapping
     for i in range(len(obs)):
         embed.llr_add(
             state.learner.llr, np.array([True]), obs[i : i + 1], act[i : i + 1], nxt[i : i + 1], wrapping

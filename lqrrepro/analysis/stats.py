@@ -38,25 +38,14 @@ import pandas as pd
 from scipy import stats as sps
 
 from lqrrepro.errors import LqrreproError
+from lqrrepro.learn.variants import VARIANTS
+from lqrrepro.recipe import TASK_NAMES
 
-PAPER_VARIANTS: tuple[str, ...] = (
-    "DQN",
-    "DQN-LQR",
-    "DQN-LQR-A",
-    "DQN-LQR-IA",
-    "DQN-LQR-LD",
-    "DQN-LQR-A-LD",
-    "DQN-LQR-IA-LD",
-    "DDPG",
-    "DDPG-LQR",
-    "DDPG-LQR-IA",
-    "DDPG-LQR-LD",
-    "DDPG-LQR-IA-LD",
-)
-"the twelve variants in the order of the paper's Table 1"
+PAPER_VARIANTS: tuple[str, ...] = tuple(VARIANTS)
+"the twelve variants in the order of the paper's Table 1 (the variant registry's order)"
 
-PAPER_ENVS: tuple[str, ...] = ("pendulum", "cartpole", "flyer")
-"the tasks in the order of the paper's Table 1 columns"
+PAPER_ENVS: tuple[str, ...] = TASK_NAMES
+"the tasks in the order of the paper's Table 1 columns (the recipe's task sections)"
 
 METRICS: tuple[str, ...] = ("rise", "end")
 "rise: rise time in learning seconds (lower is better); end: end performance (higher is better)"

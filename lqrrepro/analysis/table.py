@@ -32,13 +32,11 @@ from lqrrepro.analysis.stats import (
     family,
     run_summaries,
 )
-from lqrrepro.recipe import Recipe
+from lqrrepro.envs import TASK_CLASSES
+from lqrrepro.recipe import Recipe, run_length
 
-ENV_TITLES: dict[str, str] = {
-    "pendulum": "pendulum swing-up",
-    "cartpole": "cart-pole swing-up",
-    "flyer": "2d flyer",
-}
+ENV_TITLES: dict[str, str] = {name: task.title for name, task in TASK_CLASSES.items()}
+"what the table and the figures call each task (``Task.title``)"
 METRIC_TITLES: dict[str, str] = {"rise": "rise (s)", "end": "end perf"}
 
 
@@ -66,9 +64,7 @@ class TableSpec:
 def run_length_s(recipe: Recipe, env: str) -> float:
     """Learning seconds of one run of ``env``: learning episodes x steps x dt, or learning steps x dt."""
     task = recipe.task(env)
-    p = task.protocol
-    steps = p.learning_episodes * task.steps_per_episode if p.learning_episodes > 0 else p.learning_steps
-    return steps * task.control_step
+    return run_length(task).expected_steps * task.control_step
 
 
 def table_spec(recipe: Recipe) -> TableSpec:

@@ -22,14 +22,11 @@ def variants(as_json: bool = typer.Option(False, "--json", help="print one JSON 
         for v in VARIANTS.values():
             typer.echo(json.dumps({"name": v.name, "algorithm": v.algorithm, "embedding": v.embedding,
                                    "dynamics": "learned" if v.learned_dynamics else "known",
-                                   "implemented": v.implemented, "description": v.describe()}))  # fmt: skip
+                                   "description": v.describe()}))  # fmt: skip
         return
     width = max(len(name) for name in VARIANTS)
     typer.echo(f"{'variant':<{width}}  {'algorithm':<9}  {'embedding':<10}  {'dynamics':<8}  combines")
     for v in VARIANTS.values():
         dynamics = "-" if v.embedding == "none" else ("learned" if v.learned_dynamics else "known")
-        note = "" if v.implemented else "  (not runnable yet)"
-        typer.echo(
-            f"{v.name:<{width}}  {v.algorithm:<9}  {v.embedding:<10}  {dynamics:<8}  {v.describe()}{note}"
-        )
+        typer.echo(f"{v.name:<{width}}  {v.algorithm:<9}  {v.embedding:<10}  {dynamics:<8}  {v.describe()}")
     typer.echo("not defined: DDPG-LQR-A (the abstract LQR option needs a discrete action set: DQN only)")

@@ -10,15 +10,13 @@ from lqrrepro.envs.base import StepResult, Task, UnknownTask, rk4
 from lqrrepro.envs.cartpole import CartPoleTask
 from lqrrepro.envs.flyer import FlyerTask
 from lqrrepro.envs.pendulum import PendulumTask
-from lqrrepro.recipe import Recipe
+from lqrrepro.recipe import TASK_NAMES, Recipe
 
-TASKS = ("pendulum", "cartpole", "flyer")
+TASK_CLASSES: dict[str, type[Task]] = {cls.name: cls for cls in (PendulumTask, CartPoleTask, FlyerTask)}
+"the tasks by name, in the order of the paper's Table 1 columns (the recipe's sections name them too)"
+assert tuple(TASK_CLASSES) == TASK_NAMES, "a task class for every recipe task section, same order"
 
-_TASK_CLASSES: dict[str, type[Task]] = {
-    "pendulum": PendulumTask,
-    "cartpole": CartPoleTask,
-    "flyer": FlyerTask,
-}
+TASKS = TASK_NAMES
 
 
 def make_task(recipe: Recipe, env: str) -> Task:
@@ -29,7 +27,7 @@ def make_task(recipe: Recipe, env: str) -> Task:
     UnknownTask
         ``env`` is not one of ``pendulum, cartpole, flyer``.
     """
-    task_class = _TASK_CLASSES.get(env)
+    task_class = TASK_CLASSES.get(env)
     if task_class is None:
         raise UnknownTask(f"unknown environment {env!r}; known: {', '.join(TASKS)}")
     return task_class(getattr(recipe, env))
@@ -37,6 +35,7 @@ def make_task(recipe: Recipe, env: str) -> Task:
 
 __all__ = [
     "TASKS",
+    "TASK_CLASSES",
     "CartPoleTask",
     "FlyerTask",
     "PendulumTask",

@@ -132,6 +132,19 @@ class Task(ABC):
     "action size m"
     feature_dim: ClassVar[int]
     "network input size (sin/cos expand the angle)"
+    title: ClassVar[str]
+    "what tables and figures call the task"
+    angle_index: ClassVar[int]
+    "the obs index of the (one) angle"
+    angle_interval: ClassVar[tuple[float, float]]
+    "the interval the observation's angle wrapping keeps it in (its width is 2 pi)"
+
+    @property
+    def obs_wrapping(self) -> np.ndarray:
+        """(n,) the wrapping width of each obs dimension: 2 pi at the angle, 0 (no wrapping) elsewhere."""
+        width = np.zeros(self.obs_dim)
+        width[self.angle_index] = self.angle_interval[1] - self.angle_interval[0]
+        return width
 
     # ---- recipe-derived constants -------------------------------------------------------------
 

@@ -103,6 +103,9 @@ class CartPoleTask(Task):
     obs_dim: ClassVar[int] = 4
     action_dim: ClassVar[int] = 1
     feature_dim: ClassVar[int] = 5
+    title: ClassVar[str] = "cart-pole swing-up"
+    angle_index: ClassVar[int] = 1
+    angle_interval: ClassVar[tuple[float, float]] = (0.0, 2 * np.pi)
 
     @property
     def goal_obs(self) -> np.ndarray:

@@ -111,6 +111,9 @@ class FlyerTask(Task):
     obs_dim: ClassVar[int] = 6
     action_dim: ClassVar[int] = 2
     feature_dim: ClassVar[int] = 7
+    title: ClassVar[str] = "2d flyer"
+    angle_index: ClassVar[int] = 2
+    angle_interval: ClassVar[tuple[float, float]] = (-np.pi, np.pi)
 
     @property
     def goal_obs(self) -> np.ndarray:

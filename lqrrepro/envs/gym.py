@@ -40,13 +40,6 @@ ENV_IDS: dict[str, str] = {
     "lqrrepro/Flyer2D-v0": "Flyer2DEnv",
 }
 
-_ANGLE_BOUNDS: dict[str, tuple[int, float, float]] = {
-    "pendulum": (0, 0.0, 2.0 * np.pi),
-    "cartpole": (1, 0.0, 2.0 * np.pi),
-    "flyer": (2, -np.pi, np.pi),
-}
-"obs index of the angle and the interval its wrapping keeps it in"
-
 
 class TaskEnv(gymnasium.Env[np.ndarray, np.ndarray]):
     """One seed of a task as a Gymnasium environment; truncation at the task's ``steps_per_episode``."""
@@ -58,8 +51,7 @@ class TaskEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         self.task: Task = make_task(recipe if recipe is not None else load_recipe("paper"), self.task_name)
         low = np.full(self.task.obs_dim, -np.inf)
         high = np.full(self.task.obs_dim, np.inf)
-        angle_index, angle_low, angle_high = _ANGLE_BOUNDS[self.task_name]
-        low[angle_index], high[angle_index] = angle_low, angle_high
+        low[self.task.angle_index], high[self.task.angle_index] = self.task.angle_interval
         self.observation_space = spaces.Box(low, high, dtype=np.float64)
         self.action_space = spaces.Box(
             np.array(self.task.action_low), np.array(self.task.action_high), dtype=np.float64

@@ -88,6 +88,9 @@ class PendulumTask(Task):
     obs_dim: ClassVar[int] = 2
     action_dim: ClassVar[int] = 1
     feature_dim: ClassVar[int] = 3
+    title: ClassVar[str] = "pendulum swing-up"
+    angle_index: ClassVar[int] = 0
+    angle_interval: ClassVar[tuple[float, float]] = (0.0, 2 * np.pi)
 
     @property
     def goal_obs(self) -> np.ndarray:

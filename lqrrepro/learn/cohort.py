@@ -44,7 +44,7 @@ from lqrrepro.learn.checkpoint import CohortCheckpoints
 from lqrrepro.learn.evaluate import TestEpisode, run_test_episodes
 from lqrrepro.learn.sink import Sink, TestRecord
 from lqrrepro.learn.variants import parse_variant
-from lqrrepro.recipe import Recipe
+from lqrrepro.recipe import Recipe, run_length
 
 __all__ = ["CohortProgress", "CohortResult", "flush_denormals", "train_cohort"]
 
@@ -87,16 +87,6 @@ def flush_denormals() -> Iterator[None]:
         torch.set_flush_denormal(False)
 
 
-def _run_limits(task: Task, env: str) -> tuple[int, int, int]:
-    """(episodes limit, steps limit, expected learning steps) of a run: exactly one limit is nonzero."""
-    proto = task.config.protocol
-    if proto.learning_episodes > 0:
-        return proto.learning_episodes, 0, proto.learning_episodes * task.steps_per_episode
-    if proto.learning_steps > 0:
-        return 0, proto.learning_steps, proto.learning_steps
-    raise LqrreproError(f"{env}.protocol: set learning_episodes or learning_steps (both are 0)")
-
-
 @flush_denormals()
 def train_cohort(
     recipe: Recipe,
@@ -126,7 +116,9 @@ def train_cohort(
     task = make_task(recipe, env)
     shared = recipe.protocol
     interval_s = shared.checkpoint_interval_s if checkpoint_interval_s is None else checkpoint_interval_s
-    limit_episodes, limit_steps, run_steps = _run_limits(task, env)
+    limit_episodes, limit_steps, run_steps = run_length(task.config)
+    if not (limit_episodes or limit_steps):
+        raise LqrreproError(f"{env}.protocol: set learning_episodes or learning_steps (both are 0)")
     algo, hooks = build_algorithm(recipe, v, task, device)
     state = new_cohort_state(algo, task, recipe, variant, env, seeds, device)
     checkpoints = CohortCheckpoints(

@@ -62,14 +62,6 @@ from lqrrepro.recipe import LearnedDynamicsConfig, Recipe
 if TYPE_CHECKING:
     from lqrrepro.envs import Task
 
-OBS_WRAPPING: dict[str, tuple[float, ...]] = {
-    "pendulum": (2 * np.pi, 0.0),
-    "cartpole": (0.0, 2 * np.pi, 0.0, 0.0),
-    "flyer": (0.0, 0.0, 2 * np.pi, 0.0, 0.0, 0.0),
-}
-"per task, the wrapping width of each obs dimension (2 pi for the angle): the LLR's state change wraps there"
-
-
 # ------------------------------------------------------------------------------------------------
 # The LQR of every seed
 # ------------------------------------------------------------------------------------------------
@@ -610,7 +602,7 @@ class LqrHooks:
         self._task, self._known, self._ld_cfg = task, known, recipe.learned_dynamics
         self._capture = variant.embedding == "capture"
         self._learned = variant.learned_dynamics
-        self._wrapping = np.array(OBS_WRAPPING[task.name])
+        self._wrapping = task.obs_wrapping
         self._gamma = task.config.protocol.gamma
         self._absorbing_end = recipe.embedding.capture_terminal_absorbing
         k = len(cx.discrete)

@@ -28,12 +28,8 @@ DESCRIPTIONS: dict[str, str] = {
 }
 
 
-LQR_ROWS_RUNNABLE = True
-"whether the engine runs the embedded rows yet (the cohort loop calls lqrrepro.learn.embed's hooks)"
-
-
 class UnknownVariant(LqrreproError):
-    """A variant name that is not in the registry (or not implemented yet)."""
+    """A variant name that is not in the registry."""
 
 
 class Variant(NamedTuple):
@@ -41,7 +37,6 @@ class Variant(NamedTuple):
     algorithm: Algorithm
     embedding: Embedding
     learned_dynamics: bool
-    implemented: bool = True
 
     def describe(self) -> str:
         """One line: what the row combines."""
@@ -68,8 +63,7 @@ def variant_from_parts(algorithm: str, embedding: str, learned_dynamics: bool) -
     if embedding == "none" and learned_dynamics:
         raise UnknownVariant("-LD (learned dynamics) needs an LQR embedding: -LQR, -LQR-A or -LQR-IA")
     name = ALGORITHMS[algorithm] + EMBEDDINGS[embedding] + ("-LD" if learned_dynamics else "")
-    runnable = embedding == "none" or LQR_ROWS_RUNNABLE
-    return Variant(name, algorithm, embedding, learned_dynamics, runnable)  # type: ignore[arg-type]
+    return Variant(name, algorithm, embedding, learned_dynamics)  # type: ignore[arg-type]
 
 
 _ROWS: tuple[tuple[str, str, bool], ...] = (
@@ -111,8 +105,6 @@ def parse_variant(name: str) -> Variant:
     """The registry row of ``name`` (case-insensitive)."""
     for key, variant in VARIANTS.items():
         if key.lower() == name.strip().lower():
-            if not variant.implemented:
-                raise UnknownVariant(f"variant {key!r} is not implemented yet")
             return variant
     parts = _decode(name)
     if parts is not None:

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from lqrrepro.errors import LqrreproError
-from lqrrepro.recipe import TASK_NAMES, Recipe
+from lqrrepro.recipe import TASK_NAMES, Recipe, run_length
 from lqrrepro.store.errors import UnknownSelection
 from lqrrepro.store.store import RunFilter, RunSpec
 
@@ -322,9 +322,7 @@ def estimate(recipe: Recipe, selection: Selection) -> Estimate:
     groups = []
     for variant in selection.variants:
         for env in selection.envs:
-            task = recipe.task(env)
-            p = task.protocol
-            steps = p.learning_steps or p.learning_episodes * task.steps_per_episode
+            steps = run_length(recipe.task(env)).expected_steps
             groups.append(
                 GroupEstimate(variant, env, selection.seeds, steps, steps * recipe.replay.updates_per_step)
             )
