@@ -22,13 +22,16 @@ from lqrrepro.commands.queue import queue
 from lqrrepro.commands.retry import retry
 from lqrrepro.commands.rollout import rollout
 from lqrrepro.commands.run import run
+from lqrrepro.commands.sensitivity import sensitivity
 from lqrrepro.commands.status import status
 from lqrrepro.commands.table import table
 from lqrrepro.commands.variants import variants
 from lqrrepro.commands.work import work
 from lqrrepro.errors import LqrreproError
 
-COMMANDS = (queue, work, status, retry, cancel, export, run, rollout, variants, table, compare, figures)
+COMMANDS = (
+    queue, work, status, retry, cancel, export, run, rollout, variants, table, compare, sensitivity, figures,
+)  # fmt: skip
 "the order of a sweep, which ``--help`` keeps: queue it, work it, watch it, then look at the results"
 
 

@@ -83,6 +83,8 @@ class ProtocolConfig:
     "run length in learning steps (0: use learning_episodes)"
     discrete_steps: tuple[int, ...] = (3,)
     "points per action dimension of the uniform discretisation {min, ..., max}"
+    rise_requires_full_episode: bool = False
+    "analysis only: a test episode counts towards the rise only if it ran all steps_per_episode (flyer)"
 
 
 @dataclass(frozen=True)
@@ -302,6 +304,8 @@ class ProtocolShared:
     trace_every: int = 10
     "keep the full trace of every trace_every-th test episode (and always the last)"
     checkpoint_interval_s: float = 300.0
+    rise_at: Literal["first", "last"] = "last"
+    "analysis only: the rise is dated at the first or the last (third) of the consecutive tests above"
 
 
 @dataclass(frozen=True)
@@ -446,7 +450,15 @@ def resolve_recipe_path(name_or_path: str | Path) -> Path:
 def load_recipe(name_or_path: str | Path = "paper", overrides: list[str] | None = None) -> Recipe:
     """Load and validate a recipe, then apply ``key=value`` overrides."""
     path = resolve_recipe_path(name_or_path)
-    raw = _read_with_base(path, seen=())
+    if (
+        path.suffix == ".json"
+    ):  # a resolved recipe as stored with runs (Recipe.to_dict(), e.g. beside exports)
+        try:
+            raw = json.loads(path.read_text())
+        except (OSError, json.JSONDecodeError) as e:
+            raise RecipeError(f"recipe {path}: not a readable JSON recipe: {e}") from None
+    else:
+        raw = _read_with_base(path, seen=())
     for item in overrides or []:
         key, value = parse_override(item)
         _set_path(raw, key, value, str(path))
