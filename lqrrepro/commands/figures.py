@@ -8,7 +8,7 @@ from typing import TYPE_CHECKING
 import typer
 
 from lqrrepro.commands._context import db_url
-from lqrrepro.commands.table import recipe_episodes, recipe_run_ids
+from lqrrepro.commands.table import recipe_episodes
 from lqrrepro.recipe import load_recipe
 
 if TYPE_CHECKING:
@@ -59,7 +59,7 @@ def figures(
         trace_arrays,
     )
     from lqrrepro.analysis.table import table_spec
-    from lqrrepro.store.frames import traces
+    from lqrrepro.store.frames import recipe_runs, traces
 
     url = db_url(ctx)
     r = load_recipe(recipe)
@@ -68,7 +68,7 @@ def figures(
     fig = figure_learning_curves(curves, spec.thresholds, spec.envs, spec.variants)
     written = save_figure(fig, out, "learning_curves")
     if "flyer" in spec.envs:
-        run_ids = recipe_run_ids(url, r, spec)
+        run_ids = set(recipe_runs(url, r, spec.variants, spec.envs, spec.seeds)["run_id"])
         for stem, pair in STATE_FIGURES.items():
             if not set(pair) <= set(spec.variants):
                 continue

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import typer
 
@@ -19,26 +19,11 @@ if TYPE_CHECKING:
     from lqrrepro.analysis.table import TableSpec
 
 
-def _selection(recipe: Recipe, spec: TableSpec) -> dict[str, Any]:
-    return {"recipe": recipe.name, "variants": spec.variants, "envs": spec.envs}
-
-
-def recipe_run_ids(url: str, recipe: Recipe, spec: TableSpec) -> set[int]:
-    """The finished runs of the recipe: same recipe name *and* content (run key), seeds 0..seeds-1."""
-    from lqrrepro.store.frames import runs_frame
-
-    runs = runs_frame(url, **_selection(recipe, spec), states=("done",))
-    keys = {recipe.run_key(v, e, s) for v in spec.variants for e in spec.envs for s in range(spec.seeds)}
-    return {int(i) for i in runs.loc[runs["run_key"].isin(keys), "run_id"]}
-
-
 def recipe_episodes(url: str, recipe: Recipe, spec: TableSpec) -> pd.DataFrame:
-    """The test episodes of the recipe's finished runs (see :func:`recipe_run_ids`)."""
-    from lqrrepro.store.frames import test_episodes_frame
+    """The test episodes of the recipe's finished runs in the table (one store query by run key)."""
+    from lqrrepro.store.frames import recipe_test_episodes
 
-    run_ids = recipe_run_ids(url, recipe, spec)
-    episodes = test_episodes_frame(url, **_selection(recipe, spec), states=("done",))
-    return episodes[episodes["run_id"].isin(run_ids)]
+    return recipe_test_episodes(url, recipe, spec.variants, spec.envs, spec.seeds)
 
 
 def check_choice(name: str, value: str, valid: tuple[str, ...]) -> None:

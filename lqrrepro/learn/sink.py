@@ -1,47 +1,19 @@
 """Where the learner's results go: one :class:`TestRecord` per test episode, traces and diagnostics.
 
 The learner only knows the :class:`Sink` protocol; the database of the store plugs in there.
-:class:`JsonlSink` is the direct one: one JSON object per test episode (``"return"`` is the key of
-``TestRecord.return_``), traces and diagnostics in two sibling files.
+:class:`JsonlSink` is the direct one: one JSON object per test episode (``TestRecord.row``:
+``"return"`` is the key of ``return_``), traces and diagnostics in two sibling files.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import json
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
 
+from lqrrepro.records import TestRecord
 
-@dataclass(frozen=True)
-class TestRecord:
-    """One greedy test episode of one run."""
-
-    __test__ = False  # not a pytest class
-
-    seed: int
-    test_index: int
-    "0, 1, 2, ... in the order the run's test episodes happen"
-    learning_episodes: int
-    "learning episodes completed before this test"
-    learning_steps: int
-    "learning control steps before this test"
-    learning_time: float
-    "learning_steps x control step, seconds (the x axis of every curve)"
-    return_: float
-    "undiscounted, unscaled sum of the test episode's rewards"
-    steps: int
-    "control steps of the test episode"
-    jerk: float
-    "sum over t >= 1 of |u_t - u_{t-1}| (Euclidean norm) x control step"
-    wall_time: float
-    "seconds of wall-clock the run had spent when the test ended (summed over resumes)"
-
-    def to_json(self) -> dict[str, Any]:
-        d = dataclasses.asdict(self)
-        d["return"] = d.pop("return_")
-        return d
+__all__ = ["JsonlSink", "ListSink", "NullSink", "Sink", "TestRecord", "read_jsonl_records"]
 
 
 class Sink(Protocol):
@@ -126,7 +98,7 @@ class JsonlSink:
         keys |= new
 
     def write_records(self, records: list[TestRecord]) -> None:
-        self._write_keyed(self.path, [r.to_json() for r in records])
+        self._write_keyed(self.path, [r.row() for r in records])
 
     def write_diagnostics(self, seed: int, diag: dict[str, Any]) -> None:
         self._append(self._sibling("diagnostics"), [{"seed": seed, **diag}])

@@ -15,48 +15,10 @@ from typing import Any
 import pandas as pd
 from sqlalchemy import ColumnElement, and_, select
 
+from lqrrepro.recipe import Recipe
+from lqrrepro.records import RECORD_FIELDS, column_name
 from lqrrepro.store.models import DiagnosticModel, RunModel, RunState, TestEpisodeModel, TraceModel
 from lqrrepro.store.store import RunFilter, Store
-
-RUN_COLUMNS = [
-    "run_id",
-    "run_key",
-    "cohort_key",
-    "recipe",
-    "variant",
-    "env",
-    "seed",
-    "state",
-    "attempts",
-    "max_attempts",
-    "worker",
-    "host",
-    "created_at",
-    "started_at",
-    "finished_at",
-    "test_index",
-    "learning_episodes",
-    "learning_steps",
-    "learning_time",
-    "last_error",
-    "grid_point",
-]
-EPISODE_COLUMNS = [
-    "run_id",
-    "recipe",
-    "variant",
-    "env",
-    "seed",
-    "state",
-    "test_index",
-    "learning_episodes",
-    "learning_steps",
-    "learning_time",
-    "return",
-    "steps",
-    "jerk",
-    "wall_time",
-]
 
 
 def _filter(
@@ -87,13 +49,56 @@ def _where(
     return clause
 
 
-def _read(store: Store, stmt: Any, columns: list[str]) -> pd.DataFrame:
+def _read(store: Store, stmt: Any) -> pd.DataFrame:
+    """The rows of ``stmt`` as a frame whose columns are the statement's column names (or labels)."""
     with store.session(write=False) as s:
         rows = s.execute(stmt).all()
-    df = pd.DataFrame([tuple(r) for r in rows], columns=columns)
+    df = pd.DataFrame([tuple(r) for r in rows], columns=list(stmt.selected_columns.keys()))
     if "state" in df:
         df["state"] = df["state"].map(lambda v: v.value if isinstance(v, RunState) else v)
     return df
+
+
+def _runs_select() -> Any:
+    """Every run column, ``recipe_name`` labelled ``recipe`` (the frames' column names are these labels)."""
+    return select(
+        RunModel.run_id,
+        RunModel.run_key,
+        RunModel.cohort_key,
+        RunModel.recipe_name.label("recipe"),
+        RunModel.variant,
+        RunModel.env,
+        RunModel.seed,
+        RunModel.state,
+        RunModel.attempts,
+        RunModel.max_attempts,
+        RunModel.worker,
+        RunModel.host,
+        RunModel.created_at,
+        RunModel.started_at,
+        RunModel.finished_at,
+        RunModel.test_index,
+        RunModel.learning_episodes,
+        RunModel.learning_steps,
+        RunModel.learning_time,
+        RunModel.last_error,
+        RunModel.grid_point,
+    )
+
+
+def _episodes_select() -> Any:
+    """Test episodes joined with their run: ``run_id, recipe, variant, env, seed, state`` and the
+    :class:`~lqrrepro.records.TestRecord` fields by their stored names."""
+    t = TestEpisodeModel
+    return select(
+        t.run_id,
+        RunModel.recipe_name.label("recipe"),
+        RunModel.variant,
+        RunModel.env,
+        RunModel.seed,
+        RunModel.state,
+        *(getattr(t, f).label(column_name(f)) for f in RECORD_FIELDS if f != "seed"),
+    ).join(RunModel, RunModel.run_id == t.run_id)
 
 
 def runs_frame(
@@ -105,32 +110,11 @@ def runs_frame(
     seeds: Iterable[int] | None = None,
     states: Iterable[str] | None = None,
 ) -> pd.DataFrame:
-    """One row per run (columns ``RUN_COLUMNS``); timestamps are unix seconds of the database clock."""
+    """One row per run (the columns of :func:`_runs_select`); timestamps are unix seconds of the database
+    clock."""
     with Store.open(url, create=False) as store:
-        stmt = select(
-            RunModel.run_id,
-            RunModel.run_key,
-            RunModel.cohort_key,
-            RunModel.recipe_name,
-            RunModel.variant,
-            RunModel.env,
-            RunModel.seed,
-            RunModel.state,
-            RunModel.attempts,
-            RunModel.max_attempts,
-            RunModel.worker,
-            RunModel.host,
-            RunModel.created_at,
-            RunModel.started_at,
-            RunModel.finished_at,
-            RunModel.test_index,
-            RunModel.learning_episodes,
-            RunModel.learning_steps,
-            RunModel.learning_time,
-            RunModel.last_error,
-            RunModel.grid_point,
-        ).where(_where(recipe, variants, envs, seeds, states))
-        return _read(store, stmt.order_by(RunModel.run_id), RUN_COLUMNS)
+        stmt = _runs_select().where(_where(recipe, variants, envs, seeds, states))
+        return _read(store, stmt.order_by(RunModel.run_id))
 
 
 def test_episodes_frame(
@@ -142,30 +126,41 @@ def test_episodes_frame(
     seeds: Iterable[int] | None = None,
     states: Iterable[str] | None = None,
 ) -> pd.DataFrame:
-    """One row per test episode joined with its run (columns ``EPISODE_COLUMNS``), ordered by run, test."""
+    """One row per test episode joined with its run (the columns of :func:`_episodes_select`), ordered by
+    run and test."""
     with Store.open(url, create=False) as store:
         t = TestEpisodeModel
-        stmt = (
-            select(
-                t.run_id,
-                RunModel.recipe_name,
-                RunModel.variant,
-                RunModel.env,
-                RunModel.seed,
-                RunModel.state,
-                t.test_index,
-                t.learning_episodes,
-                t.learning_steps,
-                t.learning_time,
-                t.return_,
-                t.steps,
-                t.jerk,
-                t.wall_time,
-            )
-            .join(RunModel, RunModel.run_id == t.run_id)
-            .where(_where(recipe, variants, envs, seeds, states))
-        )
-        df = _read(store, stmt.order_by(t.run_id, t.test_index), EPISODE_COLUMNS)
+        stmt = _episodes_select().where(_where(recipe, variants, envs, seeds, states))
+        df = _read(store, stmt.order_by(t.run_id, t.test_index))
+    return df.astype({"return": float, "jerk": float, "wall_time": float}) if len(df) else df
+
+
+def recipe_run_keys(recipe: Recipe, variants: Iterable[str], envs: Iterable[str], seeds: int) -> list[str]:
+    """The run keys of a recipe's own runs (its content, not only its name) for seeds ``0..seeds-1``."""
+    return [recipe.run_key(v, e, s) for v in variants for e in envs for s in range(seeds)]
+
+
+def recipe_runs(
+    url: str, recipe: Recipe, variants: Iterable[str], envs: Iterable[str], seeds: int
+) -> pd.DataFrame:
+    """The finished runs of ``recipe`` (one query by run key: a grid point or an edited recipe of the same
+    name has other keys), columns as :func:`runs_frame`."""
+    keys = recipe_run_keys(recipe, list(variants), list(envs), seeds)
+    with Store.open(url, create=False) as store:
+        stmt = _runs_select().where(RunModel.run_key.in_(keys), RunModel.state == RunState.done)
+        return _read(store, stmt.order_by(RunModel.run_id))
+
+
+def recipe_test_episodes(
+    url: str, recipe: Recipe, variants: Iterable[str], envs: Iterable[str], seeds: int
+) -> pd.DataFrame:
+    """The test episodes of the finished runs of ``recipe`` (see :func:`recipe_runs`), columns as
+    :func:`test_episodes_frame`: what ``table``, ``compare`` and ``figures`` read."""
+    keys = recipe_run_keys(recipe, list(variants), list(envs), seeds)
+    with Store.open(url, create=False) as store:
+        t = TestEpisodeModel
+        stmt = _episodes_select().where(RunModel.run_key.in_(keys), RunModel.state == RunState.done)
+        df = _read(store, stmt.order_by(t.run_id, t.test_index))
     return df.astype({"return": float, "jerk": float, "wall_time": float}) if len(df) else df
 
 
@@ -246,8 +241,7 @@ def diagnostics(url: str, *, run_id: int | None = None) -> pd.DataFrame:
         ).join(RunModel, RunModel.run_id == DiagnosticModel.run_id)
         if run_id is not None:
             stmt = stmt.where(DiagnosticModel.run_id == run_id)
-        columns = ["run_id", "variant", "env", "seed", "attempt", "data"]
-        df = _read(store, stmt.order_by(DiagnosticModel.run_id), columns)
+        df = _read(store, stmt.order_by(DiagnosticModel.run_id))
     df["data"] = df["data"].map(json.loads)
     return df
 

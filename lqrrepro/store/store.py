@@ -23,7 +23,7 @@ import re
 import secrets
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any
 
 from sqlalchemy import (
     ColumnElement,
@@ -38,6 +38,7 @@ from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.engine import URL
 from sqlalchemy.orm import Session, defer, sessionmaker
 
+from lqrrepro.records import FLOAT_FIELDS, TestRecord, column_name
 from lqrrepro.store.engine import display_url, make_engine, parse_url, prepare_database, session_scope
 from lqrrepro.store.errors import StoreError
 from lqrrepro.store.models import (
@@ -51,20 +52,6 @@ from lqrrepro.store.models import (
 
 ERROR_TAIL_CHARS = 4000
 _CHUNK = 500
-
-
-class RecordLike(Protocol):
-    """What the store needs of a learner's TestRecord."""
-
-    seed: int
-    test_index: int
-    learning_episodes: int
-    learning_steps: int
-    learning_time: float
-    return_: float
-    steps: int
-    jerk: float
-    wall_time: float
 
 
 @dataclass(frozen=True)
@@ -223,6 +210,12 @@ def _float(x: Any) -> float | None:
         return None
     v = float(x)
     return None if math.isnan(v) else v
+
+
+def _record_row(record: TestRecord) -> dict[str, Any]:
+    """A ``test_episodes`` row from a record: its stored names, NaN floats as NULL."""
+    floats = {column_name(f) for f in FLOAT_FIELDS}
+    return {k: _float(v) if k in floats else int(v) for k, v in record.row().items()}
 
 
 def _first_line(text: str | None) -> str:
@@ -543,7 +536,7 @@ class Store:
     # ----------------------------------------------------------------------------------------
     # Fenced writes.
 
-    def write_records(self, token: str, records: Mapping[int, Sequence[RecordLike]]) -> WriteReport:
+    def write_records(self, token: str, records: Mapping[int, Sequence[TestRecord]]) -> WriteReport:
         """Upsert test-episode records, ``{run_id: [records]}``, in one transaction, fenced per run."""
         report = WriteReport()
         with self.session() as s:
@@ -564,21 +557,7 @@ class Store:
                     report.rejected.add(run_id)
                     continue
                 report.accepted.add(run_id)
-                rows = [
-                    {
-                        "run_id": run_id,
-                        "test_index": int(r.test_index),
-                        "learning_episodes": int(r.learning_episodes),
-                        "learning_steps": int(r.learning_steps),
-                        "learning_time": float(r.learning_time),
-                        "return": _float(r.return_),
-                        "steps": int(r.steps),
-                        "jerk": _float(r.jerk),
-                        "wall_time": _float(r.wall_time),
-                        "attempt": attempt,
-                    }
-                    for r in recs
-                ]
+                rows = [{**_record_row(r), "run_id": run_id, "attempt": attempt} for r in recs]
                 self._upsert(s, TestEpisodeModel, rows, ["run_id", "test_index"])
         return report
 
