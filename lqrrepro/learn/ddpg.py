@@ -1,4 +1,4 @@
-"""DDPG as GRL's ``predictor/ddpg`` (grl-facts 3.3, decisions.md "Learning protocol").
+"""DDPG as GRL's ``predictor/ddpg`` (``addons/tensorflow/src/ddpg.cpp`` at commit c883b9e6).
 
 Per seed, one minibatch update is
 

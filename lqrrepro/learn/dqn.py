@@ -1,6 +1,7 @@
 """DQN as GRL ran it at paper time: Q(s, a) with the normalised action as an input and one output.
 
-(grl-facts 3.1, decisions.md "Learning protocol".) Per seed, one minibatch update is
+(GRL ``predictor/critic/q``, ``base/src/predictors/advantage.cpp`` class ``QPredictor`` at commit
+c883b9e6; the hyper-parameters are docs/fidelity.md's "Learning" rows.) Per seed, one minibatch update is
 
     y      = reward_scale * r + gamma**tau * max_{a' in D(s')} Q_target(s', a')   (no gamma term if absorbing)
     loss   = mean_b (Q(s_b, a_b) - y_b)**2                                       (MSE over the minibatch)

@@ -1,16 +1,18 @@
 """The paper's three LQR embeddings and the learned-dynamics LQR, batched over seeds (paper section 3).
 
-An embedding changes three things only (architecture.md): **the candidate actions at a state**, **what the
-replay memory stores**, and **which seeds learn at a step** (the update mask). Everything here is a pure
-function over tensors with a leading seed axis S, or a closure built from the recipe by
-:func:`embed_algorithm`, which wraps the engine's :class:`~lqrrepro.learn.cohort.Algorithm`.
+An embedding changes three things only: **the candidate actions at a state**, **what the
+replay memory stores**, and **which seeds learn at a step** (the update mask). The first is an ``Options``
+candidate set of :mod:`lqrrepro.learn.dqn` / :mod:`lqrrepro.learn.ddpg`; the other two are the loop hooks
+(:class:`LqrHooks`, a :class:`~lqrrepro.learn.algorithm.LoopHooks`). Everything else here is a pure function
+over tensors with a leading seed axis S. :func:`embed_algorithm` assembles them for a variant row.
 
 Capture (``-LQR``, Eq. smdp)
     The LQR acts while ``obs`` is inside the task's capture box, RL outside. The RL transition that entered
     the box lasts until the system leaves it: :func:`smdp_step` accumulates its steps ``n`` and discounted
     reward ``sum_k gamma**k r_{t+k}`` and stores it with ``next_obs`` = the first state outside and
     ``n_steps = n`` (the target uses ``gamma**n``). An episode that ends inside the box stores it as
-    terminal absorbing (``embedding.capture_terminal_absorbing``; false: GRL's bootstrap, grl-facts 6.1).
+    terminal absorbing (``embedding.capture_terminal_absorbing``; false: GRL's bootstrap of the sMDP
+    master's pseudo-end, ``base/src/agents/smdp_master.cpp`` at commit c883b9e6; a docs/fidelity.md row).
     A seed's minibatch updates pause while its LQR is in control (:func:`capture_learn_mask`).
 
 Abstract action (``-LQR-A``, DQN only)

@@ -2,8 +2,9 @@
 
 The engine reads these fields; it never branches on a variant's name. A name is
 ``ALGORITHM[-LQR[-A | -IA]][-LD]``: ``-LQR`` alone is the capture embedding, ``-LQR-A`` the abstract LQR
-action (DQN only), ``-LQR-IA`` the integrated LQR action, and ``-LD`` learned instead of known dynamics (paper
-section 3, decisions.md "The LQR embeddings"). :data:`VARIANTS` holds the paper's twelve rows;
+action (DQN only), ``-LQR-IA`` the integrated LQR action, and ``-LD`` learned instead of known dynamics
+(paper section 3; docs/fidelity.md's "Variants" rows say where the defaults differ from its text).
+:data:`VARIANTS` holds the paper's twelve rows;
 :func:`variant_from_parts` builds a row from its fields and refuses a combination the paper does not define
 (DDPG with the abstract action).
 """
