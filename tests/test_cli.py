@@ -62,3 +62,49 @@ def test_help_lists_the_commands_in_the_order_of_a_sweep():
     positions = [result.output.index(f" {name} ") for name in names]
     assert positions == sorted(positions)
     assert names[:3] == ["queue", "work", "status"]
+
+
+def test_the_cohort_loop_and_the_embeddings_do_not_import_each_other():
+    import ast
+    from pathlib import Path
+
+    import lqrrepro.learn
+
+    learn = Path(lqrrepro.learn.__file__).parent
+
+    def imported(name: str) -> set[str]:
+        tree = ast.parse((learn / f"{name}.py").read_text())
+        out = set()
+        for node in ast.walk(tree):
+            if isinstance(node, ast.ImportFrom) and node.module:
+                out |= {node.module, *(f"{node.module}.{a.name}" for a in node.names)}
+            elif isinstance(node, ast.Import):
+                out |= {a.name for a in node.names}
+        return out
+
+    assert not {m for m in imported("cohort") if m.endswith("embed")}
+    assert not {m for m in imported("embed") if m.endswith("cohort")}
+
+
+@pytest.mark.parametrize(
+    ("override", "message"),
+    [
+        (
+            "pendulum.protocol.discrete_steps=[3,3]",
+            "pendulum.protocol.discrete_steps must have 1 entry (one per action dimension), found [3, 3]",
+        ),
+        (
+            "pendulum.protocol.learning_steps=100",
+            "pendulum.protocol sets both learning_episodes (910) and learning_steps (100); set one of them",
+        ),
+    ],
+)
+def test_a_recipe_error_the_types_cannot_catch_is_one_line_and_exit_2(override, message):
+    from typer.testing import CliRunner
+
+    from lqrrepro.cli import app
+
+    result = CliRunner().invoke(app, ["run", "DQN", "pendulum", "--set", override])
+    assert result.exit_code == 2
+    lines = result.output.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("Error: ") and message in lines[0]
