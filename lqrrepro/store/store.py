@@ -213,9 +213,9 @@ def _float(x: Any) -> float | None:
 
 
 def _record_row(record: TestRecord) -> dict[str, Any]:
-    """A ``test_episodes`` row from a record: its stored names, NaN floats as NULL."""
+    """A ``test_episodes`` row from a record: its stored names, NaN floats as NULL; the seed is the run's."""
     floats = {column_name(f) for f in FLOAT_FIELDS}
-    return {k: _float(v) if k in floats else int(v) for k, v in record.row().items()}
+    return {k: _float(v) if k in floats else int(v) for k, v in record.row().items() if k != "seed"}
 
 
 def _first_line(text: str | None) -> str:
