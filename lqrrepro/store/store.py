@@ -38,7 +38,7 @@ from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.engine import URL
 from sqlalchemy.orm import Session, defer, sessionmaker
 
-from lqrrepro.records import FLOAT_FIELDS, TestRecord, column_name
+from lqrrepro.records import FLOAT_FIELDS, RECORD_FIELDS, TestRecord, column_name
 from lqrrepro.store.engine import display_url, make_engine, parse_url, prepare_database, session_scope
 from lqrrepro.store.errors import StoreError
 from lqrrepro.store.models import (
@@ -213,9 +213,13 @@ def _float(x: Any) -> float | None:
 
 
 def _record_row(record: TestRecord) -> dict[str, Any]:
-    """A ``test_episodes`` row from a record: its stored names, NaN floats as NULL; the seed is the run's."""
-    floats = {column_name(f) for f in FLOAT_FIELDS}
-    return {k: _float(v) if k in floats else int(v) for k, v in record.row().items() if k != "seed"}
+    """A ``test_episodes`` row from a record's fields by their stored names, NaN floats as NULL (any object
+    with the :class:`TestRecord` fields will do); the seed is the run's, not a column here."""
+    return {
+        column_name(f): _float(getattr(record, f)) if f in FLOAT_FIELDS else int(getattr(record, f))
+        for f in RECORD_FIELDS
+        if f != "seed"
+    }
 
 
 def _first_line(text: str | None) -> str:
