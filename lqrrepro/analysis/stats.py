@@ -134,16 +134,6 @@ class RiseRule(NamedTuple):
             full_episode_steps=self.full_episode_steps,
         )  # fmt: skip
 
-    def describe(self) -> str:
-        """One phrase for captions: ``"third of 3 consecutive tests above -10, full-length (400 steps)"``."""
-        which = (
-            "first"
-            if self.at == "first"
-            else {1: "first", 2: "second", 3: "third"}.get(self.consecutive, f"{self.consecutive}th")
-        )
-        full = f", each running the full {self.full_episode_steps} steps" if self.full_episode_steps else ""
-        return f"the {which} of {self.consecutive} consecutive test episodes above {self.threshold:g}{full}"
-
 
 def rise_rule(recipe: Recipe, env: str, *, at: str | None = None, threshold: float | None = None) -> RiseRule:
     """The rise rule of ``env`` in ``recipe`` (its protocol), with analysis-only overrides.

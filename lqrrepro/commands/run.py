@@ -162,7 +162,12 @@ def run(
             continue
         times, returns, lengths = zip(*rows, strict=True)
         rise = rule.rise(np.asarray(times), np.asarray(returns), math.inf, steps=np.asarray(lengths))
-        rose = f"rose at {rise.time:.0f} s" if not rise.censored else f"did not rise ({rule.describe()})"
+        rose = (
+            f"rose at {rise.time:.0f} s"
+            if not rise.censored
+            else f"did not rise above {rule.threshold:g}"
+            + (f" in {rule.full_episode_steps}-step episodes" if rule.full_episode_steps else "")
+        )
         last_time, last_return, _ = rows[-1]
         typer.echo(
             f"seed {seed}: last test {last_return:.2f} after {last_time:.0f} s; {rose} ({state}{resumed})"
