@@ -29,6 +29,7 @@ _COMMAND_ORDER = (
     "table",
     "compare",
     "figures",
+    "db",
 )
 
 

@@ -8,6 +8,7 @@ from lqrrepro.store.errors import (
     DatabaseUnavailable,
     NetworkFilesystem,
     SchemaTooNew,
+    SchemaTooOld,
     StoreError,
     UnknownSelection,
 )
@@ -43,6 +44,7 @@ __all__ = [
     "RunState",
     "RunningRun",
     "SchemaTooNew",
+    "SchemaTooOld",
     "StatusReport",
     "Store",
     "StoreError",

@@ -14,21 +14,19 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
-from sqlalchemy import Engine, create_engine, event, inspect, select, text
+from sqlalchemy import Engine, create_engine, event
 from sqlalchemy.engine import URL, make_url
 from sqlalchemy.exc import ArgumentError, IntegrityError, NoSuchModuleError, OperationalError, SQLAlchemyError
 from sqlalchemy.orm import Session, sessionmaker
 from sqlalchemy.pool import NullPool
 
-from lqrrepro import __version__
 from lqrrepro.store.errors import (
     BadDatabaseUrl,
     DatabaseUnavailable,
     NetworkFilesystem,
-    SchemaTooNew,
     StoreError,
 )
-from lqrrepro.store.models import SCHEMA_VERSION, Base, SchemaVersionModel
+from lqrrepro.store.migrate import check_schema, create_schema, lock_schema, schema_state
 
 SQLITE_BUSY_TIMEOUT_MS = 30_000
 NETWORK_FS_TYPES = frozenset(
@@ -54,7 +52,6 @@ NETWORK_FS_TYPES = frozenset(
         "fuse.rclone",
     }
 )
-_SCHEMA_LOCK_KEY = 0x6C717272  # "lqrr": the PostgreSQL advisory lock that serialises schema creation
 
 
 def parse_url(url: str) -> URL:
@@ -199,7 +196,8 @@ def sqlite_path(u: URL) -> Path | None:
 def prepare_database(u: URL, engine: Engine, *, create: bool) -> None:
     """Check the schema version and, if ``create``, create the tables (safe under concurrent starts).
 
-    Nothing is written when the database is refused: a newer schema is detected before any DDL.
+    Nothing is written when the database is refused: a newer schema, or an older one that needs
+    ``lqrrepro db upgrade`` (see :mod:`lqrrepro.store.migrate`), is detected before any DDL.
     """
     where = display_url(u)
     path = sqlite_path(u)
@@ -214,31 +212,17 @@ def prepare_database(u: URL, engine: Engine, *, create: bool) -> None:
     for attempt in range(5):
         try:
             with engine.begin() as conn:
-                if engine.dialect.name == "postgresql":
-                    conn.execute(text("SELECT pg_advisory_xact_lock(:k)"), {"k": _SCHEMA_LOCK_KEY})
-                insp = inspect(conn)
-                has_version = insp.has_table(SchemaVersionModel.__tablename__)
-                if has_version:
-                    version = conn.execute(select(SchemaVersionModel.version)).scalar()
-                    if version is not None and version > SCHEMA_VERSION:
-                        raise SchemaTooNew(
-                            f"database {where} has schema version {version}, newer than this lqrrepro "
-                            f"{__version__} understands ({SCHEMA_VERSION}); upgrade lqrrepro "
-                            "(pip install -U lqrrepro) or use another --db"
-                        )
-                    if version is not None:
-                        return
+                lock_schema(conn)
+                state = schema_state(conn)
+                if not state.empty:
+                    check_schema(state, where)
+                    return
                 if not create:
                     raise DatabaseUnavailable(
                         f"database {where} has no lqrrepro tables; queue runs first: "
                         f"lqrrepro --db {where} queue"
                     )
-                Base.metadata.create_all(conn)
-                conn.execute(
-                    SchemaVersionModel.__table__.insert().values(
-                        schema_version_id=1, version=SCHEMA_VERSION, created_by=__version__
-                    )
-                )
+                create_schema(conn)
             return
         except (IntegrityError, OperationalError) as e:
             # Another process created the schema between our check and our CREATE: look again.

@@ -21,6 +21,10 @@ class SchemaTooNew(StoreError):
     """The database was written by a newer lqrrepro."""
 
 
+class SchemaTooOld(StoreError):
+    """The database was written by an older lqrrepro and needs ``lqrrepro db upgrade``."""
+
+
 class NetworkFilesystem(StoreError):
     """A SQLite file on NFS/SMB/sshfs: its locks are unreliable there."""
 

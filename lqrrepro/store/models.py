@@ -14,8 +14,13 @@ import enum
 from sqlalchemy import Boolean, Enum, Float, ForeignKey, Index, Integer, String, Text, UniqueConstraint
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
 
-SCHEMA_VERSION = 1
-"bump on every change to the tables below; a database with a larger version is refused"
+SCHEMA_VERSION = 2
+"""the schema's version: the number of the newest migration in ``store/migrations/versions``.
+
+Every change to the tables below comes with a migration that sets ``schema_version.version`` to its
+number (see docs/interfaces.md); a database with a larger version is refused."""
+SCHEMA_REVISION = "0002"
+"the Alembic revision of that newest migration (recorded in the ``alembic_version`` table)"
 
 
 class RunState(enum.Enum):
@@ -55,6 +60,8 @@ class RunModel(Base):
     recipe_name: Mapped[str] = mapped_column(String(128), nullable=False)
     recipe_content: Mapped[str] = mapped_column(Text, nullable=False)
     "the whole recipe as JSON (Recipe.to_dict()), enough to rebuild it on any host"
+    grid_point: Mapped[str | None] = mapped_column(Text)
+    "the sensitivity-grid point as JSON {dotted recipe key: value}; null for a recipe's own values"
     variant: Mapped[str] = mapped_column(String(64), nullable=False)
     env: Mapped[str] = mapped_column(String(32), nullable=False)
     seed: Mapped[int] = mapped_column(Integer, nullable=False)
