@@ -21,6 +21,7 @@ import multiprocessing as mp
 import os
 import platform
 import queue as queue_mod
+import re
 import signal
 import subprocess
 import threading
@@ -42,8 +43,29 @@ DB_RETRY_DELAYS_S = (1.0, 2.0, 4.0, 8.0, 15.0)
 "waits between tries of a write while the database is unreachable (about 30 s in all)"
 
 
+def retry_db(call: Callable[[], Any], on_warning: Callable[[str], None]) -> Any:
+    """Run ``call``; while the database is unavailable, warn, wait and try again, a bounded number of times.
+
+    Every database call of a worker goes through here, so an outage shorter than the retries (a
+    PostgreSQL restart, a SQLite lock held a while) costs a pause, not a run. Each call must be safe to
+    repeat: a transaction that failed was rolled back, and the store's writes are idempotent upserts or
+    fenced updates. After the last try the :class:`DatabaseUnavailable` is raised.
+    """
+    for delay in DB_RETRY_DELAYS_S:
+        try:
+            return call()
+        except DatabaseUnavailable as e:
+            on_warning(f"{e}; retrying in {delay:.0f} s")
+            time.sleep(delay)
+    return call()
+
+
 class WorkError(LqrreproError):
     """A worker pool option that cannot work (no such device, no workers)."""
+
+
+class WorkerStopped(LqrreproError):
+    """A worker gave up: the database stayed unavailable through every retry."""
 
 
 @dataclass(frozen=True)
@@ -167,14 +189,7 @@ class FencedSink:
         self._lock = threading.Lock()
 
     def _retry(self, write: Callable[[], Any]) -> Any:
-        """Run ``write``; while the database is unreachable, wait and try again (then give up)."""
-        for delay in DB_RETRY_DELAYS_S:
-            try:
-                return write()
-            except DatabaseUnavailable as e:
-                self._on_warning(f"{e}; retrying in {delay:.0f} s")
-                time.sleep(delay)
-        return write()
+        return retry_db(write, self._on_warning)
 
     def _lose(self, run_ids: set[int]) -> None:
         with self._lock:  # the heartbeat thread and the learner both call this: report each run once
@@ -234,21 +249,23 @@ class _Worker:
         import torch
 
         torch.set_num_threads(1)
-        self.store = Store.open(self.opts.url)
+        self.store = self.db(lambda: Store.open(self.opts.url))
         self.prov = provenance(self.opts.device)
         self.opts.checkpoint_dir.mkdir(parents=True, exist_ok=True)
         self.emit("started")
         try:
             while not self.stopping():
-                claim = self.store.claim(
-                    worker=self.name,
-                    host=self.host,
-                    cohort_size=self.opts.cohort_size,
-                    lease_s=self.opts.lease_s,
-                    provenance=self.prov,
+                claim = self.db(
+                    lambda: self.store.claim(
+                        worker=self.name,
+                        host=self.host,
+                        cohort_size=self.opts.cohort_size,
+                        lease_s=self.opts.lease_s,
+                        provenance=self.prov,
+                    )
                 )
                 if claim is None:
-                    claimable, running = self.store.work_left()
+                    claimable, running = self.db(self.store.work_left)
                     if claimable == 0 and running == 0 and not self.opts.forever:
                         break
                     self.emit("idle", claimable=claimable, running=running)
@@ -258,6 +275,10 @@ class _Worker:
         finally:
             self.store.close()
             self.emit("exited")
+
+    def db(self, call: Callable[[], Any]) -> Any:
+        """``call`` (a store method) through the worker's bounded retry."""
+        return retry_db(call, lambda msg: self.emit("warning", message=msg))
 
     def _sleep(self, seconds: float) -> None:
         end = time.monotonic() + seconds
@@ -271,7 +292,7 @@ class _Worker:
         seeds = [r.seed for r in claim.runs]
         ckpt = self.opts.checkpoint_dir
         found = {r.run_id: (ckpt / f"{r.run_key}.pt").exists() for r in claim.runs}
-        self.store.mark_resumed(claim.token, found)
+        self.db(lambda: self.store.mark_resumed(claim.token, found))
         self.emit(
             "claimed",
             variant=claim.variant,
@@ -286,6 +307,20 @@ class _Worker:
             self.emit("lost", run_ids=sorted(run_ids))
 
         sink = FencedSink(self.store, claim, on_lost, lambda msg: self.emit("warning", message=msg))
+        run_of_seed = sink.run_of_seed
+        noted: set[tuple[int, str]] = set()
+
+        def on_learner_warning(msg: str) -> None:
+            # A learner warning (a checkpoint that could not be read or written) is shown and recorded
+            # once on the attempt of the run it names ("seed N: ..."), or of every run of the cohort.
+            self.emit("warning", message=msg)
+            m = re.match(r"seed (-?\d+): ", msg)
+            targets = [run_of_seed[int(m.group(1))]] if m and int(m.group(1)) in run_of_seed else ids
+            targets = [i for i in targets if (i, msg) not in noted and i not in sink.lost]
+            if targets:
+                noted.update((i, msg) for i in targets)
+                self.db(lambda: self.store.note_attempts(claim.token, targets, msg))
+
         beat_stop = threading.Event()
 
         def heartbeat() -> None:
@@ -327,8 +362,18 @@ class _Worker:
                 should_stop=should_stop,
                 on_progress=on_progress,
                 checkpoint_interval_s=recipe.protocol.checkpoint_interval_s,
-                on_warning=lambda msg: self.emit("warning", message=msg),
+                on_warning=on_learner_warning,
             )
+        except StoreError as e:
+            # The database stayed unavailable through the retries: not the runs' fault. Give them back
+            # if it answers now (else their leases expire and another worker resumes them), and stop.
+            beat_stop.set()
+            held = [i for i in ids if i not in sink.lost]
+            try:
+                self.store.release(claim.token, held)
+            except StoreError:
+                pass
+            raise WorkerStopped(f"stopped: {e}") from None
         except Exception as e:  # noqa: BLE001 - any failure of the learner fails these runs, not the worker
             beat_stop.set()
             held = [i for i in ids if i not in sink.lost]
@@ -340,7 +385,6 @@ class _Worker:
             beat_stop.set()
             beater.join(timeout=5)
 
-        run_of_seed = sink.run_of_seed
         resumed = {run_of_seed[s]: bool(v) for s, v in result.resumed.items()}
         sink._retry(lambda: self.store.mark_resumed(claim.token, resumed))
         finished = [run_of_seed[s] for s, f in result.finished.items() if f]
@@ -366,7 +410,14 @@ def _worker_main(index: int, opts: WorkOptions, events: Any, stop: Any) -> None:
     try:
         worker.run()
     except Exception as e:  # noqa: BLE001 - report, then exit nonzero
-        worker.emit("died", error=f"{type(e).__name__}: {e}".splitlines()[0] if str(e) else type(e).__name__)
+        why = (
+            str(e)
+            if isinstance(e, LqrreproError)
+            else f"{type(e).__name__}: {e}"
+            if str(e)
+            else type(e).__name__
+        )
+        worker.emit("died", error=why.splitlines()[0])
         raise SystemExit(1) from None
 
 
@@ -411,11 +462,18 @@ class Pool:
         self.store = Store.open(opts.url, create=opts.forever)
         self.views = [WorkerView(i) for i in range(opts.jobs)]
         self.started = time.monotonic()
-        self.done_at_start = self.store.counts()["done"]
+        self._counts: dict[str, int] | None = None
+        self.done_at_start = self.counts()["done"]
         self._signals = 0
 
     def counts(self) -> dict[str, int]:
-        return self.store.counts()
+        """Runs by state; while the database is unavailable, the last counts that could be read."""
+        try:
+            self._counts = self.store.counts()
+        except DatabaseUnavailable:
+            if self._counts is None:
+                raise
+        return self._counts
 
     def throughput(self, done_now: int) -> float:
         """Runs finished per hour since the pool started."""

@@ -15,7 +15,7 @@ from lqrrepro.cli import app
 from lqrrepro.recipe import RECIPES_DIR, load_recipe
 from lqrrepro.store import Provenance, Store
 from lqrrepro.store.frames import runs_frame
-from lqrrepro.store.models import SchemaVersionModel
+from lqrrepro.store.models import SCHEMA_REVISION, SCHEMA_VERSION, SchemaVersionModel
 
 runner = CliRunner()
 PROV = Provenance(lqrrepro_version="test", python_version="3", device="cpu")
@@ -184,12 +184,13 @@ def test_missing_database_is_not_created(tmp_path: Path) -> None:
 def test_newer_schema_refused_and_unchanged(filled: Path, tmp_path: Path) -> None:
     with Store.open(f"sqlite:///{filled}") as store:
         with store.session() as s:
-            s.execute(update(SchemaVersionModel).values(version=2))
+            s.execute(update(SchemaVersionModel).values(version=SCHEMA_VERSION + 1))
     before = dump(filled)
     for args in (["queue", "--all", "--recipe", "smoke"], ["status"], ["work"], ["export", str(tmp_path)]):
         assert_one_line_error(
             cli(f"sqlite:///{filled}", *args),
-            "schema version 2, newer than this lqrrepro",
+            f"schema version {SCHEMA_VERSION + 1} (revision {SCHEMA_REVISION}",
+            "newer than this lqrrepro",
             "upgrade lqrrepro",
         )
     assert dump(filled) == before

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import io
 import os
 import time
 from collections.abc import Callable, Sequence
@@ -304,14 +305,24 @@ def seed_checkpoint(state: CohortState, s: int, run_key: str, variant: str, env:
 
 
 def write_atomic(obj: Any, path: Path) -> None:
-    """torch.save to a temporary file, fsync, rename over ``path``, fsync the directory."""
+    """torch.save to a temporary file, fsync, rename over ``path``, fsync the directory.
+
+    The bytes are made in memory first, so a full disk shows as an ``OSError`` (ENOSPC) of the write,
+    not as torch's error; the temporary file is removed then and ``path`` keeps its last good content.
+    """
     path.parent.mkdir(parents=True, exist_ok=True)
+    buf = io.BytesIO()
+    torch.save(obj, buf)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    with tmp.open("wb") as f:
-        torch.save(obj, f)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    try:
+        with tmp.open("wb") as f:
+            f.write(buf.getbuffer())
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
     try:
         fd = os.open(path.parent, os.O_RDONLY)
         try:
@@ -379,7 +390,7 @@ class CohortResult:
     resumed: dict[int, bool]
     "seed -> continued from a checkpoint"
     warnings: list[str] = field(default_factory=list)
-    "checkpoints that could not be used (the run restarted from scratch), and why"
+    "checkpoints that could not be used (the run restarted from scratch) or written, and why"
     last_return: dict[int, float] = field(default_factory=dict)
     "seed -> return of its latest test episode (nan if none)"
 
@@ -599,9 +610,12 @@ def _train_cohort(
         if checkpoint_dir is None:
             return
         for s in np.flatnonzero(which):
-            write_atomic(
-                seed_checkpoint(state, s, keys[s], variant, env), Path(checkpoint_dir) / f"{keys[s]}.pt"
-            )
+            path = Path(checkpoint_dir) / f"{keys[s]}.pt"
+            try:
+                write_atomic(seed_checkpoint(state, s, keys[s], variant, env), path)
+            except OSError as e:  # a full or failing disk: the results still go to the sink, so go on
+                warn(f"seed {seeds[s]}: checkpoint {path} not written ({e.strerror or e}); "
+                     "the last good checkpoint is kept and training goes on")  # fmt: skip
 
     last_return = np.full(S, np.nan)
     for s in range(S):

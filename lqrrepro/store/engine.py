@@ -16,7 +16,14 @@ from typing import Any
 
 from sqlalchemy import Engine, create_engine, event
 from sqlalchemy.engine import URL, make_url
-from sqlalchemy.exc import ArgumentError, IntegrityError, NoSuchModuleError, OperationalError, SQLAlchemyError
+from sqlalchemy.exc import (
+    ArgumentError,
+    DBAPIError,
+    IntegrityError,
+    NoSuchModuleError,
+    OperationalError,
+    SQLAlchemyError,
+)
 from sqlalchemy.orm import Session, sessionmaker
 from sqlalchemy.pool import NullPool
 
@@ -110,10 +117,13 @@ def make_engine(u: URL) -> Engine:
     """An engine for ``u`` with the SQLite settings above; no connection is made yet."""
     try:
         if u.get_backend_name() == "sqlite":
+            busy_ms = sqlite_busy_timeout_ms(u)
             engine = create_engine(
-                u, connect_args={"timeout": SQLITE_BUSY_TIMEOUT_MS / 1000}, poolclass=NullPool
+                u.difference_update_query(["timeout"]),
+                connect_args={"timeout": busy_ms / 1000},
+                poolclass=NullPool,
             )
-            _configure_sqlite(engine)
+            _configure_sqlite(engine, busy_ms)
         else:
             # No pool: a connection lives for one short transaction, so a server serves as many
             # workers as it has connections for their *concurrent* transactions, not for the workers.
@@ -128,13 +138,30 @@ def make_engine(u: URL) -> Engine:
     return engine
 
 
-def _configure_sqlite(engine: Engine) -> None:
+def sqlite_busy_timeout_ms(u: URL) -> int:
+    """The busy timeout of a SQLite URL: ``?timeout=SECONDS`` (SQLite's own name), else 30 s."""
+    raw = u.query.get("timeout")
+    if raw is None:
+        return SQLITE_BUSY_TIMEOUT_MS
+    try:
+        seconds = float(raw if isinstance(raw, str) else raw[-1])
+    except ValueError:
+        seconds = -1.0
+    if not seconds >= 0:
+        raise BadDatabaseUrl(
+            f"--db {display_url(u)}: timeout={raw!r} is not a number of seconds >= 0 "
+            "(the SQLite busy timeout)"
+        )
+    return int(seconds * 1000)
+
+
+def _configure_sqlite(engine: Engine, busy_ms: int) -> None:
     @event.listens_for(engine, "connect")
     def _connect(dbapi_connection: Any, _record: Any) -> None:
         # Leave transaction control to the "begin" hook below (pysqlite's own BEGIN is DEFERRED).
         dbapi_connection.isolation_level = None
         cur = dbapi_connection.cursor()
-        cur.execute(f"PRAGMA busy_timeout = {SQLITE_BUSY_TIMEOUT_MS}")
+        cur.execute(f"PRAGMA busy_timeout = {busy_ms}")
         for _ in range(50):
             try:
                 cur.execute("PRAGMA journal_mode = WAL")
@@ -160,16 +187,34 @@ def _one_line(e: BaseException) -> str:
 
 
 def translate(e: SQLAlchemyError, where: str) -> StoreError:
-    """A SQLAlchemy error as a one-line domain error."""
+    """A SQLAlchemy error as a one-line domain error.
+
+    :class:`DatabaseUnavailable` (the worker's retry waits it out) for what passes: a lost or refused
+    connection, a SQLite lock held past the busy timeout, a full disk. ``StoreError`` for the rest.
+    """
     msg = _one_line(e)
-    if isinstance(e, OperationalError):
+    if isinstance(e, OperationalError) or isinstance(e, DBAPIError) and e.connection_invalidated:
         if "locked" in msg:
+            busy_s = _busy_timeout_of(where) / 1000
             return DatabaseUnavailable(
-                f"database {where} stayed locked for {SQLITE_BUSY_TIMEOUT_MS // 1000} s ({msg}); "
-                "too many writers for SQLite: use PostgreSQL (--db postgresql+psycopg://...)"
+                f"database {where} stayed locked longer than its busy timeout ({busy_s:g} s): another "
+                f"process holds its write lock ({msg}); if that is a tool (sqlite3, a backup), let it "
+                "finish; if it is many workers, use PostgreSQL (--db postgresql+psycopg://...)"
+            )
+        if "full" in msg or "No space left" in msg:
+            return DatabaseUnavailable(
+                f"database {where}: its disk is full ({msg}); free space there and run the command again "
+                "(nothing written before is lost; running runs resume from their checkpoints)"
             )
         return DatabaseUnavailable(f"cannot use database {where}: {msg}")
     return StoreError(f"database {where}: {msg}")
+
+
+def _busy_timeout_of(where: str) -> int:
+    try:
+        return sqlite_busy_timeout_ms(make_url(where))
+    except (ArgumentError, BadDatabaseUrl):
+        return SQLITE_BUSY_TIMEOUT_MS
 
 
 @contextmanager

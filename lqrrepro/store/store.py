@@ -537,6 +537,20 @@ class Store:
                         .values(resumed=flag)
                     )
 
+    def note_attempts(self, token: str, run_ids: Iterable[int], message: str) -> None:
+        """Append ``message`` (a problem that did not stop the run) to the ``error`` of the attempts of
+        ``run_ids`` under ``token``; the outcome stays what it is."""
+        ids = sorted(run_ids)
+        if not ids:
+            return
+        line = message.splitlines()[0] if message else ""
+        with self.session() as s:
+            s.execute(
+                update(AttemptModel)
+                .where(AttemptModel.lease_token == token, AttemptModel.run_id.in_(ids))
+                .values(error=func.coalesce(AttemptModel.error + "\n", "") + line)
+            )
+
     # ----------------------------------------------------------------------------------------
     # Fenced writes.
 
@@ -635,7 +649,15 @@ class Store:
                     .values(
                         outcome=outcome,
                         finished_at=now,
-                        error=None if error is None else error[-ERROR_TAIL_CHARS:],
+                        # notes of the attempt (note_attempts) stay in front of a failure's error
+                        **(
+                            {}
+                            if error is None
+                            else {
+                                "error": func.coalesce(AttemptModel.error + "\n", "")
+                                + error[-ERROR_TAIL_CHARS:]
+                            }
+                        ),
                     )
                 )
         return report
