@@ -7,7 +7,7 @@ import typer
 from lqrrepro import __version__
 from lqrrepro.cli import app, db_url
 from lqrrepro.store.engine import display_url, parse_url
-from lqrrepro.store.migrate import SchemaState, database_schema, upgrade_database
+from lqrrepro.store.migrate import SchemaState, database_schema, is_newer, upgrade_database
 from lqrrepro.store.models import SCHEMA_REVISION, SCHEMA_VERSION
 
 db_app = typer.Typer(
@@ -40,7 +40,7 @@ def version(ctx: typer.Context) -> None:
         return
     if state.current:
         verdict = f"current for lqrrepro {__version__}"
-    elif state.version is not None and state.version > SCHEMA_VERSION:
+    elif is_newer(state):
         verdict = f"newer than lqrrepro {__version__} understands ({SCHEMA_VERSION}): upgrade lqrrepro"
     else:
         verdict = (

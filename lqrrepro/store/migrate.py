@@ -98,14 +98,18 @@ def _describe(state: SchemaState) -> str:
     return f"schema version {state.version} ({rev}{by})"
 
 
+def is_newer(state: SchemaState) -> bool:
+    """Made or upgraded by a newer lqrrepro: a larger version, or a revision unknown here."""
+    if state.version is not None and state.version > SCHEMA_VERSION:
+        return True
+    return state.revision not in (None, SCHEMA_REVISION) and state.revision not in known_revisions()
+
+
 def check_schema(state: SchemaState, where: str) -> None:
     """Refuse a database this lqrrepro cannot use: a newer schema, or an older one not yet upgraded."""
     if state.current:
         return
-    too_new = state.version is not None and state.version > SCHEMA_VERSION
-    if not too_new and state.revision is not None and state.revision != SCHEMA_REVISION:
-        too_new = state.revision not in known_revisions()
-    if too_new:
+    if is_newer(state):
         raise SchemaTooNew(
             f"database {where} has {_describe(state)}, newer than this lqrrepro {__version__} understands "
             f"({SCHEMA_VERSION}); upgrade lqrrepro (pip install -U lqrrepro) or use another --db"
