@@ -531,6 +531,8 @@ class Pool:
                 except queue_mod.Empty:
                     continue_draining = False
                 for i, p in enumerate(procs):
+                    if continue_draining:  # a dead worker's own "died" event may still be queued
+                        break
                     if not p.is_alive() and i not in reported and p.exitcode not in (0, None):
                         reported.add(i)
                         if self.views[i].state != "died":

@@ -136,3 +136,7 @@ def work(
     )
     if state["stopped"]:
         raise typer.Exit(130)
+    if all(v.state == "died" for v in pool.views):
+        # Not a crash loop: a worker that gave up (the database stayed unavailable) is not restarted.
+        typer.echo("Error: every worker died (the reasons are above); run lqrrepro work again", err=True)
+        raise typer.Exit(1)
