@@ -209,15 +209,25 @@ def test_fresh_database_is_the_models_schema(any_db_url: str) -> None:
 
 
 def test_baseline_migration_is_the_6db1fa3_schema(any_db_url: str) -> None:
-    """Migration 0001 alone makes exactly the tables of the frozen 6db1fa3 models."""
+    """Migration 0001 alone makes exactly the tables of the frozen 6db1fa3 models; upgrading to the
+    head and downgrading again gives them back (version 1)."""
     engine = engine_of(any_db_url)
-    try:
+
+    def migrate(step: str, target: str) -> None:
         with engine.begin() as conn:
-            command.upgrade(_alembic_config(conn), "0001")
+            getattr(command, step)(_alembic_config(conn), target)
+
+    try:
+        migrate("upgrade", "0001")
+        assert schema_diff(any_db_url, old.Base.metadata) == []
+        assert rows(any_db_url)["schema_version"][0]["version"] == 1
+        migrate("upgrade", "head")
+        assert schema_diff(any_db_url) == []
+        migrate("downgrade", "0001")
+        assert schema_diff(any_db_url, old.Base.metadata) == []
+        assert rows(any_db_url)["schema_version"][0]["version"] == 1
     finally:
         engine.dispose()
-    assert schema_diff(any_db_url, old.Base.metadata) == []
-    assert rows(any_db_url)["schema_version"][0]["version"] == 1
 
 
 def test_frozen_models_are_those_of_6db1fa3() -> None:

@@ -116,7 +116,7 @@ def work(
             state["stopped"] = True
         line = _event_line(ev)
         if line is not None:
-            console.print(line, markup=False, highlight=False)
+            console.print(line, markup=False, highlight=False, soft_wrap=True)  # whole lines in logs
 
     def on_tick() -> None:
         state["counts"] = pool.counts()
