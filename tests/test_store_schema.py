@@ -280,3 +280,25 @@ def test_newer_database_is_refused_and_unchanged(sqlite_url: str, tmp_path: Path
     assert not list(tmp_path.glob("*.bak")), "no backup of a database that is not upgraded"
     r = cli(sqlite_url, "db", "version")
     assert r.exit_code == 0 and "newer than lqrrepro" in r.stdout and "upgrade lqrrepro" in r.stdout
+
+
+def test_upgrade_of_a_version_1_database_that_already_has_grid_point(any_db_url: str, tmp_path: Path) -> None:
+    """lqrrepro at commit 2994d63 added ``runs.grid_point`` to the 6db1fa3 tables without a migration
+    (still schema version 1): ``db upgrade`` keeps that column and its values, and ends at the models."""
+    source, recipe = source_database(tmp_path)
+    make_6db1fa3_database(any_db_url, source)
+    engine = engine_of(any_db_url)
+    with engine.begin() as conn:
+        conn.execute(text("ALTER TABLE runs ADD COLUMN grid_point TEXT"))
+        conn.execute(text("""UPDATE runs SET grid_point = '{"ddpg.tau": 0.1}' WHERE run_id <= 3"""))
+    before = rows(any_db_url)
+    r = cli(any_db_url, "db", "upgrade")
+    assert r.exit_code == 0 and "to schema version 2" in r.stdout, r.output
+    after = rows(any_db_url)
+    assert all(after[name] == before[name] for name in TABLES[:-1])
+    assert schema_diff(any_db_url) == []
+    with engine.connect() as conn:
+        points = conn.execute(text("SELECT run_id, grid_point FROM runs WHERE grid_point IS NOT NULL")).all()
+    engine.dispose()
+    assert [tuple(p) for p in points] == [(i, '{"ddpg.tau": 0.1}') for i in (1, 2, 3)]
+    assert table_csv(any_db_url, recipe) == table_csv(source, recipe)

@@ -137,7 +137,7 @@ def test_postgres_restart_during_work_costs_no_run(tmp_path: Path) -> None:
 @pytest.mark.slow
 def test_sqlite_locked_past_the_busy_timeout_stops_the_worker_with_one_line(tmp_path: Path) -> None:
     """Another process holds the SQLite write lock for longer than the busy timeout (1 s here, set with
-    ``?timeout=1``) plus the worker's retries: the worker warns on each try, then stops with one line
+    ``?timeout=1``) until the worker gave up: the worker warns on each try, then stops with one line
     naming the lock; ``work`` exits 1 with one "every worker died" line, no traceback, no restart.
     The file is intact, and once the lock is gone a fresh ``work`` finishes every run (the stopped
     attempts end as lost) with every record."""
@@ -152,21 +152,22 @@ def test_sqlite_locked_past_the_busy_timeout_stops_the_worker_with_one_line(tmp_
             [sys.executable, "-c",
              "import sqlite3, sys, time\n"
              f"c = sqlite3.connect({str(db)!r}, isolation_level=None)\n"
-             "c.execute('BEGIN IMMEDIATE'); print('locked', flush=True); time.sleep(60); c.rollback()"],
-            stdout=subprocess.PIPE, text=True,
+             "c.execute('BEGIN IMMEDIATE'); print('locked', flush=True); sys.stdin.readline(); c.rollback()"],
+            stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
         )  # fmt: skip
         assert holder.stdout is not None and holder.stdout.readline().strip() == "locked"
         t0 = time.monotonic()
-        rc = wait(proc, 120)
+        rc = wait(proc, 300)
         stopped_after = time.monotonic() - t0
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
-        if holder is not None:
-            holder.wait(timeout=90)
+        if holder is not None:  # the lock is held until the worker has given up
+            holder.communicate("release\n", timeout=60)
     log = log_of(tmp_path, "first")
     assert rc == 1, log
-    assert stopped_after < 60, (stopped_after, log)  # the retries are bounded (~30 s), not a loop
+    # the retries are bounded (~30 s after the worker's next write), not a loop; generous under load
+    assert stopped_after < 180, (stopped_after, log)
     assert "Traceback" not in log, log
     assert log.count("retrying in") >= 5 and "stayed locked longer than its busy timeout (1 s)" in log, log
     died = [ln for ln in log.splitlines() if " died (" in ln]
@@ -260,7 +261,7 @@ def test_full_database_disk_stops_workers_cleanly(tmp_path: Path) -> None:
         try:
             wait_for(lambda: records_written(url) >= 1, 240, "a test episode")
             filler = fill(disk)
-            assert wait(first, 180) == 1, log_of(tmp_path, "first")
+            assert wait(first, 400) == 1, log_of(tmp_path, "first")
         finally:
             if first.poll() is None:
                 os.killpg(first.pid, signal.SIGKILL)

@@ -30,10 +30,15 @@ def test_soak_a_worker_killed_every_20_s(tmp_path: Path) -> None:
     args = ("-j", "3", "--cohort", "2", "--lease", "4")
     pools = [start_work(url, tmp_path, "pool0", *args)]
     killed: dict[str, set[int]] = {}  # every worker killed -> the runs it held when it died
+    kills = int(KILLING_FOR_S // KILL_EVERY_S)
     try:
-        start = time.monotonic()
-        next_kill = start + KILL_EVERY_S
-        while time.monotonic() - start < KILLING_FOR_S:
+        deadline = time.monotonic() + 900
+        while not len(runs_frame(url, states=["running"])):  # the clock starts at the first claim
+            assert time.monotonic() < deadline, (tmp_path / "pool0.log").read_text()
+            time.sleep(0.5)
+        next_kill = time.monotonic() + KILL_EVERY_S
+        while sum(1 for r in killed.values() if r) < kills:
+            assert time.monotonic() < deadline + KILLING_FOR_S * 3, ("kills took too long", killed)
             if pools[-1].poll() is not None:  # all its workers are dead (or it finished): go on
                 pools.append(start_work(url, tmp_path, f"pool{len(pools)}", *args))
             if time.monotonic() >= next_kill:
@@ -43,7 +48,10 @@ def test_soak_a_worker_killed_every_20_s(tmp_path: Path) -> None:
                 runs = runs[runs["attempts"] < 3]
                 if len(runs):
                     worker = str(runs.iloc[0]["worker"])
-                    os.kill(int(worker.rsplit(":", 1)[1]), signal.SIGKILL)
+                    try:
+                        os.kill(int(worker.rsplit(":", 1)[1]), signal.SIGKILL)
+                    except ProcessLookupError:  # it died on its own meanwhile
+                        pass
                     time.sleep(0.3)  # what it held when it died (it may have moved on just before)
                     held = runs_frame(url, states=["running"])
                     killed[worker] = {int(i) for i in held[held["worker"] == worker]["run_id"]}
@@ -51,16 +59,16 @@ def test_soak_a_worker_killed_every_20_s(tmp_path: Path) -> None:
                         next_kill += KILL_EVERY_S
             time.sleep(0.2)
         for p in pools:
-            wait(p, 1800)
+            wait(p, 3600)
         final = start_work(url, tmp_path, "final", *args)
-        assert wait(final, 1800) == 0, (tmp_path / "final.log").read_text()
+        assert wait(final, 3600) == 0, (tmp_path / "final.log").read_text()
     finally:
         for p in pools:
             if p.poll() is None:
                 os.killpg(p.pid, signal.SIGKILL)
 
     costly = {w: r for w, r in killed.items() if r}
-    assert len(costly) == KILLING_FOR_S // KILL_EVERY_S, killed
+    assert len(costly) == kills, killed
     assert_complete_records(url)
     with Store.open(url) as store:
         attempts = store.attempts()

@@ -8,6 +8,7 @@ regardless of the busy timeout). A SQLite file on a network filesystem is refuse
 
 from __future__ import annotations
 
+import shutil
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -36,6 +37,8 @@ from lqrrepro.store.errors import (
 from lqrrepro.store.migrate import check_schema, create_schema, lock_schema, schema_state
 
 SQLITE_BUSY_TIMEOUT_MS = 30_000
+DISK_FULL_BYTES = 1 << 20
+"less free space than this beside a SQLite file that fails with a disk I/O error: the disk is full"
 NETWORK_FS_TYPES = frozenset(
     {
         "nfs",
@@ -201,13 +204,22 @@ def translate(e: SQLAlchemyError, where: str) -> StoreError:
                 f"process holds its write lock ({msg}); if that is a tool (sqlite3, a backup), let it "
                 "finish; if it is many workers, use PostgreSQL (--db postgresql+psycopg://...)"
             )
-        if "full" in msg or "No space left" in msg:
+        if "full" in msg or "No space left" in msg or "disk I/O error" in msg and _sqlite_disk_full(where):
             return DatabaseUnavailable(
                 f"database {where}: its disk is full ({msg}); free space there and run the command again "
                 "(nothing written before is lost; running runs resume from their checkpoints)"
             )
         return DatabaseUnavailable(f"cannot use database {where}: {msg}")
     return StoreError(f"database {where}: {msg}")
+
+
+def _sqlite_disk_full(where: str) -> bool:
+    """The disk of a SQLite file has (next to) no space left: SQLite may report that as an I/O error."""
+    try:
+        path = sqlite_path(make_url(where))
+        return path is not None and shutil.disk_usage(path.parent).free < DISK_FULL_BYTES
+    except (ArgumentError, OSError):
+        return False
 
 
 def _busy_timeout_of(where: str) -> int:

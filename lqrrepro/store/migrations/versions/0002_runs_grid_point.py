@@ -16,7 +16,9 @@ depends_on = None
 
 
 def upgrade() -> None:
-    op.add_column("runs", sa.Column("grid_point", sa.Text, nullable=True))
+    # lqrrepro at commit 2994d63 created the column with schema version 1 (before this migration)
+    if "grid_point" not in {c["name"] for c in sa.inspect(op.get_bind()).get_columns("runs")}:
+        op.add_column("runs", sa.Column("grid_point", sa.Text, nullable=True))
     op.execute(sa.text("UPDATE schema_version SET version = 2"))
 
 
