@@ -27,7 +27,7 @@ from sqlalchemy.engine import URL
 
 from lqrrepro import __version__
 from lqrrepro.store.errors import DatabaseUnavailable, SchemaTooNew, SchemaTooOld
-from lqrrepro.store.models import SCHEMA_REVISION, SCHEMA_VERSION, SchemaVersionModel
+from lqrrepro.store.models import SCHEMA_REVISION, SCHEMA_VERSION, Base, SchemaVersionModel
 
 MIGRATIONS = Path(__file__).resolve().parent / "migrations"
 BASELINE_REVISION = "0001"
@@ -130,10 +130,24 @@ def _alembic_config(conn: Connection):  # noqa: ANN202 - alembic.config.Config
 
 
 def create_schema(conn: Connection) -> None:
-    """Make the tables of an empty database by running every migration (one path for old and new)."""
-    from alembic import command
+    """Make the tables of an empty database from the models and record the newest revision.
 
-    command.upgrade(_alembic_config(conn), "head")
+    That is what running every migration gives (Alembic's recommended way to start a database; the
+    tests check both are the same schema), without importing Alembic on every first ``queue``.
+    """
+    Base.metadata.create_all(conn)
+    conn.execute(
+        text(
+            "CREATE TABLE alembic_version (version_num VARCHAR(32) NOT NULL, "
+            "CONSTRAINT alembic_version_pkc PRIMARY KEY (version_num))"
+        )
+    )
+    conn.execute(text("INSERT INTO alembic_version (version_num) VALUES (:r)"), {"r": SCHEMA_REVISION})
+    conn.execute(
+        SchemaVersionModel.__table__.insert().values(
+            schema_version_id=1, version=SCHEMA_VERSION, created_by=__version__
+        )
+    )
 
 
 def _backup_sqlite(path: Path, version: int | None) -> Path:
