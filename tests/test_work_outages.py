@@ -170,7 +170,7 @@ def test_sqlite_locked_past_the_busy_timeout_stops_the_worker_with_one_line(tmp_
     assert stopped_after < 180, (stopped_after, log)
     assert "Traceback" not in log, log
     assert log.count("retrying in") >= 5 and "stayed locked longer than its busy timeout (1 s)" in log, log
-    died = [ln for ln in log.splitlines() if " died (" in ln]
+    died = [ln for ln in log.splitlines() if ln.startswith("worker ") and " died (" in ln]
     assert len(died) == 1 and "another process holds its write lock" in died[0], log
     assert log.rstrip().endswith("Error: every worker died (the reasons are above); run lqrrepro work again")
     with sqlite3.connect(db) as con:
@@ -267,7 +267,7 @@ def test_full_database_disk_stops_workers_cleanly(tmp_path: Path) -> None:
                 os.killpg(first.pid, signal.SIGKILL)
         log = log_of(tmp_path, "first")
         assert "Traceback" not in log and "retrying in" in log, log
-        died = [ln for ln in log.splitlines() if " died (" in ln]
+        died = [ln for ln in log.splitlines() if ln.startswith("worker ") and " died (" in ln]
         assert len(died) == 1 and "its disk is full" in died[0], log
         filler.unlink()
         with sqlite3.connect(disk / "full.db") as con:
