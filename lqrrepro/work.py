@@ -11,6 +11,11 @@ Stopping: the first SIGINT/SIGTERM of the parent sets a shared event; workers ch
 (``should_stop``), release their runs (which go back to ``queued`` without using up an attempt) and
 exit. A second signal terminates them. A worker whose parent died stops the same way.
 
+Outages: every database call of a worker goes through :func:`retry_db` (a bounded retry, about 30 s);
+a worker whose database stays unavailable past it gives its runs back if it still can and stops with
+one line (it is not restarted: no crash loop). A checkpoint that cannot be written (a full disk) is
+a warning, noted on the attempt; training goes on from memory.
+
 The pool reports to its caller through :class:`PoolEvent` callbacks; it never prints.
 """
 
