@@ -16,6 +16,7 @@ from lqrrepro import __version__
 from lqrrepro.commands._context import DEFAULT_DB, AppContext
 from lqrrepro.commands.cancel import cancel
 from lqrrepro.commands.compare import compare
+from lqrrepro.commands.db import db_app
 from lqrrepro.commands.export import export
 from lqrrepro.commands.figures import figures
 from lqrrepro.commands.queue import queue
@@ -77,6 +78,7 @@ def _main(
 
 for _command in COMMANDS:
     app.command()(_command)
+app.add_typer(db_app, name="db")  # a group (db version, db upgrade), listed after the commands
 
 
 def main() -> None:

@@ -115,7 +115,7 @@ def work(
             state["stopped"] = True
         line = _event_line(ev)
         if line is not None:
-            console.print(line, markup=False, highlight=False)
+            console.print(line, markup=False, highlight=False, soft_wrap=True)  # whole lines in logs
 
     def on_tick() -> None:
         state["counts"] = pool.counts()
@@ -135,3 +135,7 @@ def work(
     )
     if state["stopped"]:
         raise typer.Exit(130)
+    if all(v.state == "died" for v in pool.views):
+        # Not a crash loop: a worker that gave up (the database stayed unavailable) is not restarted.
+        typer.echo("Error: every worker died (the reasons are above); run lqrrepro work again", err=True)
+        raise typer.Exit(1)

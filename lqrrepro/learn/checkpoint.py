@@ -8,6 +8,7 @@ algorithm) is reported and that run starts over; it never stops the others.
 
 from __future__ import annotations
 
+import io
 import os
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -52,14 +53,24 @@ def seed_checkpoint(state: CohortState, s: int, run_key: str, variant: str, env:
 
 
 def write_atomic(obj: Checkpoint, path: Path) -> None:
-    """torch.save to a temporary file, fsync, rename over ``path``, fsync the directory."""
+    """torch.save to a temporary file, fsync, rename over ``path``, fsync the directory.
+
+    The bytes are made in memory first, so a full disk shows as an ``OSError`` (ENOSPC) of the write,
+    not as torch's error; the temporary file is removed then and ``path`` keeps its last good content.
+    """
     path.parent.mkdir(parents=True, exist_ok=True)
+    buf = io.BytesIO()
+    torch.save(obj, buf)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    with tmp.open("wb") as f:
-        torch.save(obj, f)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    try:
+        with tmp.open("wb") as f:
+            f.write(buf.getbuffer())
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
     try:
         fd = os.open(path.parent, os.O_RDONLY)
         try:
@@ -178,9 +189,15 @@ class CohortCheckpoints:
             )  # fmt: skip
         return resumed
 
-    def save(self, state: CohortState, which: np.ndarray) -> None:
-        """Write the checkpoints of the slots with ``which`` (S,) true."""
+    def save(self, state: CohortState, which: np.ndarray, warn: Callable[[str], None]) -> None:
+        """Write the checkpoints of the slots with ``which`` (S,) true. A full or failing disk is warned
+        about and training goes on: the results still reach the sink, and the last good file is kept."""
         if self.directory is None:
             return
         for s in np.flatnonzero(which):
-            write_atomic(seed_checkpoint(state, s, self.run_keys[s], self.variant, self.env), self.path(s))
+            path = self.path(s)
+            try:
+                write_atomic(seed_checkpoint(state, s, self.run_keys[s], self.variant, self.env), path)
+            except OSError as e:
+                warn(f"seed {state.seeds[s]}: checkpoint {path} not written ({e.strerror or e}); "
+                     "the last good checkpoint is kept and training goes on")  # fmt: skip

@@ -56,7 +56,7 @@ class CohortResult:
     resumed: dict[int, bool]
     "seed -> continued from a checkpoint"
     warnings: list[str] = field(default_factory=list)
-    "checkpoints that could not be used (the run restarted from scratch), and why"
+    "checkpoints that could not be used (the run restarted from scratch) or written, and why"
     last_return: dict[int, float] = field(default_factory=dict)
     "seed -> return of its latest test episode (nan if none)"
 
@@ -152,7 +152,7 @@ def train_cohort(
         if not active.any():
             break
         if should_stop is not None and should_stop():
-            checkpoints.save(state, active)
+            checkpoints.save(state, active, warn)
             break
 
         # TRY NOT TO MODIFY: learning-episode starts, each seed on its own
@@ -219,10 +219,10 @@ def train_cohort(
         if done.any():
             state.finished |= done
             _finish(state, done, sink)
-            checkpoints.save(state, done)
+            checkpoints.save(state, done, warn)
         if ended.any():
             if clock() - last_save >= interval_s:
-                checkpoints.save(state, ~state.finished)
+                checkpoints.save(state, ~state.finished, warn)
                 last_save = clock()
             progress()
         elif int(state.learning_steps.max()) % 50 == 0:

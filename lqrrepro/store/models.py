@@ -14,8 +14,13 @@ import enum
 from sqlalchemy import Boolean, Enum, Float, ForeignKey, Index, Integer, String, Text, UniqueConstraint
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
 
-SCHEMA_VERSION = 1
-"bump on every change to the tables below; a database with a larger version is refused"
+SCHEMA_VERSION = 2
+"""the schema's version: the number of the newest migration in ``store/migrations/versions``.
+
+Every change to the tables below comes with a migration that sets ``schema_version.version`` to its
+number (see docs/interfaces.md); a database with a larger version is refused."""
+SCHEMA_REVISION = "0002"
+"the Alembic revision of that newest migration (recorded in the ``alembic_version`` table)"
 
 
 class RunState(enum.Enum):
