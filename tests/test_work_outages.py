@@ -24,7 +24,7 @@ from sqlalchemy.pool import NullPool
 from test_work_crash import assert_complete_records, queue, start_work, wait
 
 from lqrrepro import work
-from lqrrepro.learn.cohort import write_atomic
+from lqrrepro.learn.checkpoint import write_atomic
 from lqrrepro.store import Provenance, Store
 from lqrrepro.store.errors import DatabaseUnavailable
 from lqrrepro.store.frames import runs_frame

@@ -5,7 +5,7 @@ from __future__ import annotations
 import typer
 
 from lqrrepro import __version__
-from lqrrepro.cli import app, db_url
+from lqrrepro.commands._context import db_url
 from lqrrepro.store.engine import display_url, parse_url
 from lqrrepro.store.migrate import SchemaState, database_schema, is_newer, upgrade_database
 from lqrrepro.store.models import SCHEMA_REVISION, SCHEMA_VERSION
@@ -14,7 +14,6 @@ db_app = typer.Typer(
     help="The database's schema: which version it has, and upgrading it to this lqrrepro's.",
     no_args_is_help=True,
 )
-app.add_typer(db_app, name="db")
 
 
 def _schema(state: SchemaState) -> str:
