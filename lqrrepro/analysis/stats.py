@@ -44,28 +44,17 @@ import pandas as pd
 from scipy import stats as sps
 
 from lqrrepro.errors import LqrreproError
+from lqrrepro.learn.variants import VARIANTS
+from lqrrepro.recipe import TASK_NAMES
 
 if TYPE_CHECKING:
     from lqrrepro.recipe import Recipe
 
-PAPER_VARIANTS: tuple[str, ...] = (
-    "DQN",
-    "DQN-LQR",
-    "DQN-LQR-A",
-    "DQN-LQR-IA",
-    "DQN-LQR-LD",
-    "DQN-LQR-A-LD",
-    "DQN-LQR-IA-LD",
-    "DDPG",
-    "DDPG-LQR",
-    "DDPG-LQR-IA",
-    "DDPG-LQR-LD",
-    "DDPG-LQR-IA-LD",
-)
-"the twelve variants in the order of the paper's Table 1"
+PAPER_VARIANTS: tuple[str, ...] = tuple(VARIANTS)
+"the twelve variants in the order of the paper's Table 1 (the variant registry's order)"
 
-PAPER_ENVS: tuple[str, ...] = ("pendulum", "cartpole", "flyer")
-"the tasks in the order of the paper's Table 1 columns"
+PAPER_ENVS: tuple[str, ...] = TASK_NAMES
+"the tasks in the order of the paper's Table 1 columns (the recipe's task sections)"
 
 METRICS: tuple[str, ...] = ("rise", "end")
 "rise: rise time in learning seconds (lower is better); end: end performance (higher is better)"
@@ -133,16 +122,6 @@ class RiseRule(NamedTuple):
             learning_time, returns, self.threshold, run_length, self.consecutive, at=self.at, steps=steps,
             full_episode_steps=self.full_episode_steps,
         )  # fmt: skip
-
-    def describe(self) -> str:
-        """One phrase for captions: ``"third of 3 consecutive tests above -10, full-length (400 steps)"``."""
-        which = (
-            "first"
-            if self.at == "first"
-            else {1: "first", 2: "second", 3: "third"}.get(self.consecutive, f"{self.consecutive}th")
-        )
-        full = f", each running the full {self.full_episode_steps} steps" if self.full_episode_steps else ""
-        return f"the {which} of {self.consecutive} consecutive test episodes above {self.threshold:g}{full}"
 
 
 def rise_rule(recipe: Recipe, env: str, *, at: str | None = None, threshold: float | None = None) -> RiseRule:

@@ -3,27 +3,27 @@
 from __future__ import annotations
 
 from importlib import resources
+from typing import TYPE_CHECKING
 
-import pandas as pd
 import typer
 
-from lqrrepro.analysis.compare import compare as compare_tables
-from lqrrepro.analysis.compare import render_comparison
-from lqrrepro.analysis.stats import published_cells
-from lqrrepro.analysis.table import parse_thresholds, table_cells, table_spec
-from lqrrepro.cli import app, db_url
+from lqrrepro.commands._context import db_url
 from lqrrepro.commands._filters import RiseAtOption, ThresholdOption
 from lqrrepro.commands.table import check_choice, recipe_episodes
 from lqrrepro.recipe import load_recipe
 
+if TYPE_CHECKING:
+    import pandas as pd
+
 
 def read_published() -> pd.DataFrame:
     """The paper's Table 1 (``lqrrepro/data/published-table1.csv``, package data)."""
+    import pandas as pd
+
     with resources.files("lqrrepro").joinpath("data/published-table1.csv").open() as f:
         return pd.read_csv(f)
 
 
-@app.command()
 def compare(
     ctx: typer.Context,
     recipe: str = typer.Option("paper", "--recipe", help="recipe name or .toml path"),
@@ -47,6 +47,11 @@ def compare(
     lqrrepro compare --recipe demo --allow-partial
     lqrrepro compare --rise-at first
     """
+    from lqrrepro.analysis.compare import compare as compare_tables
+    from lqrrepro.analysis.compare import render_comparison
+    from lqrrepro.analysis.stats import published_cells
+    from lqrrepro.analysis.table import parse_thresholds, table_cells, table_spec
+
     check_choice("format", fmt, ("latex", "markdown"))
     r = load_recipe(recipe)
     spec = table_spec(r, rise_at=rise_at, thresholds=parse_thresholds(threshold))

@@ -10,7 +10,6 @@ from typing import Any
 
 import typer
 
-from lqrrepro.cli import app
 from lqrrepro.errors import LqrreproError
 from lqrrepro.learn.sink import JsonlSink, ListSink, Sink, TestRecord, read_jsonl_records
 from lqrrepro.learn.variants import VARIANTS, parse_variant
@@ -36,7 +35,6 @@ class _TeeSink:
         self.inner.write_trace(seed, test_index, trace)
 
 
-@app.command()
 def run(
     variant: str = typer.Argument(..., help=f"variant: {', '.join(VARIANTS)}"),
     env: str = typer.Argument(..., help=f"task: {', '.join(TASK_NAMES)}"),
@@ -162,7 +160,12 @@ def run(
             continue
         times, returns, lengths = zip(*rows, strict=True)
         rise = rule.rise(np.asarray(times), np.asarray(returns), math.inf, steps=np.asarray(lengths))
-        rose = f"rose at {rise.time:.0f} s" if not rise.censored else f"did not rise ({rule.describe()})"
+        rose = (
+            f"rose at {rise.time:.0f} s"
+            if not rise.censored
+            else f"did not rise above {rule.threshold:g}"
+            + (f" in {rule.full_episode_steps}-step episodes" if rule.full_episode_steps else "")
+        )
         last_time, last_return, _ = rows[-1]
         typer.echo(
             f"seed {seed}: last test {last_return:.2f} after {last_time:.0f} s; {rose} ({state}{resumed})"

@@ -2,46 +2,28 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING
 
-import pandas as pd
 import typer
 
-from lqrrepro.analysis.stats import BoldRule
-from lqrrepro.analysis.table import (
-    FORMATS,
-    TableSpec,
-    parse_thresholds,
-    render_table,
-    table_cells,
-    table_spec,
-)
-from lqrrepro.cli import app, db_url
+from lqrrepro.analysis import FORMATS
+from lqrrepro.commands._context import db_url
 from lqrrepro.commands._filters import RiseAtOption, ThresholdOption
 from lqrrepro.errors import LqrreproError
 from lqrrepro.recipe import Recipe, load_recipe
 
+if TYPE_CHECKING:
+    import pandas as pd
 
-def _selection(recipe: Recipe, spec: TableSpec) -> dict[str, Any]:
-    return {"recipe": recipe.name, "variants": spec.variants, "envs": spec.envs}
-
-
-def recipe_run_ids(url: str, recipe: Recipe, spec: TableSpec) -> set[int]:
-    """The finished runs of the recipe: same recipe name *and* content (run key), seeds 0..seeds-1."""
-    from lqrrepro.store.frames import runs_frame
-
-    runs = runs_frame(url, **_selection(recipe, spec), states=("done",))
-    keys = {recipe.run_key(v, e, s) for v in spec.variants for e in spec.envs for s in range(spec.seeds)}
-    return {int(i) for i in runs.loc[runs["run_key"].isin(keys), "run_id"]}
+    from lqrrepro.analysis.stats import BoldRule
+    from lqrrepro.analysis.table import TableSpec
 
 
 def recipe_episodes(url: str, recipe: Recipe, spec: TableSpec) -> pd.DataFrame:
-    """The test episodes of the recipe's finished runs (see :func:`recipe_run_ids`)."""
-    from lqrrepro.store.frames import test_episodes_frame
+    """The test episodes of the recipe's finished runs in the table (one store query by run key)."""
+    from lqrrepro.store.frames import recipe_test_episodes
 
-    run_ids = recipe_run_ids(url, recipe, spec)
-    episodes = test_episodes_frame(url, **_selection(recipe, spec), states=("done",))
-    return episodes[episodes["run_id"].isin(run_ids)]
+    return recipe_test_episodes(url, recipe, spec.variants, spec.envs, spec.seeds)
 
 
 def check_choice(name: str, value: str, valid: tuple[str, ...]) -> None:
@@ -49,7 +31,6 @@ def check_choice(name: str, value: str, valid: tuple[str, ...]) -> None:
         raise LqrreproError(f"unknown {name} {value!r}; valid: {', '.join(valid)}")
 
 
-@app.command()
 def table(
     ctx: typer.Context,
     recipe: str = typer.Option("paper", "--recipe", help="recipe name or .toml path"),
@@ -73,6 +54,8 @@ def table(
     lqrrepro table --recipe demo --format markdown --allow-partial
     lqrrepro table --rise-at first --threshold flyer=-7
     """
+    from lqrrepro.analysis.table import parse_thresholds, render_table, table_cells, table_spec
+
     check_choice("format", fmt, FORMATS)
     check_choice("bold rule", bold, ("ci", "welch"))
     rule: BoldRule = "ci" if bold == "ci" else "welch"

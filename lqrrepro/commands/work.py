@@ -11,7 +11,7 @@ from rich.progress_bar import ProgressBar
 from rich.table import Table
 from rich.text import Text
 
-from lqrrepro.cli import app, db_url
+from lqrrepro.commands._context import db_url
 from lqrrepro.store import sweep
 from lqrrepro.work import DEFAULT_LEASE_S, Pool, PoolEvent, WorkOptions
 
@@ -56,7 +56,6 @@ def _event_line(ev: PoolEvent) -> str | None:
     return None
 
 
-@app.command()
 def work(
     ctx: typer.Context,
     jobs: int = typer.Option(1, "-j", "--jobs", help="worker processes (one torch thread each)"),
@@ -116,7 +115,7 @@ def work(
             state["stopped"] = True
         line = _event_line(ev)
         if line is not None:
-            console.print(line, markup=False, highlight=False)
+            console.print(line, markup=False, highlight=False, soft_wrap=True)  # whole lines in logs
 
     def on_tick() -> None:
         state["counts"] = pool.counts()
@@ -136,3 +135,7 @@ def work(
     )
     if state["stopped"]:
         raise typer.Exit(130)
+    if all(v.state == "died" for v in pool.views):
+        # Not a crash loop: a worker that gave up (the database stayed unavailable) is not restarted.
+        typer.echo("Error: every worker died (the reasons are above); run lqrrepro work again", err=True)
+        raise typer.Exit(1)
