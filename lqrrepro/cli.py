@@ -23,6 +23,8 @@ _COMMAND_ORDER = (
     "retry",
     "cancel",
     "export",
+    "import",
+    "submit",
     "run",
     "rollout",
     "variants",

@@ -9,7 +9,10 @@ of the cohort are lost the worker abandons it.
 
 Stopping: the first SIGINT/SIGTERM of the parent sets a shared event; workers checkpoint
 (``should_stop``), release their runs (which go back to ``queued`` without using up an attempt) and
-exit. A second signal terminates them. A worker whose parent died stops the same way.
+exit. A second signal terminates them. A worker whose parent died stops the same way. SIGUSR1 and
+SIGUSR2 stop the pool like SIGTERM: they are what batch schedulers send as a warning before a time limit
+or a preemption (Slurm's ``--signal``, submitit's USR2), and their default action would kill the
+process without a checkpoint. A worker that receives one of these signals itself stops the same way.
 
 The pool reports to its caller through :class:`PoolEvent` callbacks; it never prints.
 """
@@ -38,6 +41,8 @@ from lqrrepro.store import Claim, Provenance, Store
 from lqrrepro.store.errors import DatabaseUnavailable, StoreError
 
 DEFAULT_LEASE_S = 60.0
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGUSR1, signal.SIGUSR2)
+"signals that make the pool checkpoint, release its runs and exit (a second one kills the workers)"
 DB_RETRY_DELAYS_S = (1.0, 2.0, 4.0, 8.0, 15.0)
 "waits between tries of a write while the database is unreachable (about 30 s in all)"
 
@@ -362,7 +367,8 @@ class _Worker:
 def _worker_main(index: int, opts: WorkOptions, events: Any, stop: Any) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole group: the parent decides
     worker = _Worker(index, opts, events, stop)
-    signal.signal(signal.SIGTERM, lambda *_: worker.local_stop.set())
+    for signum in STOP_SIGNALS[1:]:  # SIGTERM, and a scheduler's warning may reach every process of the job
+        signal.signal(signum, lambda *_: worker.local_stop.set())
     try:
         worker.run()
     except Exception as e:  # noqa: BLE001 - report, then exit nonzero
@@ -456,7 +462,7 @@ class Pool:
                     if p.is_alive() and p.pid is not None:
                         os.kill(p.pid, signal.SIGKILL)
 
-        old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+        old = {s: signal.signal(s, on_signal) for s in STOP_SIGNALS}
         try:
             for view, p in zip(self.views, procs, strict=True):
                 p.start()
