@@ -1,4 +1,4 @@
-"""``lqrrepro export``: the runs and their test episodes as CSV files."""
+"""``lqrrepro export``: the database as plain files (CSV and JSON lines) that ``lqrrepro import`` reads."""
 
 from __future__ import annotations
 
@@ -7,20 +7,30 @@ from pathlib import Path
 import typer
 
 from lqrrepro.cli import app, db_url
-from lqrrepro.store.frames import export_csv
+from lqrrepro.store.transfer import export_dir
 
 
 @app.command()
 def export(
     ctx: typer.Context,
-    directory: Path = typer.Argument(..., help="directory to write runs.csv and test_episodes.csv into"),  # noqa: B008
+    directory: Path = typer.Argument(..., help="directory to write the export into"),  # noqa: B008
 ) -> None:
-    """Write runs.csv (one row per run) and test_episodes.csv (one row per test episode).
+    """Write runs.csv (one row per run), test_episodes.csv (one row per test episode), attempts.csv
+    (provenance), recipes.jsonl, traces.jsonl, diagnostics.jsonl and manifest.json.
+
+    The CSVs are for analysis (pandas, R, a spreadsheet); the whole directory is what `lqrrepro import`
+    merges into another database, e.g. results from a host that cannot reach the lab's database.
 
     Example:
 
     \b
         lqrrepro export results/
+        lqrrepro --db sqlite:///laptop.db export laptop-runs/   # elsewhere: lqrrepro import laptop-runs/
     """
-    runs_path, episodes_path, n_runs, n_episodes = export_csv(db_url(ctx), directory)
-    typer.echo(f"Wrote {runs_path} ({n_runs} runs) and {episodes_path} ({n_episodes} test episodes)")
+    report = export_dir(db_url(ctx), directory)
+    c = report.counts
+    typer.echo(
+        f"Wrote {directory / 'runs.csv'} ({c['runs.csv']} runs) and {directory / 'test_episodes.csv'} "
+        f"({c['test_episodes.csv']} test episodes), with {c['attempts.csv']} attempts, {c['traces.jsonl']} "
+        f"traces and {c['diagnostics.jsonl']} diagnostics for lqrrepro import"
+    )
