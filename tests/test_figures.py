@@ -15,6 +15,8 @@ from typer.testing import CliRunner
 from lqrrepro.analysis.figures import (
     ACTION_AXES_LABEL,
     VARIANT_COLORS,
+    FlyerGeometry,
+    figure_flight_paths,
     figure_learning_curves,
     figure_state_evolution,
     learning_curves,
@@ -159,6 +161,39 @@ def _flyer_trace(variant: str, env: str, seed: int) -> dict[str, list]:
     return {"obs": obs.tolist(), "action": np.full((T, 2), 0.01 * (seed + 1)).tolist(), "reward": [0.0] * T}
 
 
+GEOMETRY = FlyerGeometry(area=1.0, obstacle=True, obstacle_low=(-0.4, -0.3), obstacle_high=(0.1, -0.2),
+                         start=(-0.4, -0.4), capture_half_width=(0.1, 0.1), control_step=0.05,
+                         steps_per_episode=400)  # fmt: skip
+
+
+def test_flight_paths_to_scale_with_slab_start_goal_and_how_each_ended() -> None:
+    t = np.linspace(0, 1, 401)[:, None]
+    home = np.hstack([-0.4 + 0.4 * t, -0.4 + 0.4 * t**0.5])  # 400 steps, ends at the goal
+    gone = np.array([[-0.4, -0.4], [-0.7, -0.7], [-1.0, -1.0]])  # 2 steps: left the area
+    paths = {"DQN": {0: gone, 1: home}, "DQN-LQR-IA": {0: home}, "DDPG-LQR-IA": {1: home}}
+    fig = figure_flight_paths(paths, GEOMETRY, seed=0)
+    axes = fig.axes
+    assert len(axes) == 4, "two rows (DQN pair, DDPG pair), two columns"
+    titles = [ax.get_title() for ax in axes]
+    assert titles[0] == "DQN: left the area after 0.1 s"
+    assert titles[1] == "DQN-LQR-IA: ends 0.00 m from the goal"
+    assert titles[2] == "DDPG: no trace of seed 0" and titles[3] == "DDPG-LQR-IA: no trace of seed 0"
+    for ax in axes:
+        assert ax.get_xlim() == (-1.0, 1.0) and ax.get_ylim() == (-1.0, 1.0)
+        assert ax.get_aspect() == 1.0, "x and y to the same scale"
+        slab = [p for p in ax.patches if p.get_facecolor()[3] > 0]
+        assert len(slab) == 1 and slab[0].get_xy() == (-0.4, -0.3)
+        assert (slab[0].get_width(), slab[0].get_height()) == pytest.approx((0.5, 0.1))
+    lines = axes[0].get_lines()
+    chosen = [ln for ln in lines if ln.get_color() == VARIANT_COLORS["DQN"] and len(ln.get_xdata()) == 3]
+    others = [ln for ln in lines if ln.get_color() == "0.75"]
+    assert len(chosen) == 1 and len(others) == 1 and len(others[0].get_xdata()) == 401
+    labels = [t.get_text() for t in fig.legends[0].get_texts()]
+    assert {"slab", "start", "goal", "LQR capture region", "other seeds"} <= set(labels)
+    with pytest.raises(AnalysisError, match="no flight paths to draw"):
+        figure_flight_paths({"DQN-LQR": {0: home}}, GEOMETRY, seed=0)
+
+
 def test_figures_command_files_and_the_report_that_includes_them(tmp_path: Path) -> None:
     import shutil
 
@@ -179,7 +214,7 @@ def test_figures_command_files_and_the_report_that_includes_them(tmp_path: Path)
         app, ["--db", url, "figures", "--recipe", str(recipe), "--out", str(out), "--seed", "1"]
     )
     assert res.exit_code == 0, res.output
-    for stem in ("learning_curves", "flyer_state_dqn", "flyer_state_ddpg"):
+    for stem in ("learning_curves", "flyer_state_dqn", "flyer_state_ddpg", "flyer_path"):
         for ext in ("pdf", "png"):
             path = out / f"{stem}.{ext}"
             assert path.stat().st_size > 5000, path

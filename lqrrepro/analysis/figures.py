@@ -1,4 +1,6 @@
-"""The paper's figures from our runs: Figure 3 (learning curves) and Figures 1-2 (2d-flyer state evolution).
+"""The paper's figures from our runs: Figure 3 (learning curves), Figures 1-2 (2d-flyer state evolution)
+and the 2d flyer's flight paths (:func:`figure_flight_paths`: the x-y path of each variant's last test
+episode around the slab, drawn to scale).
 
 The curve statistics (:func:`learning_curves`) are pure frame functions; the ``figure_*`` functions build
 matplotlib ``Figure`` objects (Agg, no pyplot state) and return them, so tests can inspect panels and
@@ -17,11 +19,14 @@ Learning curves
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
+from matplotlib.patches import Patch, Rectangle
 
 from lqrrepro.analysis.stats import PAPER_ENVS, PAPER_VARIANTS, AnalysisError, family, t_quantile
 from lqrrepro.analysis.table import ENV_TITLES
@@ -304,6 +309,130 @@ def last_test_trace(traces: pd.DataFrame, variant: str, env: str, seed: int) -> 
         )
     last = g["test_index"].max()
     return g[g["test_index"] == last]
+
+
+# --------------------------------------------------------------------------------------------
+# The flight path.
+# --------------------------------------------------------------------------------------------
+
+FLIGHT_PAIRS: tuple[tuple[str, str], ...] = (("DQN", "DQN-LQR-IA"), ("DDPG", "DDPG-LQR-IA"))
+"the rows of the flight-path figure: the pairs of the paper's Figures 1 and 2"
+
+
+@dataclass(frozen=True)
+class FlyerGeometry:
+    """What the flight-path panels draw to scale, in metres (from the recipe's ``[flyer]`` section)."""
+
+    area: float
+    "the episode ends when |x| or |y| reaches it"
+    obstacle: bool
+    obstacle_low: tuple[float, float]
+    obstacle_high: tuple[float, float]
+    start: tuple[float, float]
+    "the test episodes' start (x, y)"
+    capture_half_width: tuple[float, float]
+    "the LQR capture region around the goal, x and y half widths"
+    control_step: float
+    steps_per_episode: int
+    "an episode with fewer steps ended by leaving the area"
+    goal: tuple[float, float] = (0.0, 0.0)
+
+
+def _episode_note(xy: np.ndarray, geometry: FlyerGeometry) -> str:
+    """How the episode ended, in words: left the area, or how far from the goal it ended.
+
+    ``xy`` holds the start and the position after each step: an episode of T steps has T + 1 rows.
+    """
+    steps = xy.shape[0] - 1
+    seconds = steps * geometry.control_step
+    if steps < geometry.steps_per_episode:
+        return f"left the area after {seconds:.1f} s"
+    return f"ends {np.hypot(*(xy[-1] - np.asarray(geometry.goal))):.2f} m from the goal"
+
+
+def figure_flight_paths(
+    paths: Mapping[str, Mapping[int, np.ndarray]],
+    geometry: FlyerGeometry,
+    seed: int,
+    pairs: Sequence[tuple[str, str]] = FLIGHT_PAIRS,
+) -> Figure:
+    """The x-y path of the 2d flyer's last test episode, one panel per variant, to scale.
+
+    ``paths`` maps a variant to ``{seed: xy (T, 2)}``, each the positions of that seed's last test
+    episode. Rows are the ``pairs`` with at least one variant in ``paths`` (the paper's DQN /
+    DQN-LQR-IA and DDPG / DDPG-LQR-IA), the plain variant left. Each panel draws the area (the frame:
+    the episode ends on it), the slab, the start, the goal with the LQR capture region, the path of
+    ``seed`` in the variant's colour with its end marked and a note on how it ended, and the other
+    seeds' paths in light grey.
+    """
+    rows = [p for p in pairs if any(v in paths for v in p)]
+    if not rows:
+        raise AnalysisError(
+            f"no flight paths to draw: none of {', '.join(v for p in pairs for v in p)} has a flyer trace"
+        )
+    a = geometry.area
+    with style():
+        fig = Figure(figsize=(5.6, 2.75 * len(rows) + 0.45), layout="constrained")
+        axes = fig.subplots(len(rows), 2, squeeze=False, sharex=True, sharey=True)
+        for i, pair in enumerate(rows):
+            for j, variant in enumerate(pair):
+                ax: Axes = axes[i][j]
+                ax.set_xlim(-a, a)
+                ax.set_ylim(-a, a)
+                ax.set_aspect("equal")
+                ax.grid(True, linewidth=0.3, alpha=0.4)
+                if geometry.obstacle:
+                    (x0, y0), (x1, y1) = geometry.obstacle_low, geometry.obstacle_high
+                    ax.add_patch(Rectangle((x0, y0), x1 - x0, y1 - y0, facecolor="0.55", edgecolor="0.3",
+                                           linewidth=0.6, zorder=2))  # fmt: skip
+                cx, cy = geometry.capture_half_width
+                gx, gy = geometry.goal
+                ax.add_patch(Rectangle((gx - cx, gy - cy), 2 * cx, 2 * cy, fill=False, edgecolor="0.35",
+                                       linestyle=":", linewidth=0.8, zorder=2))  # fmt: skip
+                by_seed = paths.get(variant, {})
+                for other, xy in sorted(by_seed.items()):
+                    if other != seed:
+                        ax.plot(xy[:, 0], xy[:, 1], color="0.75", linewidth=0.6, zorder=3)
+                color = variant_color(variant)
+                if seed in by_seed:
+                    xy = by_seed[seed]
+                    ax.plot(xy[:, 0], xy[:, 1], color=color, linewidth=1.4, zorder=4)
+                    ax.plot(*xy[-1], marker="x", color=color, markersize=6, markeredgewidth=1.5, zorder=5,
+                            clip_on=False)  # fmt: skip
+                    note = _episode_note(xy, geometry)
+                else:
+                    note = f"no trace of seed {seed}"
+                ax.plot(*geometry.start, marker="o", color="black", markersize=4, zorder=6)
+                ax.plot(gx, gy, marker="*", color="black", markersize=8, zorder=6)
+                ax.set_title(f"{variant}: {note}", color=color)
+                if i == len(rows) - 1:
+                    ax.set_xlabel("$x$ (m)")
+                if j == 0:
+                    ax.set_ylabel("$y$ (m)")
+        handles = [
+            Line2D([], [], color="0.2", linewidth=1.4, label=f"seed {seed}, last test episode"),
+            Line2D([], [], color="0.2", marker="x", linestyle="none", label="its end"),
+            Line2D([], [], color="0.75", linewidth=0.6, label="other seeds"),
+            Line2D([], [], color="black", marker="o", linestyle="none", markersize=4, label="start"),
+            Line2D([], [], color="black", marker="*", linestyle="none", markersize=8, label="goal"),
+            Patch(facecolor="none", edgecolor="0.35", linestyle=":", label="LQR capture region"),
+        ]
+        if geometry.obstacle:
+            handles.insert(3, Patch(facecolor="0.55", edgecolor="0.3", label="slab"))
+        fig.legend(handles=handles, loc="outside lower center", ncol=4, frameon=False)
+    return fig
+
+
+def last_test_paths(traces: pd.DataFrame, variant: str, env: str = "flyer") -> dict[int, np.ndarray]:
+    """``{seed: xy (T, 2)}``: positions (``obs_0``, ``obs_1``) of each seed's last stored test episode."""
+    out: dict[int, np.ndarray] = {}
+    g = traces[(traces["variant"] == variant) & (traces["env"] == env)]
+    for seed, rows in g.groupby("seed"):
+        last = rows[rows["test_index"] == rows["test_index"].max()].sort_values("step")
+        xy = last[["obs_0", "obs_1"]].dropna().to_numpy(float)
+        if xy.size:
+            out[int(seed)] = xy
+    return out
 
 
 # --------------------------------------------------------------------------------------------

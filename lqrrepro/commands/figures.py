@@ -8,8 +8,12 @@ import typer
 from matplotlib.figure import Figure
 
 from lqrrepro.analysis.figures import (
+    FLIGHT_PAIRS,
+    FlyerGeometry,
+    figure_flight_paths,
     figure_learning_curves,
     figure_state_evolution,
+    last_test_paths,
     last_test_trace,
     learning_curves,
     style,
@@ -18,13 +22,25 @@ from lqrrepro.analysis.figures import (
 from lqrrepro.analysis.table import table_spec
 from lqrrepro.cli import app, db_url
 from lqrrepro.commands.table import recipe_episodes, recipe_run_ids
-from lqrrepro.recipe import load_recipe
+from lqrrepro.recipe import FlyerConfig, Recipe, load_recipe
 
 STATE_FIGURES = {
     "flyer_state_dqn": ("DQN", "DQN-LQR-IA"),
     "flyer_state_ddpg": ("DDPG", "DDPG-LQR-IA"),
 }
 "Figures 1 and 2 of the paper: file stem -> the two variants side by side"
+
+
+def flyer_geometry(recipe: Recipe) -> FlyerGeometry:
+    """The flight-path figure's geometry from the recipe's ``[flyer]`` section."""
+    cfg = recipe.task("flyer")
+    assert isinstance(cfg, FlyerConfig)
+    return FlyerGeometry(
+        area=cfg.area, obstacle=cfg.obstacle, obstacle_low=tuple(cfg.obstacle_low),
+        obstacle_high=tuple(cfg.obstacle_high), start=(cfg.start[0], cfg.start[1]),
+        capture_half_width=(cfg.capture.half_width[0], cfg.capture.half_width[1]),
+        control_step=cfg.control_step, steps_per_episode=cfg.steps_per_episode,
+    )  # fmt: skip
 
 
 def save_figure(fig: Figure, directory: Path, stem: str) -> list[Path]:
@@ -37,6 +53,29 @@ def save_figure(fig: Figure, directory: Path, stem: str) -> list[Path]:
     return paths
 
 
+def _flight_paths(url: str, recipe: Recipe, run_ids: set[int], variants: list[str], seed: int,
+                  out: Path) -> list[Path]:  # fmt: skip
+    """flyer_path.pdf/.png from the last test episode of every finished flyer run of ``variants``."""
+    from lqrrepro.store.frames import runs_frame, traces
+
+    if not variants:
+        return []
+    runs = runs_frame(url, recipe=recipe.name, variants=variants, envs=("flyer",), states=("done",))
+    runs = runs[runs["run_id"].isin(run_ids)]
+    parts = [traces(url, run_id=int(r.run_id), test_index=int(r.test_index)) for r in runs.itertuples()]
+    paths = {}
+    for v in variants:
+        by_seed = {s: xy for part in parts for s, xy in last_test_paths(part, v).items()}
+        if by_seed:
+            paths[v] = by_seed
+    if not paths:
+        typer.echo(
+            f"skipped flyer_path: no finished flyer run with a trace for {', '.join(variants)}", err=True
+        )
+        return []
+    return save_figure(figure_flight_paths(paths, flyer_geometry(recipe), seed), out, "flyer_path")
+
+
 @app.command()
 def figures(
     ctx: typer.Context,
@@ -44,11 +83,14 @@ def figures(
     out: Path = typer.Option(Path("figures"), "--out", help="directory for the PDF and PNG files"),  # noqa: B008
     seed: int = typer.Option(0, "--seed", help="seed whose last test episode the state figures show"),
 ) -> None:
-    """Write the learning curves (Figure 3) and the 2d-flyer state evolution (Figures 1, 2) as PDF and PNG.
+    """Write the learning curves (Figure 3), the 2d-flyer state evolution (Figures 1, 2) and the flyer's
+    flight paths as PDF and PNG.
 
     Learning curves: mean and 95 % CI over the finished seeds after a 10-episode moving average, with
     the rise threshold. State evolution: the last test episode of --seed, states solid, actions dashed;
-    written when the recipe has the flyer and both variants of the figure have a finished run.
+    written when the recipe has the flyer and both variants of the figure have a finished run. Flight
+    paths (flyer_path): the x-y path of the last test episode of --seed (the other seeds in grey) of
+    DQN, DQN-LQR-IA, DDPG and DDPG-LQR-IA, around the slab, to scale.
 
     Example:
 
@@ -79,5 +121,7 @@ def figures(
                 continue
             arrays = {v: trace_arrays(last_test_trace(tr, v, "flyer", seed)) for v in pair}
             written += save_figure(figure_state_evolution(arrays, r.task("flyer").control_step), out, stem)
+        written += _flight_paths(url, r, run_ids, [v for p in FLIGHT_PAIRS for v in p if v in spec.variants],
+                                 seed, out)  # fmt: skip
     for p in written:
         typer.echo(str(p))
