@@ -30,6 +30,7 @@ _COMMAND_ORDER = (
     "variants",
     "table",
     "compare",
+    "sensitivity",
     "figures",
 )
 
