@@ -193,6 +193,6 @@ def test_sensitivity_rows_per_value_from_real_runs(tmp_path: Path) -> None:
     )
     ddpg = table[(table["variant"] == "DDPG") & (table["env"] == "pendulum")]
     assert ddpg["n"].tolist() == [2] and (table.loc[table.index != ddpg.index[0], "n"] == 0).all()
-    assert "DDPG" in _cli("--db", url, "status")  # status lists every run, grid runs included
+    assert "DDPG" in _cli("--db", url, "status", "--runs")  # status lists every run, grid runs included
     res = CliRunner().invoke(app, ["--db", url, "sensitivity", "--recipe", "smoke", "--key", "ddpg.actr"])
     assert res.exit_code == 2 and "no key 'ddpg.actr'" in res.output
