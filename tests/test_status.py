@@ -83,7 +83,7 @@ def test_json_has_the_same_numbers(sweep_db: str) -> None:
     data = json.loads(r.stdout)
     assert data["counts"]["running"] == 4 and data["counts"]["queued"] == 2
     assert data["seed_steps_per_s"] == pytest.approx(20.0) and data["eta_s"] == pytest.approx(230.0)
-    (dqn,) = [c for c in data["cohorts"] if c["variant"] == "DQN"]
+    (dqn,) = [c for c in data["cohorts"] if (c["variant"], c["env"]) == ("DQN", "pendulum")]
     assert dqn["seeds"] == [0, 1] and dqn["run_steps"] == 1000 and dqn["run_episodes"] == 10
     assert dqn["learning_time_s"] == pytest.approx(9.0) and dqn["eta_s"] == pytest.approx(70.0)
     assert [run["tests"] for run in dqn["runs"]] == [3, 3]
