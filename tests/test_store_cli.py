@@ -86,7 +86,10 @@ def test_status_retry_cancel_export(sqlite_url: str, tmp_path: Path) -> None:
         store.fail(c.token, [c.runs[0].run_id], "Traceback (most recent call last):\nRuntimeError: diverged")
     r = cli(sqlite_url, "status")
     assert r.exit_code == 0
-    assert "RuntimeError: diverged" in r.stdout and "Running" in r.stdout and "total" in r.stdout
+    assert "RuntimeError: diverged" in r.stdout and "Running cohorts" in r.stdout
+    assert r.stdout.startswith("0/12 runs done, 1 running, 10 queued, 1 failed\n"), r.stdout
+    r = cli(sqlite_url, "status", "--runs")
+    assert r.exit_code == 0 and "total" in r.stdout and "RuntimeError: diverged" in r.stdout
     r = cli(sqlite_url, "cancel", "--variant", "DDPG")
     assert r.stdout.strip() == "Cancelled 6 runs"
     r = cli(sqlite_url, "retry", "--failed")
