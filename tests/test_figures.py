@@ -14,6 +14,7 @@ from typer.testing import CliRunner
 
 from lqrrepro.analysis.figures import (
     ACTION_AXES_LABEL,
+    OTHER_SEEDS_ALPHA,
     VARIANT_COLORS,
     FlyerGeometry,
     figure_flight_paths,
@@ -176,7 +177,7 @@ def test_flight_paths_to_scale_with_slab_start_goal_and_how_each_ended() -> None
     assert len(axes) == 4, "two rows (DQN pair, DDPG pair), two columns"
     titles = [ax.get_title() for ax in axes]
     assert titles[0] == "DQN: left the area after 0.1 s"
-    assert titles[1] == "DQN-LQR-IA: ends 0.00 m from the goal"
+    assert titles[1] == "DQN-LQR-IA: 0.00 m from the goal at 20 s"
     assert titles[2] == "DDPG: no trace of seed 0" and titles[3] == "DDPG-LQR-IA: no trace of seed 0"
     for ax in axes:
         assert ax.get_xlim() == (-1.0, 1.0) and ax.get_ylim() == (-1.0, 1.0)
@@ -185,8 +186,9 @@ def test_flight_paths_to_scale_with_slab_start_goal_and_how_each_ended() -> None
         assert len(slab) == 1 and slab[0].get_xy() == (-0.4, -0.3)
         assert (slab[0].get_width(), slab[0].get_height()) == pytest.approx((0.5, 0.1))
     lines = axes[0].get_lines()
-    chosen = [ln for ln in lines if ln.get_color() == VARIANT_COLORS["DQN"] and len(ln.get_xdata()) == 3]
-    others = [ln for ln in lines if ln.get_color() == "0.75"]
+    chosen = [ln for ln in lines if ln.get_color() == VARIANT_COLORS["DQN"] and ln.get_alpha() is None
+              and len(ln.get_xdata()) == 3]  # fmt: skip
+    others = [ln for ln in lines if ln.get_alpha() == OTHER_SEEDS_ALPHA]
     assert len(chosen) == 1 and len(others) == 1 and len(others[0].get_xdata()) == 401
     labels = [t.get_text() for t in fig.legends[0].get_texts()]
     assert {"slab", "start", "goal", "LQR capture region", "other seeds"} <= set(labels)

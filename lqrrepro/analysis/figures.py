@@ -315,6 +315,8 @@ def last_test_trace(traces: pd.DataFrame, variant: str, env: str, seed: int) -> 
 # The flight path.
 # --------------------------------------------------------------------------------------------
 
+OTHER_SEEDS_ALPHA = 0.35
+"opacity of the other seeds' paths in the flight-path panels"
 FLIGHT_PAIRS: tuple[tuple[str, str], ...] = (("DQN", "DQN-LQR-IA"), ("DDPG", "DDPG-LQR-IA"))
 "the rows of the flight-path figure: the pairs of the paper's Figures 1 and 2"
 
@@ -347,7 +349,7 @@ def _episode_note(xy: np.ndarray, geometry: FlyerGeometry) -> str:
     seconds = steps * geometry.control_step
     if steps < geometry.steps_per_episode:
         return f"left the area after {seconds:.1f} s"
-    return f"ends {np.hypot(*(xy[-1] - np.asarray(geometry.goal))):.2f} m from the goal"
+    return f"{np.hypot(*(xy[-1] - np.asarray(geometry.goal))):.2f} m from the goal at {seconds:.0f} s"
 
 
 def figure_flight_paths(
@@ -363,7 +365,7 @@ def figure_flight_paths(
     DQN-LQR-IA and DDPG / DDPG-LQR-IA), the plain variant left. Each panel draws the area (the frame:
     the episode ends on it), the slab, the start, the goal with the LQR capture region, the path of
     ``seed`` in the variant's colour with its end marked and a note on how it ended, and the other
-    seeds' paths in light grey.
+    seeds' paths faint in the same colour.
     """
     rows = [p for p in pairs if any(v in paths for v in p)]
     if not rows:
@@ -390,10 +392,12 @@ def figure_flight_paths(
                 ax.add_patch(Rectangle((gx - cx, gy - cy), 2 * cx, 2 * cy, fill=False, edgecolor="0.35",
                                        linestyle=":", linewidth=0.8, zorder=2))  # fmt: skip
                 by_seed = paths.get(variant, {})
-                for other, xy in sorted(by_seed.items()):
-                    if other != seed:
-                        ax.plot(xy[:, 0], xy[:, 1], color="0.75", linewidth=0.6, zorder=3)
                 color = variant_color(variant)
+                for other, xy in sorted(by_seed.items()):
+                    if other != seed:  # faint, in the variant's colour (DDPG's is itself a grey)
+                        ax.plot(
+                            xy[:, 0], xy[:, 1], color=color, alpha=OTHER_SEEDS_ALPHA, linewidth=0.7, zorder=3
+                        )
                 if seed in by_seed:
                     xy = by_seed[seed]
                     ax.plot(xy[:, 0], xy[:, 1], color=color, linewidth=1.4, zorder=4)
@@ -412,7 +416,7 @@ def figure_flight_paths(
         handles = [
             Line2D([], [], color="0.2", linewidth=1.4, label=f"seed {seed}, last test episode"),
             Line2D([], [], color="0.2", marker="x", linestyle="none", label="its end"),
-            Line2D([], [], color="0.75", linewidth=0.6, label="other seeds"),
+            Line2D([], [], color="0.2", alpha=OTHER_SEEDS_ALPHA, linewidth=0.7, label="other seeds"),
             Line2D([], [], color="black", marker="o", linestyle="none", markersize=4, label="start"),
             Line2D([], [], color="black", marker="*", linestyle="none", markersize=8, label="goal"),
             Patch(facecolor="none", edgecolor="0.35", linestyle=":", label="LQR capture region"),
