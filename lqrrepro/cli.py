@@ -32,6 +32,7 @@ _COMMAND_ORDER = (
     "compare",
     "sensitivity",
     "figures",
+    "db",
 )
 
 

@@ -8,29 +8,37 @@ regardless of the busy timeout). A SQLite file on a network filesystem is refuse
 
 from __future__ import annotations
 
+import shutil
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
-from sqlalchemy import Engine, create_engine, event, inspect, select, text
+from sqlalchemy import Engine, create_engine, event
 from sqlalchemy.engine import URL, make_url
-from sqlalchemy.exc import ArgumentError, IntegrityError, NoSuchModuleError, OperationalError, SQLAlchemyError
+from sqlalchemy.exc import (
+    ArgumentError,
+    DBAPIError,
+    IntegrityError,
+    NoSuchModuleError,
+    OperationalError,
+    SQLAlchemyError,
+)
 from sqlalchemy.orm import Session, sessionmaker
 from sqlalchemy.pool import NullPool
 
-from lqrrepro import __version__
 from lqrrepro.store.errors import (
     BadDatabaseUrl,
     DatabaseUnavailable,
     NetworkFilesystem,
-    SchemaTooNew,
     StoreError,
 )
-from lqrrepro.store.models import SCHEMA_VERSION, Base, SchemaVersionModel
+from lqrrepro.store.migrate import check_schema, create_schema, lock_schema, schema_state
 
 SQLITE_BUSY_TIMEOUT_MS = 30_000
+DISK_FULL_BYTES = 1 << 20
+"less free space than this beside a SQLite file that fails with a disk I/O error: the disk is full"
 NETWORK_FS_TYPES = frozenset(
     {
         "nfs",
@@ -54,7 +62,6 @@ NETWORK_FS_TYPES = frozenset(
         "fuse.rclone",
     }
 )
-_SCHEMA_LOCK_KEY = 0x6C717272  # "lqrr": the PostgreSQL advisory lock that serialises schema creation
 
 
 def parse_url(url: str) -> URL:
@@ -113,10 +120,13 @@ def make_engine(u: URL) -> Engine:
     """An engine for ``u`` with the SQLite settings above; no connection is made yet."""
     try:
         if u.get_backend_name() == "sqlite":
+            busy_ms = sqlite_busy_timeout_ms(u)
             engine = create_engine(
-                u, connect_args={"timeout": SQLITE_BUSY_TIMEOUT_MS / 1000}, poolclass=NullPool
+                u.difference_update_query(["timeout"]),
+                connect_args={"timeout": busy_ms / 1000},
+                poolclass=NullPool,
             )
-            _configure_sqlite(engine)
+            _configure_sqlite(engine, busy_ms)
         else:
             # No pool: a connection lives for one short transaction, so a server serves as many
             # workers as it has connections for their *concurrent* transactions, not for the workers.
@@ -131,13 +141,30 @@ def make_engine(u: URL) -> Engine:
     return engine
 
 
-def _configure_sqlite(engine: Engine) -> None:
+def sqlite_busy_timeout_ms(u: URL) -> int:
+    """The busy timeout of a SQLite URL: ``?timeout=SECONDS`` (SQLite's own name), else 30 s."""
+    raw = u.query.get("timeout")
+    if raw is None:
+        return SQLITE_BUSY_TIMEOUT_MS
+    try:
+        seconds = float(raw if isinstance(raw, str) else raw[-1])
+    except ValueError:
+        seconds = -1.0
+    if not seconds >= 0:
+        raise BadDatabaseUrl(
+            f"--db {display_url(u)}: timeout={raw!r} is not a number of seconds >= 0 "
+            "(the SQLite busy timeout)"
+        )
+    return int(seconds * 1000)
+
+
+def _configure_sqlite(engine: Engine, busy_ms: int) -> None:
     @event.listens_for(engine, "connect")
     def _connect(dbapi_connection: Any, _record: Any) -> None:
         # Leave transaction control to the "begin" hook below (pysqlite's own BEGIN is DEFERRED).
         dbapi_connection.isolation_level = None
         cur = dbapi_connection.cursor()
-        cur.execute(f"PRAGMA busy_timeout = {SQLITE_BUSY_TIMEOUT_MS}")
+        cur.execute(f"PRAGMA busy_timeout = {busy_ms}")
         for _ in range(50):
             try:
                 cur.execute("PRAGMA journal_mode = WAL")
@@ -163,16 +190,43 @@ def _one_line(e: BaseException) -> str:
 
 
 def translate(e: SQLAlchemyError, where: str) -> StoreError:
-    """A SQLAlchemy error as a one-line domain error."""
+    """A SQLAlchemy error as a one-line domain error.
+
+    :class:`DatabaseUnavailable` (the worker's retry waits it out) for what passes: a lost or refused
+    connection, a SQLite lock held past the busy timeout, a full disk. ``StoreError`` for the rest.
+    """
     msg = _one_line(e)
-    if isinstance(e, OperationalError):
+    if isinstance(e, OperationalError) or isinstance(e, DBAPIError) and e.connection_invalidated:
         if "locked" in msg:
+            busy_s = _busy_timeout_of(where) / 1000
             return DatabaseUnavailable(
-                f"database {where} stayed locked for {SQLITE_BUSY_TIMEOUT_MS // 1000} s ({msg}); "
-                "too many writers for SQLite: use PostgreSQL (--db postgresql+psycopg://...)"
+                f"database {where} stayed locked longer than its busy timeout ({busy_s:g} s): another "
+                f"process holds its write lock ({msg}); if that is a tool (sqlite3, a backup), let it "
+                "finish; if it is many workers, use PostgreSQL (--db postgresql+psycopg://...)"
+            )
+        if "full" in msg or "No space left" in msg or "disk I/O error" in msg and _sqlite_disk_full(where):
+            return DatabaseUnavailable(
+                f"database {where}: its disk is full ({msg}); free space there and run the command again "
+                "(nothing written before is lost; running runs resume from their checkpoints)"
             )
         return DatabaseUnavailable(f"cannot use database {where}: {msg}")
     return StoreError(f"database {where}: {msg}")
+
+
+def _sqlite_disk_full(where: str) -> bool:
+    """The disk of a SQLite file has (next to) no space left: SQLite may report that as an I/O error."""
+    try:
+        path = sqlite_path(make_url(where))
+        return path is not None and shutil.disk_usage(path.parent).free < DISK_FULL_BYTES
+    except (ArgumentError, OSError):
+        return False
+
+
+def _busy_timeout_of(where: str) -> int:
+    try:
+        return sqlite_busy_timeout_ms(make_url(where))
+    except (ArgumentError, BadDatabaseUrl):
+        return SQLITE_BUSY_TIMEOUT_MS
 
 
 @contextmanager
@@ -199,7 +253,8 @@ def sqlite_path(u: URL) -> Path | None:
 def prepare_database(u: URL, engine: Engine, *, create: bool) -> None:
     """Check the schema version and, if ``create``, create the tables (safe under concurrent starts).
 
-    Nothing is written when the database is refused: a newer schema is detected before any DDL.
+    Nothing is written when the database is refused: a newer schema, or an older one that needs
+    ``lqrrepro db upgrade`` (see :mod:`lqrrepro.store.migrate`), is detected before any DDL.
     """
     where = display_url(u)
     path = sqlite_path(u)
@@ -214,31 +269,17 @@ def prepare_database(u: URL, engine: Engine, *, create: bool) -> None:
     for attempt in range(5):
         try:
             with engine.begin() as conn:
-                if engine.dialect.name == "postgresql":
-                    conn.execute(text("SELECT pg_advisory_xact_lock(:k)"), {"k": _SCHEMA_LOCK_KEY})
-                insp = inspect(conn)
-                has_version = insp.has_table(SchemaVersionModel.__tablename__)
-                if has_version:
-                    version = conn.execute(select(SchemaVersionModel.version)).scalar()
-                    if version is not None and version > SCHEMA_VERSION:
-                        raise SchemaTooNew(
-                            f"database {where} has schema version {version}, newer than this lqrrepro "
-                            f"{__version__} understands ({SCHEMA_VERSION}); upgrade lqrrepro "
-                            "(pip install -U lqrrepro) or use another --db"
-                        )
-                    if version is not None:
-                        return
+                lock_schema(conn)
+                state = schema_state(conn)
+                if not state.empty:
+                    check_schema(state, where)
+                    return
                 if not create:
                     raise DatabaseUnavailable(
                         f"database {where} has no lqrrepro tables; queue runs first: "
                         f"lqrrepro --db {where} queue"
                     )
-                Base.metadata.create_all(conn)
-                conn.execute(
-                    SchemaVersionModel.__table__.insert().values(
-                        schema_version_id=1, version=SCHEMA_VERSION, created_by=__version__
-                    )
-                )
+                create_schema(conn)
             return
         except (IntegrityError, OperationalError) as e:
             # Another process created the schema between our check and our CREATE: look again.
