@@ -19,19 +19,22 @@ from lqrrepro.commands.compare import compare
 from lqrrepro.commands.db import db_app
 from lqrrepro.commands.export import export
 from lqrrepro.commands.figures import figures
+from lqrrepro.commands.import_runs import import_runs
 from lqrrepro.commands.queue import queue
 from lqrrepro.commands.retry import retry
 from lqrrepro.commands.rollout import rollout
 from lqrrepro.commands.run import run
 from lqrrepro.commands.sensitivity import sensitivity
 from lqrrepro.commands.status import status
+from lqrrepro.commands.submit import submit_app
 from lqrrepro.commands.table import table
 from lqrrepro.commands.variants import variants
 from lqrrepro.commands.work import work
 from lqrrepro.errors import LqrreproError
 
 COMMANDS = (
-    queue, work, status, retry, cancel, export, run, rollout, variants, table, compare, sensitivity, figures,
+    queue, work, status, retry, cancel, export, import_runs, run, rollout, variants, table, compare,
+    sensitivity, figures,
 )  # fmt: skip
 "the order of a sweep, which ``--help`` keeps: queue it, work it, watch it, then look at the results"
 
@@ -76,9 +79,12 @@ def _main(
     ctx.obj = AppContext(db_url=db)
 
 
+_NAMES = {import_runs: "import"}  # ``import`` is a Python keyword
 for _command in COMMANDS:
-    app.command()(_command)
-app.add_typer(db_app, name="db")  # a group (db version, db upgrade), listed after the commands
+    app.command(_NAMES.get(_command))(_command)
+# groups, listed after the commands: submit slurm; db version, db upgrade
+app.add_typer(submit_app, name="submit")
+app.add_typer(db_app, name="db")
 
 
 def main() -> None:
