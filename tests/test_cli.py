@@ -54,13 +54,16 @@ def test_importing_the_cli_loads_no_heavy_library():
 def test_help_lists_the_commands_in_the_order_of_a_sweep():
     from typer.testing import CliRunner
 
-    from lqrrepro.cli import COMMANDS, app
+    from lqrrepro.cli import _NAMES, COMMANDS, app
 
     result = CliRunner().invoke(app, ["--help"])
     assert result.exit_code == 0
-    names = [c.__name__ for c in COMMANDS]
-    positions = [result.output.index(f" {name} ") for name in names]
-    assert positions == sorted(positions)
+    names = [_NAMES.get(c, c.__name__) for c in COMMANDS]  # import_runs is "import"
+    listed = [
+        line.split()[1] for line in result.output.splitlines() if line.startswith("│ ") and line[2] != " "
+    ]
+    listed = [name for name in listed if name in names]
+    assert listed == names
     assert names[:3] == ["queue", "work", "status"]
 
 

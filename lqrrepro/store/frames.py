@@ -101,6 +101,12 @@ def _episodes_select() -> Any:
     ).join(RunModel, RunModel.run_id == t.run_id)
 
 
+RUN_FRAME_COLUMNS: tuple[str, ...] = tuple(_runs_select().selected_columns.keys())
+"the columns of :func:`runs_frame`, from its statement's labels"
+EPISODE_FRAME_COLUMNS: tuple[str, ...] = tuple(_episodes_select().selected_columns.keys())
+"the columns of :func:`test_episodes_frame`, from its statement's labels"
+
+
 def runs_frame(
     url: str,
     *,

@@ -3,10 +3,10 @@
 ``export_dir`` writes, from one consistent read of the database:
 
 ============================  =====================================================================
-``runs.csv``                  one row per run: the columns of ``frames.RUN_COLUMNS`` (``recipe`` is
+``runs.csv``                  one row per run: the columns of ``frames.RUN_FRAME_COLUMNS`` (``recipe`` is
                               the recipe's name), then ``recipe_sha`` (the key into recipes.jsonl)
                               and every other column of the ``runs`` table but the lease
-``test_episodes.csv``         one row per test episode: ``frames.EPISODE_COLUMNS``, ``run_key``,
+``test_episodes.csv``         one row per test episode: ``frames.EPISODE_FRAME_COLUMNS``, ``run_key``,
                               ``attempt``
 ``attempts.csv``              provenance, one row per claim (``run_key`` and the ``attempts`` columns)
 ``recipes.jsonl``             each distinct recipe content once: ``recipe_sha``, ``recipe_name``,
@@ -53,7 +53,7 @@ from sqlalchemy import Boolean, Column, Enum, Float, Integer, delete, insert, se
 
 from lqrrepro import __version__
 from lqrrepro.store.errors import StoreError
-from lqrrepro.store.frames import EPISODE_COLUMNS, RUN_COLUMNS
+from lqrrepro.store.frames import EPISODE_FRAME_COLUMNS, RUN_FRAME_COLUMNS
 from lqrrepro.store.models import (
     SCHEMA_VERSION,
     AttemptModel,
@@ -158,8 +158,8 @@ def _run_columns() -> list[Column]:
 
 
 def _csv_run_names() -> list[str]:
-    """The runs.csv header: RUN_COLUMNS, recipe_sha, then the rest of the runs table."""
-    names = list(RUN_COLUMNS) + ["recipe_sha"]
+    """The runs.csv header: RUN_FRAME_COLUMNS, recipe_sha, then the rest of the runs table."""
+    names = list(RUN_FRAME_COLUMNS) + ["recipe_sha"]
     known = {_RENAMED.get(n, n) for n in names}
     return names + [c.name for c in _run_columns() if c.name not in known]
 
@@ -219,7 +219,7 @@ def export_dir(url: str, directory: Path) -> ExportReport:
 
         t = TestEpisodeModel.__table__
         run_cols = {r["run_id"]: r for r in runs}
-        episode_header = list(EPISODE_COLUMNS) + ["run_key", "attempt"]
+        episode_header = list(EPISODE_FRAME_COLUMNS) + ["run_key", "attempt"]
 
         def episode_rows() -> Iterator[list[Any]]:
             for e in s.execute(select(t).order_by(t.c.run_id, t.c.test_index)).mappings():
