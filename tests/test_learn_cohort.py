@@ -262,7 +262,7 @@ def test_cli_run_prints_a_per_seed_summary(tmp_path):
     assert (
         len(lines) == 2
         and lines[0].startswith("seed 0: last test ")
-        and "did not rise (the third of 3 consecutive test episodes above -1000)" in lines[0]
+        and "did not rise above -1000" in lines[0]
     )
     objs = [json.loads(line) for line in out.read_text().splitlines()]
     assert {(o["seed"], o["test_index"]) for o in objs} == {(0, 0), (2, 0)}
