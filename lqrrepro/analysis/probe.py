@@ -1,0 +1,299 @@
+"""Probe a flyer learner from its checkpoint: what its networks say at fixed states and on its replay memory.
+
+Issue 14 (the flyer's learners collapse to one saturated action). A checkpoint written by
+``train_cohort`` holds the complete learner of one run (``lqrrepro/learn/cohort.py``, ``seed_checkpoint``):
+the networks and target networks as per-seed slices ``'<net>/w<i>'``, the LQR gains of an embedding
+(``'lqr/K'``, ``'lqr/u_ff'``) and the replay memory's valid rows. This module reads such a checkpoint as a
+plain dictionary and evaluates, without running or changing the learner:
+
+- at fixed probe states (:func:`probe_states`): DQN's Q(s, a) for each of the 9 discrete actions and, for
+  the integrated action, Q(s, LQR(s)); DDPG's mu(s), Q(s, mu(s)), Q(s, LQR(s)) and the critic at the 9
+  discrete actions; the greedy action;
+- on a uniform sample of the replay memory: the TD targets ``y = scale r + gamma^n max Q'(s', .)`` (the same
+  formula as the learner's update, with the target networks), split into transitions that end by leaving
+  the area (the flyer's non-absorbing exit, whose bootstrap reads Q' at a state outside the area) and the
+  others, and the online network's Q(s, a) on the same rows;
+- the share of the memory (all of it, and the most recent 10 000 rows) whose transitions end outside.
+
+Pure functions over tensors and numpy; :func:`probe_folder` is the one that reads files.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+import torch
+
+from lqrrepro.envs import Task, make_task
+from lqrrepro.learn.nets import Params, critic, mlp, q_values
+from lqrrepro.learn.variants import parse_variant
+from lqrrepro.recipe import Recipe, load_recipe
+
+RECENT = 10_000
+"rows of the most recent replay window whose exit share is reported beside the whole memory's"
+
+
+def probe_states(task: Task) -> dict[str, np.ndarray]:
+    """Named observations (n,) at which the networks are read.
+
+    ``start`` the test start; ``goal`` hovering at the origin; ``edge`` level and at rest at x = -0.98
+    (inside the area, beside its left edge); ``outside`` the same at x = -1.02 (never an input the
+    networks are trained on: no stored transition starts outside); ``spin8`` and ``spin_exit``: the state
+    after 8 steps of the constant action (0.1, -0.1) from the test start, and the first state outside
+    the area on that path (the collapsed policies' flight).
+    """
+    start = task.observe(task.test_start(1))[0]
+    level = np.zeros(task.obs_dim)
+    edge, outside = level.copy(), level.copy()
+    edge[0], edge[1] = -0.98, -0.4
+    outside[0], outside[1] = -1.02, -0.4
+    states = {"start": start, "goal": np.zeros(task.obs_dim), "edge": edge, "outside": outside}
+    x = task.test_start(1)
+    spin = np.array([[task.action_high[0], task.action_low[1]]])
+    for t in range(task.steps_per_episode):
+        result = task.step(x, spin)
+        x = result.next_state
+        if t == 7:
+            states["spin8"] = task.observe(x)[0]
+        if result.terminated[0]:
+            states["spin_exit"] = task.observe(x)[0]
+            break
+    return states
+
+
+def _nets(learner: dict[str, torch.Tensor], name: str) -> Params:
+    """The network ``name`` of a checkpoint's learner as a batched (S = 1) parameter dict."""
+    prefix = f"{name}/"
+    return {k[len(prefix) :]: t.unsqueeze(0).float() for k, t in learner.items() if k.startswith(prefix)}
+
+
+def _lqr(learner: dict[str, torch.Tensor], task: Task, obs: np.ndarray) -> np.ndarray:
+    """LQR(s) (B, m) with the checkpoint's gains: clip(u_ff + K (goal - obs)), as the embedding does."""
+    K = learner["lqr/K"].double().numpy()
+    u_ff = learner["lqr/u_ff"].double().numpy()
+    u = u_ff + (np.asarray(task.goal_obs) - obs) @ K.T
+    return np.clip(u, task.action_low, task.action_high)
+
+
+def _dqn_encode(task: Task, action: np.ndarray) -> torch.Tensor:
+    return torch.as_tensor(task.normalize_action(action, signed=False), dtype=torch.float32)
+
+
+def _ddpg_encode(task: Task, action: np.ndarray) -> torch.Tensor:
+    return torch.as_tensor(task.normalize_action(action, signed=True), dtype=torch.float32)
+
+
+def _features(task: Task, obs: np.ndarray) -> torch.Tensor:
+    return torch.as_tensor(task.features(np.atleast_2d(obs)), dtype=torch.float32)
+
+
+def _q_dqn(net: Params, task: Task, obs: np.ndarray, actions: np.ndarray) -> np.ndarray:
+    """Q(s_b, a_bk) of a DQN net: obs (B, n), actions (B, k, m) -> (B, k)."""
+    feat = _features(task, obs).unsqueeze(0)  # (1, B, f)
+    B, k, m = actions.shape
+    a_in = _dqn_encode(task, actions.reshape(B * k, m)).reshape(1, B, k, m)
+    with torch.no_grad():
+        return q_values(net, feat, a_in)[0].double().numpy()
+
+
+def _q_ddpg(crit: Params, task: Task, obs: np.ndarray, actions: np.ndarray) -> np.ndarray:
+    """Q(s_b, a_bk) of a DDPG critic: obs (B, n), actions (B, k, m) -> (B, k)."""
+    B, k, m = actions.shape
+    feat = _features(task, np.repeat(obs, k, axis=0)).unsqueeze(0)  # (1, B k, f)
+    a_in = _ddpg_encode(task, actions.reshape(B * k, m)).unsqueeze(0)
+    with torch.no_grad():
+        return critic(crit, feat, a_in)[0].reshape(B, k).double().numpy()
+
+
+def _mu(actor: Params, task: Task, obs: np.ndarray) -> np.ndarray:
+    """mu(s) (B, m) in action units (the actor's tanh output renormalised and clipped)."""
+    with torch.no_grad():
+        y = mlp(actor, _features(task, obs).unsqueeze(0), out="tanh")[0].double().numpy()
+    low, high = np.asarray(task.action_low), np.asarray(task.action_high)
+    return np.clip(y * (high - low) / 2.0 + (high + low) / 2.0, low, high)
+
+
+def _value(
+    learner: dict[str, torch.Tensor], variant: Any, task: Task, obs: np.ndarray, which: str
+) -> np.ndarray:
+    """(B,) the max the learner's target takes at ``obs``: DQN over the discrete set (and LQR(s) for IA),
+    DDPG over mu(s) (and LQR(s) for IA); ``which`` = "online" or "target" networks."""
+    integrated = variant.embedding == "integrated"
+    lqr = _lqr(learner, task, obs)[:, None] if integrated else None
+    if variant.algorithm == "dqn":
+        discrete = np.asarray(task.discrete_actions)
+        cand = np.broadcast_to(discrete, (len(obs), *discrete.shape))
+        if lqr is not None:
+            cand = np.concatenate([cand, lqr], axis=1)
+        return _q_dqn(_nets(learner, "q_net" if which == "online" else "q_target"), task, obs, cand).max(
+            axis=1
+        )
+    actor = _nets(learner, "actor" if which == "online" else "actor_target")
+    cand = _mu(actor, task, obs)[:, None]
+    if lqr is not None:
+        cand = np.concatenate([cand, lqr], axis=1)
+    return _q_ddpg(_nets(learner, "critic" if which == "online" else "critic_target"), task, obs, cand).max(
+        axis=1
+    )
+
+
+def _q_of(
+    learner: dict[str, torch.Tensor],
+    variant: Any,
+    task: Task,
+    obs: np.ndarray,
+    action: np.ndarray,
+    which: str,
+) -> np.ndarray:
+    """(B,) Q(s_b, a_b) of the online or target Q network (DQN) or critic (DDPG)."""
+    if variant.algorithm == "dqn":
+        net = _nets(learner, "q_net" if which == "online" else "q_target")
+        return _q_dqn(net, task, obs, action[:, None])[:, 0]
+    net = _nets(learner, "critic" if which == "online" else "critic_target")
+    return _q_ddpg(net, task, obs, action[:, None])[:, 0]
+
+
+def left_area(task: Task, obs: np.ndarray) -> np.ndarray:
+    """(B,) bool: the observation lies outside the flyer's area (|x| or |y| >= area)."""
+    area = task.config.area
+    return (np.abs(obs[:, 0]) >= area) | (np.abs(obs[:, 1]) >= area)
+
+
+def probe_checkpoint(
+    ckpt: dict[str, Any], recipe: Recipe, *, sample: int = 4096, rng: np.random.Generator | None = None
+) -> dict[str, Any]:
+    """One row of probe values for one checkpoint (see the module docstring for what each column is)."""
+    variant = parse_variant(ckpt["variant"])
+    task = make_task(recipe, ckpt["env"])
+    learner = ckpt["learner"]
+    proto = task.config.protocol
+    integrated = variant.embedding == "integrated"
+    discrete = np.asarray(task.discrete_actions)  # (k, m)
+    k = len(discrete)
+    row: dict[str, Any] = {
+        "variant": variant.name,
+        "env": ckpt["env"],
+        "seed": int(ckpt["seed"]),
+        "learning_steps": int(ckpt["learning_steps"]),
+        "learning_time": float(ckpt["learning_steps"] * task.control_step),
+        "learning_episodes": int(ckpt["learning_episodes"]),
+        "updates": int(learner["updates"]),
+    }
+    last = ckpt.get("last_trace")
+    if last is not None:
+        row["last_test_return"] = float(last["return"])
+        row["last_test_steps"] = len(last["trace"]["action"])
+        first = last["trace"]["action"][0]
+        row["last_test_a0_left"], row["last_test_a0_right"] = float(first[0]), float(first[1])
+
+    # ---- fixed states ---------------------------------------------------------------------------------
+    for name, obs in probe_states(task).items():
+        o = obs[None, :]
+        if variant.algorithm == "dqn":
+            cand = discrete[None]
+            if integrated:
+                cand = np.concatenate([cand, _lqr(learner, task, o)[:, None]], axis=1)
+            q = _q_dqn(_nets(learner, "q_net"), task, o, cand)[0]
+        else:
+            mu = _mu(_nets(learner, "actor"), task, o)
+            cand = np.concatenate([discrete[None], mu[:, None]], axis=1)
+            if integrated:
+                cand = np.concatenate([cand, _lqr(learner, task, o)[:, None]], axis=1)
+            q = _q_ddpg(_nets(learner, "critic"), task, o, cand)[0]
+            row[f"{name}_mu_left"], row[f"{name}_mu_right"] = float(mu[0, 0]), float(mu[0, 1])
+            row[f"{name}_q_mu"] = float(q[k])
+        for j in range(k):
+            row[f"{name}_q_a{j}"] = float(q[j])
+        if integrated:
+            row[f"{name}_q_lqr"] = float(q[-1])
+        # the greedy choice among the options the test policy compares
+        options = q[k:] if variant.algorithm == "ddpg" else q
+        best = int(np.argmax(options))
+        row[f"{name}_greedy"] = (
+            ("lqr" if integrated and best == len(options) - 1 else "mu")
+            if variant.algorithm == "ddpg"
+            else ("lqr" if integrated and best == k else f"a{best}")
+        )
+        row[f"{name}_q_max"] = float(np.max(options))
+
+    # ---- the last test episode: does Q at its start match its rewards plus the bootstrap at its end? ----
+    if last is not None:
+        trace = last["trace"]
+        rewards = np.asarray(trace["reward"], dtype=np.float64)
+        T = len(rewards)
+        row["last_test_disc_return"] = float(np.sum(proto.gamma ** np.arange(T) * rewards))
+        obs0 = np.asarray(trace["obs"][:1], dtype=np.float64)
+        a0 = np.asarray(trace["action"][:1], dtype=np.float64)
+        row["last_test_q_start"] = float(_q_of(learner, variant, task, obs0, a0, "online")[0])
+        final = np.asarray(trace["obs"][-1:], dtype=np.float64)
+        row["last_test_left_area"] = bool(left_area(task, final)[0])
+        row["last_test_v_final"] = float(_value(learner, variant, task, final, "online")[0])
+        row["last_test_bootstrap"] = float(proto.gamma**T * row["last_test_v_final"])
+
+    # ---- the replay memory ------------------------------------------------------------------------------
+    replay = ckpt["replay"]
+    n = int(replay["obs"].shape[0])
+    row["replay_count"] = n
+    if n == 0:
+        return row
+    next_obs_all = replay["next_obs"].double().numpy()
+    out_all = left_area(task, next_obs_all)
+    row["exit_share"] = float(out_all.mean())
+    total = int(replay["total"])
+    # a full circular memory (total > rows) holds its newest row at (total - 1) % rows
+    recent = np.arange(max(total - RECENT, 0), total) % n if total > n else np.arange(n)[-RECENT:]
+    row["exit_share_recent"] = float(out_all[recent].mean())
+    rng = rng if rng is not None else np.random.default_rng(0)
+    idx = rng.integers(0, n, size=min(sample, n))
+    obs = replay["obs"][idx].double().numpy()
+    action = replay["action"][idx].double().numpy()
+    reward = replay["reward"][idx].double().numpy()
+    n_steps = replay["n_steps"][idx].double().numpy()
+    next_obs = next_obs_all[idx]
+    absorbing = replay["absorbing"][idx].numpy()
+    out = out_all[idx]
+    q_next = _value(learner, variant, task, next_obs, "target")
+    q_sa = _q_of(learner, variant, task, obs, action, "online")
+    y = proto.reward_scale * reward + np.where(absorbing, 0.0, proto.gamma**n_steps * q_next)
+    row["td_y_mean"], row["td_y_min"], row["td_y_max"] = float(y.mean()), float(y.min()), float(y.max())
+    row["td_abs_err"] = float(np.abs(q_sa - y).mean())
+    row["q_sa_mean"] = float(q_sa.mean())
+    for tag, sel in (("exit", out), ("inside", ~out)):
+        row[f"n_{tag}"] = int(sel.sum())
+        if sel.any():
+            row[f"td_y_{tag}_mean"] = float(y[sel].mean())
+            row[f"q_next_{tag}_mean"] = float(q_next[sel].mean())
+            row[f"q_next_{tag}_max"] = float(q_next[sel].max())
+            row[f"reward_{tag}_mean"] = float(reward[sel].mean())
+            row[f"q_sa_{tag}_mean"] = float(q_sa[sel].mean())
+    return row
+
+
+def probe_folder(
+    folder: str | Path,
+    recipe: str = "paper",
+    overrides: Sequence[str] = (),
+    *,
+    sample: int = 4096,
+    every: int = 1,
+) -> pd.DataFrame:
+    """Probe every ``*.pt`` snapshot in ``folder`` (sorted by name), one row each, by learning steps."""
+    rec = load_recipe(recipe, list(overrides))
+    rows = []
+    paths = sorted(Path(folder).glob("*.pt"))
+    for i, path in enumerate(paths):
+        if i % every and i != len(paths) - 1:
+            continue
+        ckpt = torch.load(path, map_location="cpu", weights_only=True)
+        row = probe_checkpoint(ckpt, rec, sample=sample, rng=np.random.default_rng(i))
+        row["snapshot"] = path.name
+        rows.append(row)
+    frame = pd.DataFrame(rows)
+    return frame.sort_values("learning_steps", kind="stable").reset_index(drop=True) if len(frame) else frame
+
+
+__all__ = ["left_area", "probe_checkpoint", "probe_folder", "probe_states"]
