@@ -183,6 +183,8 @@ class FlyerConfig:
     protocol: ProtocolConfig
     position_range: float = 1.0
     "obs x, y normalisation range +-position_range (the network sees x / position_range)"
+    exit_absorbing: bool = False
+    "leaving the area is terminal absorbing (GRL before d4f267d7); false: bootstrapped (GRL at paper time)"
 
 
 TaskConfig = PendulumConfig | CartPoleConfig | FlyerConfig
@@ -363,6 +365,7 @@ ANALYSIS_ONLY_FIELDS: tuple[str, ...] = (
 
 LATER_FIELDS: dict[str, tuple[Any, tuple[str, ...]]] = {
     "ddpg.target_init": ("copy", ("ddpg",)),
+    "task.exit_absorbing": (False, ("dqn", "ddpg")),
 }
 """run-content path -> (the value that behaves as before the field existed, the algorithms it changes).
 

@@ -38,7 +38,8 @@ class StepResult(NamedTuple):
     reward: np.ndarray
     "(S,) reward, evaluated on the state GRL uses for this task (see the task's docstring)"
     terminated: np.ndarray
-    "(S,) bool: the episode ends here, *non-absorbing* (the learner bootstraps); timeouts are the caller's"
+    """(S,) bool: the episode ends here; *non-absorbing* (the learner bootstraps) unless the task's
+    ``exit_absorbing``; timeouts are the caller's"""
 
 
 def rk4(deriv: Derivative, state: np.ndarray, action: np.ndarray, dt: float, substeps: int) -> np.ndarray:
@@ -189,6 +190,12 @@ class Task(ABC):
     def capture_half_width(self) -> np.ndarray:
         """(n,) half width of the capture box around ``goal_obs``."""
         return _frozen(self.config.capture.half_width)
+
+    @property
+    def exit_absorbing(self) -> bool:
+        """Whether a termination (``StepResult.terminated``) is terminal absorbing; no task but the flyer
+        terminates, and the flyer's exit is absorbing only with ``flyer.exit_absorbing = true``."""
+        return False
 
     @property
     @abstractmethod

@@ -60,7 +60,9 @@ maximum is 0 at the origin, level, with a = 0; inside the area the minimum is -0
 
 ## Episode End
 1. Termination (**non-absorbing**): |x| >= ``area`` or |y| >= ``area`` (1) after the step. GRL treats it
-   like a timeout (``terminal = 1``): the learner bootstraps from the last state.
+   like a timeout (``terminal = 1``): the learner bootstraps from the last state. With
+   ``exit_absorbing = true`` it is terminal absorbing instead (GRL's ``terminal = 2`` before d4f267d7):
+   no bootstrap, and the Gymnasium wrapper reports ``terminated``.
 2. Truncation: 400 steps (``steps_per_episode``; GRL's ``timeout: 20`` s). Counted by the caller.
 
 ## Arguments
@@ -111,6 +113,11 @@ class FlyerTask(Task):
     obs_dim: ClassVar[int] = 6
     action_dim: ClassVar[int] = 2
     feature_dim: ClassVar[int] = 7
+
+    @property
+    def exit_absorbing(self) -> bool:
+        """Leaving the area is terminal absorbing (``exit_absorbing``; GRL before d4f267d7)."""
+        return self.config.exit_absorbing
 
     @property
     def goal_obs(self) -> np.ndarray:

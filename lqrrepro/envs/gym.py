@@ -17,9 +17,10 @@ dynamics, rewards and starts are those of the task modules; see their docstrings
 - Action: ``Box(float64)`` over the task's action range, applied as the task applies it (the pendulum clips).
 - ``reset(seed=...)`` seeds ``self.np_random`` (``np.random.default_rng``-equivalent PCG64) and draws the
   learning start from it; ``reset(options={"test": True})`` starts at the deterministic test start.
-- ``terminated`` is always False: no task has an absorbing state. ``truncated`` is True at
+- ``terminated`` is False by default: no task has an absorbing state. ``truncated`` is True at
   ``steps_per_episode`` and when the flyer leaves the area; Gymnasium's *truncation* is exactly GRL's
   non-absorbing end (bootstrap from the last observation). ``info["left_area"]`` tells the two apart.
+  With ``flyer.exit_absorbing = true`` leaving the area is ``terminated`` (absorbing) instead.
 """
 
 from __future__ import annotations
@@ -86,9 +87,10 @@ class TaskEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         self._state = result.next_state
         self._steps += 1
         left_area = bool(result.terminated[0])
-        truncated = left_area or self._steps >= self.task.steps_per_episode
+        terminated = left_area and self.task.exit_absorbing
+        truncated = not terminated and (left_area or self._steps >= self.task.steps_per_episode)
         info = {"left_area": left_area, "steps": self._steps}
-        return self.task.observe(self._state)[0], float(result.reward[0]), False, truncated, info
+        return self.task.observe(self._state)[0], float(result.reward[0]), terminated, truncated, info
 
 
 class PendulumSwingupEnv(TaskEnv):

@@ -658,6 +658,8 @@ def _train_cohort(
             step = step_data(active, obs, feat, action, choice, result.reward, next_obs, next_feat, ended)
             add, rows = hooks.store(state, step)
             learn = hooks.learn_mask(state, obs, active)
+        if task.exit_absorbing:  # flyer.exit_absorbing: a transition that leaves the area has no bootstrap
+            rows["absorbing"] = rows["absorbing"] | torch.as_tensor(np.asarray(result.terminated, dtype=bool))
         state.replay.add(torch.as_tensor(add, device=device), rows)
 
         # ALGO LOGIC: updates_per_step minibatches of batch_size for every seed past its warm-up
