@@ -141,6 +141,23 @@ def _value(
     )
 
 
+def td_targets(
+    learner: dict[str, torch.Tensor],
+    variant: Any,
+    task: Task,
+    reward: np.ndarray,
+    n_steps: np.ndarray,
+    next_obs: np.ndarray,
+    absorbing: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The learner's TD targets of B transitions, ``(y (B,), max Q'(s', .) (B,))``:
+    ``y = reward_scale r + gamma^n max Q'(s', .)``, no bootstrap where absorbing (the target networks)."""
+    proto = task.config.protocol
+    q_next = _value(learner, variant, task, next_obs, "target")
+    y = proto.reward_scale * reward + np.where(absorbing, 0.0, proto.gamma ** np.asarray(n_steps) * q_next)
+    return y, q_next
+
+
 def _q_of(
     learner: dict[str, torch.Tensor],
     variant: Any,
@@ -256,9 +273,8 @@ def probe_checkpoint(
     next_obs = next_obs_all[idx]
     absorbing = replay["absorbing"][idx].numpy()
     out = out_all[idx]
-    q_next = _value(learner, variant, task, next_obs, "target")
+    y, q_next = td_targets(learner, variant, task, reward, n_steps, next_obs, absorbing)
     q_sa = _q_of(learner, variant, task, obs, action, "online")
-    y = proto.reward_scale * reward + np.where(absorbing, 0.0, proto.gamma**n_steps * q_next)
     row["td_y_mean"], row["td_y_min"], row["td_y_max"] = float(y.mean()), float(y.min()), float(y.max())
     row["td_abs_err"] = float(np.abs(q_sa - y).mean())
     row["q_sa_mean"] = float(q_sa.mean())
@@ -296,4 +312,4 @@ def probe_folder(
     return frame.sort_values("learning_steps", kind="stable").reset_index(drop=True) if len(frame) else frame
 
 
-__all__ = ["left_area", "probe_checkpoint", "probe_folder", "probe_states"]
+__all__ = ["left_area", "probe_checkpoint", "probe_folder", "probe_states", "td_targets"]
