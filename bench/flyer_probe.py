@@ -9,6 +9,11 @@ Two steps, both offline with respect to the learner (issue 14):
     # 2. evaluate every kept version: Q at fixed states, TD-target scale, exit share of the replay memory
     python bench/flyer_probe.py eval /tmp/fc/dqnia-s0/snaps --out results/flyer-collapse/probe-dqnia-s0.csv
 
+    # 3. the runs' test episodes as one CSV, and the figures of docs/flyer.md from the CSVs
+    python bench/flyer_probe.py records dqnia-s0=/tmp/fc/dqnia-s0/records.jsonl ... \
+        --out results/flyer-collapse/test_episodes.csv
+    python bench/flyer_probe.py plot results/flyer-collapse --out docs/figures
+
 The checkpoints are read with ``torch.load`` exactly as ``train_cohort`` resumes them; nothing here
 imports the cohort loop's private state. ``lqrrepro.analysis.probe`` holds the computations.
 """
@@ -20,6 +25,8 @@ import os
 import sys
 import time
 from pathlib import Path
+
+import pandas as pd
 
 
 def watch(dirs: list[Path], into: list[Path], poll_s: float, stop_after_s: float) -> None:
@@ -47,6 +54,85 @@ def watch(dirs: list[Path], into: list[Path], poll_s: float, stop_after_s: float
         time.sleep(poll_s)
 
 
+def records(pairs: list[str]) -> pd.DataFrame:
+    """``label=path.jsonl`` pairs -> one frame of test episodes with a ``run`` column (the label)."""
+    frames = []
+    for pair in pairs:
+        label, _, path = pair.partition("=")
+        frame = pd.read_json(path, lines=True)
+        frame.insert(0, "run", label)
+        frames.append(frame)
+    return pd.concat(frames, ignore_index=True)
+
+
+def plot(folder: Path, out: Path) -> list[Path]:
+    """The figures of docs/flyer.md from ``folder``'s ``test_episodes.csv`` and ``probe-*.csv``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out.mkdir(parents=True, exist_ok=True)
+    written = []
+    episodes = pd.read_csv(folder / "test_episodes.csv")
+    runs = list(dict.fromkeys(episodes["run"]))
+    fig, axes = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
+    for run in runs:
+        e = episodes[episodes["run"] == run]
+        label = f"{run} (seed {int(e['seed'].iloc[0])})" if e["seed"].nunique() == 1 else run
+        for seed, es in e.groupby("seed"):
+            name = label if e["seed"].nunique() == 1 else f"{run} s{seed}"
+            axes[0].plot(es["learning_time"], es["return"], ".-", ms=3, lw=0.8, label=name)
+            axes[1].plot(es["learning_time"], es["steps"], ".-", ms=3, lw=0.8, label=name)
+    axes[0].axhline(-10.0, color="k", lw=0.5, ls=":")
+    axes[0].set_ylabel("test return")
+    axes[0].set_ylim(-60, 0)
+    axes[1].set_ylabel("test episode steps")
+    axes[1].set_xlabel("learning time (s)")
+    axes[0].legend(fontsize=6, ncol=3)
+    fig.tight_layout()
+    written.append(out / "flyer-collapse-tests.png")
+    fig.savefig(written[-1], dpi=110)
+    plt.close(fig)
+
+    probes = {p.stem.removeprefix("probe-"): pd.read_csv(p) for p in sorted(folder.glob("probe-*.csv"))}
+    if not probes:
+        return written
+    for frame in probes.values():  # the spin action's margin over the best other option at the test start
+        others = [
+            c for c in frame.columns if c.startswith("start_q_") and c not in ("start_q_a6", "start_q_max")
+        ]
+        frame["start_spin_margin"] = frame["start_q_a6"] - frame[others].max(axis=1)
+    panels = [
+        ("start_q_max", "max Q at the test start"),
+        ("start_spin_margin", "Q(start, (0.1, -0.1)) - best other option"),
+        ("edge_q_max", "max Q at x = -0.98 (edge)"),
+        ("outside_q_max", "max Q at x = -1.02 (outside)"),
+        ("spin_exit_q_max", "max Q at the spin's exit state"),
+        ("td_y_exit_mean", "mean TD target, exit transitions"),
+        ("td_y_inside_mean", "mean TD target, other transitions"),
+        ("exit_share_recent", "exit share, newest 10 000 rows"),
+        ("td_abs_err", "mean |Q(s,a) - y| on the sample"),
+    ]
+    fig, axes = plt.subplots(3, 3, figsize=(12, 9), sharex=True)
+    for ax, (column, title) in zip(axes.flat, panels, strict=True):
+        for name, frame in probes.items():
+            for seed, fs in frame.groupby("seed"):
+                if column in fs:
+                    tag = name if frame["seed"].nunique() == 1 else f"{name} s{seed}"
+                    ax.plot(fs["learning_steps"], fs[column], ".-", ms=2, lw=0.8, label=tag)
+        ax.set_title(title, fontsize=8)
+        ax.tick_params(labelsize=7)
+    axes[0, 0].legend(fontsize=6)
+    for ax in axes[-1]:
+        ax.set_xlabel("learning steps", fontsize=8)
+    fig.tight_layout()
+    written.append(out / "flyer-collapse-probe.png")
+    fig.savefig(written[-1], dpi=110)
+    plt.close(fig)
+    return written
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -66,7 +152,23 @@ def main(argv: list[str] | None = None) -> int:
     e.add_argument("--set", dest="overrides", action="append", default=[])
     e.add_argument("--sample", type=int, default=4096, help="replay transitions for the TD-target statistics")
     e.add_argument("--every", type=int, default=1, help="probe every n-th snapshot")
+    r = sub.add_parser("records", help="test-episode records of runs (label=path.jsonl) as one CSV")
+    r.add_argument("pairs", nargs="+")
+    r.add_argument("--out", type=Path, required=True)
+    pl = sub.add_parser("plot", help="the write-up's figures from a results folder")
+    pl.add_argument("folder", type=Path)
+    pl.add_argument("--out", type=Path, required=True)
     args = parser.parse_args(argv)
+    if args.cmd == "records":
+        frame = records(args.pairs)
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        frame.to_csv(args.out, index=False)
+        print(f"{len(frame)} test episodes -> {args.out}")
+        return 0
+    if args.cmd == "plot":
+        for path in plot(args.folder, args.out):
+            print(path)
+        return 0
     if args.cmd == "watch":
         if len(args.dirs) != len(args.into):
             print("Error: give one --into folder per watched folder", file=sys.stderr)
