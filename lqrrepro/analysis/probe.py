@@ -174,6 +174,12 @@ def _q_of(
     return _q_ddpg(net, task, obs, action[:, None])[:, 0]
 
 
+def _preactivation(actor: Params, task: Task, obs: np.ndarray) -> np.ndarray:
+    """(B, m) the actor's output before its tanh."""
+    with torch.no_grad():
+        return mlp(actor, _features(task, obs).unsqueeze(0), out="linear")[0].double().numpy()
+
+
 def left_area(task: Task, obs: np.ndarray) -> np.ndarray:
     """(B,) bool: the observation lies outside the flyer's area (|x| or |y| >= area)."""
     area = task.config.area
@@ -222,6 +228,8 @@ def probe_checkpoint(
                 cand = np.concatenate([cand, _lqr(learner, task, o)[:, None]], axis=1)
             q = _q_ddpg(_nets(learner, "critic"), task, o, cand)[0]
             row[f"{name}_mu_left"], row[f"{name}_mu_right"] = float(mu[0, 0]), float(mu[0, 1])
+            # tanh saturation: at |z| > 3 the actor's gradient is scaled by tanh'(z) < 0.01
+            row[f"{name}_mu_preact"] = float(np.abs(_preactivation(_nets(learner, "actor"), task, o)).max())
             row[f"{name}_q_mu"] = float(q[k])
         for j in range(k):
             row[f"{name}_q_a{j}"] = float(q[j])
