@@ -158,7 +158,31 @@ def main(argv: list[str] | None = None) -> int:
     pl = sub.add_parser("plot", help="the write-up's figures from a results folder")
     pl.add_argument("folder", type=Path)
     pl.add_argument("--out", type=Path, required=True)
+    rc = sub.add_parser("recipe", help="the recipe content and run keys of a run, as JSON")
+    rc.add_argument("variant")
+    rc.add_argument("--seeds", default="0")
+    rc.add_argument("--recipe", default="paper")
+    rc.add_argument("--set", dest="overrides", action="append", default=[])
+    rc.add_argument("--out", type=Path, required=True)
     args = parser.parse_args(argv)
+    if args.cmd == "recipe":
+        import json
+
+        from lqrrepro.recipe import load_recipe
+        from lqrrepro.store.sweep import parse_seeds
+
+        rec = load_recipe(args.recipe, args.overrides)
+        seeds = list(parse_seeds(args.seeds))
+        doc = {
+            "recipe": args.recipe,
+            "overrides": args.overrides,
+            "run_keys": {str(s): rec.run_key(args.variant, "flyer", s) for s in seeds},
+            "content": rec.run_content(args.variant, "flyer"),
+        }
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(json.dumps(doc, indent=1, sort_keys=True) + "\n")
+        print(args.out)
+        return 0
     if args.cmd == "records":
         frame = records(args.pairs)
         args.out.parent.mkdir(parents=True, exist_ok=True)
