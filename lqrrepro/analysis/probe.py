@@ -317,7 +317,11 @@ def probe_folder(
         row["snapshot"] = path.name
         rows.append(row)
     frame = pd.DataFrame(rows)
-    return frame.sort_values("learning_steps", kind="stable").reset_index(drop=True) if len(frame) else frame
+    if not len(frame):
+        return frame
+    # the same checkpoint version kept twice (a restarted watcher) is one row
+    frame = frame.drop_duplicates(subset=["seed", "learning_steps", "updates"])
+    return frame.sort_values(["seed", "learning_steps"], kind="stable").reset_index(drop=True)
 
 
 __all__ = ["left_area", "probe_checkpoint", "probe_folder", "probe_states", "td_targets"]
