@@ -133,6 +133,42 @@ def plot(folder: Path, out: Path) -> list[Path]:
     return written
 
 
+STATE_NAMES = ("x", "y", "theta", "x_dot", "y_dot", "theta_dot")
+
+
+def top_targets(paths: list[Path], n: int = 6) -> pd.DataFrame:
+    """Where the largest bootstrapped values are: per checkpoint, the ``n`` replay rows with the largest
+    max Q'(s', .) (target networks), their next states, and the share of rows whose max Q'(s') or V(s)
+    is positive (impossible for true values: every flyer reward is <= 0)."""
+    import numpy as np
+    import torch
+
+    from lqrrepro.analysis.probe import _value, left_area
+    from lqrrepro.envs import make_task
+    from lqrrepro.learn.variants import parse_variant
+    from lqrrepro.recipe import load_recipe
+
+    task = make_task(load_recipe("paper"), "flyer")
+    rows = []
+    for path in paths:
+        ckpt = torch.load(path, map_location="cpu", weights_only=True)
+        replay, variant = ckpt["replay"], parse_variant(ckpt["variant"])
+        next_obs, obs = replay["next_obs"].double().numpy(), replay["obs"].double().numpy()
+        q_next = _value(ckpt["learner"], variant, task, next_obs, "target")
+        v_obs = _value(ckpt["learner"], variant, task, obs, "online")
+        for rank, i in enumerate(np.argsort(-q_next)[:n]):
+            rows.append({
+                "snapshot": path.name, "variant": variant.name, "seed": int(ckpt["seed"]),
+                "learning_steps": int(ckpt["learning_steps"]), "rank": rank, "row": int(i),
+                "q_next": float(q_next[i]), "reward": float(replay["reward"][i]),
+                **{f"next_{k}": float(next_obs[i, j]) for j, k in enumerate(STATE_NAMES)},
+                "next_left_area": bool(left_area(task, next_obs[i : i + 1])[0]),
+                "share_q_next_positive": float((q_next > 0).mean()),
+                "share_v_positive": float((v_obs > 0).mean()),
+            })  # fmt: skip
+    return pd.DataFrame(rows)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -164,7 +200,16 @@ def main(argv: list[str] | None = None) -> int:
     rc.add_argument("--recipe", default="paper")
     rc.add_argument("--set", dest="overrides", action="append", default=[])
     rc.add_argument("--out", type=Path, required=True)
+    tp = sub.add_parser("top", help="the replay rows with the largest bootstrapped values, per snapshot")
+    tp.add_argument("snapshots", nargs="+", type=Path)
+    tp.add_argument("--out", type=Path, required=True)
     args = parser.parse_args(argv)
+    if args.cmd == "top":
+        frame = top_targets(args.snapshots)
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        frame.to_csv(args.out, index=False)
+        print(f"{len(frame)} rows -> {args.out}")
+        return 0
     if args.cmd == "recipe":
         import json
 
