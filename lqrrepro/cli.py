@@ -30,6 +30,7 @@ _COMMAND_ORDER = (
     "compare",
     "sensitivity",
     "figures",
+    "db",
 )
 
 
