@@ -6,12 +6,11 @@ from pathlib import Path
 
 import typer
 
-from lqrrepro.cli import app, db_url
+from lqrrepro.commands._context import db_url
 from lqrrepro.commands._filters import RiseAtOption, ThresholdOption
 from lqrrepro.recipe import load_recipe
 
 
-@app.command()
 def sensitivity(
     ctx: typer.Context,
     recipe: str = typer.Option("paper", "--recipe", help="recipe name or .toml path"),
