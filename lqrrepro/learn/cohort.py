@@ -180,6 +180,8 @@ def train_cohort(
         # ALGO LOGIC: store (the embedding decides what), then who learns
         step = StepData(active, obs, feat, action, choice, result.reward, next_obs, next_feat, ended)
         add, rows = hooks.store(state, step)
+        if task.exit_absorbing:  # flyer.exit_absorbing: a transition that leaves the area has no bootstrap
+            rows["absorbing"] = rows["absorbing"] | torch.as_tensor(terminated)
         state.replay.add(torch.as_tensor(add, device=device), rows)
         learn = hooks.learn_mask(state, obs, active) & (state.replay.count.cpu().numpy() >= algo.warmup)
 
