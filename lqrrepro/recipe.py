@@ -364,7 +364,7 @@ class Recipe:
         for path in ANALYSIS_ONLY_FIELDS:
             _drop_path(content, path)
         for path, (legacy, algorithms) in LATER_FIELDS.items():
-            if algorithm not in algorithms or _get_path(content, path) == legacy:
+            if algorithm not in algorithms or get_path(content, path) == legacy:
                 _drop_path(content, path)
         content["variant"] = variant
         content["env"] = env
@@ -414,7 +414,8 @@ for those algorithms and only when its value differs from the old behaviour: a D
 new training field must be listed here (tests/test_recipe.py checks the paper recipe's DQN keys)."""
 
 
-def _get_path(tree: dict[str, Any], path: str) -> Any:
+def get_path(tree: dict[str, Any], path: str) -> Any:
+    """The value at dotted ``path`` of a recipe dict (``Recipe.to_dict()``), or None where it has none."""
     node: Any = tree
     for part in path.split("."):
         if not isinstance(node, dict) or part not in node:

@@ -22,7 +22,7 @@ import pandas as pd
 
 from lqrrepro.analysis.stats import PAPER_ENVS, PAPER_VARIANTS, AnalysisError, cell_summaries, run_summaries
 from lqrrepro.analysis.table import ENV_TITLES, format_mean_ci, run_length_s, table_spec
-from lqrrepro.recipe import Recipe, RecipeError
+from lqrrepro.recipe import Recipe, RecipeError, get_path
 
 SENSITIVITY_FORMATS = ("markdown", "csv", "latex")
 SENSITIVITY_COLUMNS = (
@@ -67,13 +67,6 @@ def read_export(
     return runs, pick(episodes)
 
 
-def _value_of(recipe_dict: dict[str, Any], key: str) -> Any:
-    node: Any = recipe_dict
-    for part in key.split("."):
-        node = node[part]
-    return node
-
-
 def grid_membership(runs: pd.DataFrame, recipe: Recipe) -> pd.DataFrame:
     """The runs of ``runs`` (a ``runs_frame``) that are ``recipe``'s own or its grid's, with ``point``.
 
@@ -115,7 +108,7 @@ def sensitivity_table(
     key_set = set(keys)
     name = ":".join(keys)
     base = recipe.to_dict()
-    recipe_value = tuple(_value_of(base, k) for k in keys)
+    recipe_value = tuple(get_path(base, k) for k in keys)
     spec = table_spec(recipe, rise_at=rise_at, thresholds=thresholds)
     rows: list[dict[str, Any]] = []
     sel = runs[[set(p) <= key_set for p in runs["point"]]]
@@ -194,10 +187,9 @@ def check_keys(recipe: Recipe, key_spec: str) -> tuple[str, ...]:
     keys = tuple(k.strip() for k in key_spec.split(":"))
     base = recipe.to_dict()
     for key in keys:
-        try:
-            v = _value_of(base, key)
-        except (KeyError, TypeError):
-            raise AnalysisError(f"bad --key {key_spec!r}: recipe {recipe.name} has no key {key!r}") from None
+        v = get_path(base, key)
+        if v is None:
+            raise AnalysisError(f"bad --key {key_spec!r}: recipe {recipe.name} has no key {key!r}")
         if isinstance(v, dict):
             raise AnalysisError(
                 f"bad --key {key_spec!r}: {key} is a table; name one of: {', '.join(sorted(v))}"
