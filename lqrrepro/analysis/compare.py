@@ -50,6 +50,7 @@ import pandas as pd
 from scipy import stats as sps
 
 from lqrrepro.analysis.stats import (
+    METRIC_TITLES,
     METRICS,
     PAPER_ENVS,
     PAPER_VARIANTS,
@@ -67,9 +68,6 @@ Verdict = Literal["holds", "does not hold", "undecided"]
 HOLDS: Verdict = "holds"
 FAILS: Verdict = "does not hold"
 UNDECIDED: Verdict = "undecided"
-
-METRIC_NAMES = {"rise": "rise time", "end": "end performance"}
-
 
 # --------------------------------------------------------------------------------------------
 # Cells.
@@ -451,14 +449,14 @@ def render_markdown(c: Comparison) -> str:
         pm, pc = format_mean_ci(r.paper_mean, r.paper_ci)
         d, b = format_mean_ci(r.diff, r.bound)
         out.append(
-            f"| {ENV_TITLES.get(r.env, r.env)} | {r.variant} | {METRIC_NAMES[r.metric]} | {om} ± {oc} "
+            f"| {ENV_TITLES.get(r.env, r.env)} | {r.variant} | {METRIC_TITLES[r.metric].name} | {om} ± {oc} "
             f"(n={r.n}) | {pm} ± {pc} | {d} | {b} | {_consistent_word(r.consistent)} |"
         )
     out += ["", "## Rank agreement (Kendall's tau-b of the variant means)", ""]
     out += ["| family | task | metric | variants | tau | p |", "|---|---|---|---:|---:|---:|"]
     for r in c.ranks.itertuples(index=False):
         out.append(
-            f"| {r.family} | {ENV_TITLES.get(r.env, r.env)} | {METRIC_NAMES[r.metric]} | {r.n} | "
+            f"| {r.family} | {ENV_TITLES.get(r.env, r.env)} | {METRIC_TITLES[r.metric].name} | {r.n} | "
             f"{_num(r.tau)} | {_num(r.p)} |"
         )
     out += ["", "## The paper's claims (95 %: Welch tests and CI overlap from mean, CI, n)", ""]
@@ -505,7 +503,9 @@ def render_latex(c: Comparison) -> str:
         "\\makebox[\\linewidth][c]{%",
         "\\begin{tabular}{llrrcrrc}",
         "\\toprule",
-        " & & \\multicolumn{3}{c}{rise (s)} & \\multicolumn{3}{c}{end perf} \\\\",
+        " & & "
+        + " & ".join(f"\\multicolumn{{3}}{{c}}{{{METRIC_TITLES[m].heading}}}" for m in METRICS)
+        + " \\\\",
         "\\cmidrule(lr){3-5} \\cmidrule(lr){6-8}",
         "task & variant & ours & paper & consistent & ours & paper & consistent \\\\",
         "\\midrule",
@@ -557,7 +557,7 @@ def render_latex(c: Comparison) -> str:
     ]
     for fam in dict.fromkeys(c.ranks["family"]):
         for metric in METRICS:
-            parts = [fam, METRIC_NAMES[metric]]
+            parts = [fam, METRIC_TITLES[metric].name]
             for e in envs:
                 r = c.ranks[
                     (c.ranks["family"] == fam) & (c.ranks["env"] == e) & (c.ranks["metric"] == metric)

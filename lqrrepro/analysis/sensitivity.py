@@ -20,7 +20,14 @@ from typing import Any
 
 import pandas as pd
 
-from lqrrepro.analysis.stats import PAPER_ENVS, PAPER_VARIANTS, AnalysisError, cell_summaries, run_summaries
+from lqrrepro.analysis.stats import (
+    METRIC_TITLES,
+    PAPER_ENVS,
+    PAPER_VARIANTS,
+    AnalysisError,
+    cell_summaries,
+    run_summaries,
+)
 from lqrrepro.analysis.table import ENV_TITLES, format_mean_ci, run_length_s, table_spec
 from lqrrepro.recipe import Recipe, RecipeError, get_path
 
@@ -218,8 +225,8 @@ def render_sensitivity(table: pd.DataFrame, fmt: str) -> str:
         raise AnalysisError(f"unknown sensitivity format {fmt!r}; valid: {', '.join(SENSITIVITY_FORMATS)}")
     if fmt == "csv":
         return table.to_csv(index=False)
-    head = ["variant", "task", "value", "n", "rise (s)", "paper rise", "consistent", "end perf", "paper end",
-            "consistent"]  # fmt: skip
+    rise, end = METRIC_TITLES["rise"].heading, METRIC_TITLES["end"].heading
+    head = ["variant", "task", "value", "n", rise, "paper rise", "consistent", end, "paper end", "consistent"]
     body = []
     for r in table.itertuples(index=False):
         value = f"{r.value} (recipe)" if r.recipe_value else r.value

@@ -59,6 +59,22 @@ PAPER_ENVS: tuple[str, ...] = TASK_NAMES
 METRICS: tuple[str, ...] = ("rise", "end")
 "rise: rise time in learning seconds (lower is better); end: end performance (higher is better)"
 
+
+class MetricTitle(NamedTuple):
+    """What the outputs call a metric, written once for table, compare and sensitivity."""
+
+    name: str
+    "in sentences and row labels (compare's cells and ranks): ``rise time``"
+    heading: str
+    "as a column heading in the narrow tables (Table 1, compare's and sensitivity's): ``rise (s)``"
+
+
+METRIC_TITLES: dict[str, MetricTitle] = {
+    "rise": MetricTitle(name="rise time", heading="rise (s)"),
+    "end": MetricTitle(name="end performance", heading="end perf"),
+}
+"metric -> its :class:`MetricTitle`"
+
 CONFIDENCE = 0.95
 END_FRACTION = 0.1
 CONSECUTIVE = 3
@@ -286,8 +302,9 @@ def welch_p(mean1: float, ci1: float, n1: int, mean2: float, ci2: float, n2: int
 # Frames.
 # --------------------------------------------------------------------------------------------
 
-EPISODE_COLUMNS = ("run_id", "variant", "env", "seed", "test_index", "learning_time", "return")
-RUN_COLUMNS = (
+SUMMARY_INPUT_COLUMNS = ("run_id", "variant", "env", "seed", "test_index", "learning_time", "return")
+"what :func:`run_summaries` needs of each test episode (a subset of frames' ``EPISODE_FRAME_COLUMNS``)"
+RUN_SUMMARY_COLUMNS = (
     "run_id",
     "variant",
     "env",
@@ -298,7 +315,8 @@ RUN_COLUMNS = (
     "end",
     "final_learning_time",
 )
-CELL_COLUMNS = ("variant", "env", "metric", "mean", "ci", "n", "n_censored")
+"the columns of :func:`run_summaries`' result, one row per run"
+CELL_SUMMARY_COLUMNS = ("variant", "env", "metric", "mean", "ci", "n", "n_censored")
 
 
 def _require(frame: pd.DataFrame, columns: tuple[str, ...], what: str) -> None:
@@ -317,12 +335,12 @@ def run_summaries(
 ) -> pd.DataFrame:
     """One row per run: its rise time (censored or not) and end performance.
 
-    ``episodes`` has one row per test episode (columns ``EPISODE_COLUMNS``, and ``steps`` where a rule
+    ``episodes`` has one row per test episode (columns ``SUMMARY_INPUT_COLUMNS``, and ``steps`` where a rule
     needs full-length episodes); ``rules`` maps each env to its :class:`RiseRule` (a bare number is a
     threshold with the default rule) and ``run_lengths`` to its run length in learning seconds. Returns a
-    frame with columns ``RUN_COLUMNS`` sorted by variant, env and seed.
+    frame with columns ``RUN_SUMMARY_COLUMNS`` sorted by variant, env and seed.
     """
-    _require(episodes, EPISODE_COLUMNS, "test-episode")
+    _require(episodes, SUMMARY_INPUT_COLUMNS, "test-episode")
     rows: list[dict[str, object]] = []
     for run_id, g in episodes.groupby("run_id", sort=True):
         g = g.sort_values("test_index")
@@ -353,7 +371,7 @@ def run_summaries(
                 "final_learning_time": float(g["learning_time"].iloc[-1]),
             }
         )
-    out = pd.DataFrame(rows, columns=list(RUN_COLUMNS))
+    out = pd.DataFrame(rows, columns=list(RUN_SUMMARY_COLUMNS))
     return out.sort_values(["variant", "env", "seed"], kind="stable").reset_index(drop=True)
 
 
@@ -379,7 +397,7 @@ def cell_summaries(runs: pd.DataFrame, confidence: float = CONFIDENCE) -> pd.Dat
                     "n_censored": int(g["censored"].sum()) if metric == "rise" else 0,
                 }
             )
-    return pd.DataFrame(rows, columns=list(CELL_COLUMNS))
+    return pd.DataFrame(rows, columns=list(CELL_SUMMARY_COLUMNS))
 
 
 def bold_cells(cells: pd.DataFrame, rule: BoldRule = "ci") -> pd.Series:

@@ -23,6 +23,7 @@ from lqrrepro.analysis import FORMATS
 from lqrrepro.analysis.stats import (
     CONSECUTIVE,
     END_FRACTION,
+    METRIC_TITLES,
     PAPER_ENVS,
     PAPER_VARIANTS,
     AnalysisError,
@@ -39,7 +40,6 @@ from lqrrepro.recipe import Recipe, run_length
 
 ENV_TITLES: dict[str, str] = {name: task.title for name, task in TASK_CLASSES.items()}
 "what the table and the figures call each task (``Task.title``)"
-METRIC_TITLES: dict[str, str] = {"rise": "rise (s)", "end": "end perf"}
 
 
 class PartialCellError(AnalysisError):
@@ -305,7 +305,9 @@ def render_latex(cells: pd.DataFrame, spec: TableSpec, bold: BoldRule = "ci") ->
         " ".join(f"\\cmidrule(lr){{{2 + 4 * i}-{5 + 4 * i}}}" for i in range(len(spec.envs))),
         " & "
         + " & ".join(
-            f"\\multicolumn{{2}}{{c}}{{{METRIC_TITLES[m]}}}" for _ in spec.envs for m in ("rise", "end")
+            f"\\multicolumn{{2}}{{c}}{{{METRIC_TITLES[m].heading}}}"
+            for _ in spec.envs
+            for m in ("rise", "end")
         )
         + " \\\\",
         "\\midrule",
@@ -341,7 +343,7 @@ def _md_cell(c: pd.Series) -> str:
 def render_markdown(cells: pd.DataFrame, spec: TableSpec, bold: BoldRule = "ci") -> str:
     """A Markdown table (one column per env and metric) followed by its caption."""
     header = ["variant"] + [
-        f"{ENV_TITLES.get(e, e)} {METRIC_TITLES[m]}" for e in spec.envs for m in ("rise", "end")
+        f"{ENV_TITLES.get(e, e)} {METRIC_TITLES[m].heading}" for e in spec.envs for m in ("rise", "end")
     ]
     lines = ["| " + " | ".join(header) + " |", "|" + "|".join(["---"] + ["---:"] * (len(header) - 1)) + "|"]
     for v in spec.variants:
