@@ -33,7 +33,7 @@ class RecipeError(LqrreproError):
 
 
 # --------------------------------------------------------------------------------------------
-# Task sections. Each physics field is a GRL constant (grl-facts.md section 1).
+# Task sections. Each physics field is a GRL constant (GRL c883b9e6 base/src/environments/*.cpp).
 # --------------------------------------------------------------------------------------------
 
 
@@ -65,7 +65,8 @@ class CaptureConfig:
 
 @dataclass(frozen=True)
 class ProtocolConfig:
-    """Task-specific learning protocol (paper Table 3, decisions.md)."""
+    """Task-specific learning protocol: paper Table 3, and GRL's configs where the paper is silent (the
+    rows of docs/fidelity.md "Recipe-wide")."""
 
     gamma: float
     "discount per control step"

@@ -1,7 +1,10 @@
 """The statistics of Table 1: rise time, end performance, mean +- 95 % CI over seeds, and the bold rule.
 
 Everything here is a pure function over numpy arrays or pandas frames; nothing reads the database.
-The definitions are those of ``shared/reference/decisions.md`` ("Statistics and outputs"):
+The paper defines the two metrics in one sentence (section 4: "the first time the agent passes a
+system-defined cumulative episode reward consistently (3 times in a row)", "the mean of the cumulative
+episode reward over the last 10% of the episodes of each run"); what it leaves open is settled as follows,
+and the rise-time choices are rows of docs/fidelity.md ("Recipe-wide"):
 
 Rise time of a run
     The learning time at which ``consecutive = 3`` consecutive test episodes have returns that all

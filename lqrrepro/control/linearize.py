@@ -1,4 +1,5 @@
-"""Central-difference linearisation of one full control step (grl-facts 5.1).
+"""Central-difference linearisation of one full control step (GRL c883b9e6
+``base/src/environments/observation.cpp``).
 
 GRL's ``ObservationModel::jacobian`` perturbs every observation and action coordinate by
 ``+-jacobian_step/2`` and differences one full control step of the known model (obs -> state,

@@ -1,8 +1,9 @@
 """Learned dynamics: locally linear regression (LLR) of the state change at the goal, batched over seeds.
 
 This is GRL's ``projector/sample/ann`` + ``representation/llr`` as used by ``predictor/model`` and
-``observation_model/fixed_reward`` (grl-facts 5.2), with the paper's equation (intercept column) as the
-default and GRL's intercept-free Jacobian as a switch (decisions.md, "Learned dynamics").
+``observation_model/fixed_reward`` (GRL c883b9e6 ``addons/llr/src/ann.cpp``, ``addons/llr/src/llr.cpp``,
+``base/src/predictors/model.cpp``), with the paper's equation (intercept column) as the default and GRL's
+intercept-free Jacobian as a switch (docs/fidelity.md, Control, "LLR intercept").
 
 Differences from GRL: the neighbour search is **exact** kNN (a brute-force distance scan over each
 seed's memory), where GRL uses ANN's approximate kd-tree search with ``error_bound`` (0.01 in the

@@ -1,8 +1,8 @@
 """Discrete-time LQR at the goal: DARE, gain, feedforward and the clipped state-feedback action.
 
 This is GRL's ``solver/policy/lqr`` with ``mapping/policy/parameterized/state_feedback``
-(grl-facts 5.1), with scipy's exact DARE solver in front of GRL's fixed-point iteration
-(decisions.md, "LQR and learned dynamics").
+(GRL c883b9e6 ``addons/lqr/src/lqr.cpp``), with scipy's exact DARE solver in front of GRL's fixed-point
+iteration (docs/fidelity.md, Control, "DARE solver").
 """
 
 from __future__ import annotations
@@ -159,11 +159,11 @@ def solve_dare(
     .. math::
         A^T P A - P - A^T P B (R + B^T P B)^{-1} B^T P A + Q = 0
 
-    With ``method='scipy'`` (the default, decisions.md) :func:`scipy.linalg.solve_discrete_are` runs
-    first. It counts as failed when it raises, returns non-finite values, or when R is not positive
-    definite (R singular, e.g. the cart-pole's R = 0); GRL's fixed-point iteration
-    (:func:`dare_iteration`) then runs instead. ``method='iteration'`` always runs GRL's iteration
-    (GRL built without SLICOT).
+    With ``method='scipy'`` (the default; docs/fidelity.md, "DARE solver")
+    :func:`scipy.linalg.solve_discrete_are` runs first. It counts as failed when it raises, returns
+    non-finite values, or when R is not positive definite (R singular, e.g. the cart-pole's R = 0); GRL's
+    fixed-point iteration (:func:`dare_iteration`) then runs instead. ``method='iteration'`` always runs
+    GRL's iteration (GRL built without SLICOT).
 
     Parameters
     ----------
@@ -299,7 +299,8 @@ def feedforward(B: np.ndarray, residual: np.ndarray) -> np.ndarray:
 
 
 def known_model_lqr(task: Any, method: str | None = None) -> LqrController:
-    """The LQR of ``task`` from its known model, linearised at the goal (decisions.md).
+    """The LQR of ``task`` from its known model, linearised at the goal (docs/fidelity.md, Control,
+    "linearisation" and "feedforward").
 
     A, B are central differences (``task.config.lqr.jacobian_step``) of ``task.obs_step`` at
     ``(task.goal_obs, task.goal_action)``; Q, R are ``task.lqr_Q``, ``task.lqr_R``; the feedforward solves

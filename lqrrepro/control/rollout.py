@@ -3,7 +3,8 @@
 Pure functions: a rollout is a loop of ``task.step`` over a batch of seeds, with the integer timeout
 ``task.steps_per_episode`` and the task's own (non-absorbing) termination. The reward each step
 contributes is whatever ``task.step`` returns (the next state for the pendulum and cart-pole, the state
-before the step for the flyer, grl-facts 1).
+before the step for the flyer: GRL c883b9e6 ``base/src/environments/pendulum.cpp``, ``cart_pole.cpp``
+and ``RegulatorTask::evaluate`` in ``base/include/grl/environment.h``).
 """
 
 from __future__ import annotations

@@ -2,7 +2,8 @@
 
 ## Description
 Barto, Sutton and Anderson's (1983) cart-pole, started with the pole hanging down; a horizontal force on
-the cart must swing the pole up and balance it with the cart near the centre (grl-facts 1.2). Internal
+the cart must swing the pole up and balance it with the cart near the centre (GRL c883b9e6
+``base/src/environments/cart_pole.cpp``). Internal
 state ``[x, theta, x_dot, theta_dot]`` (GRL's order with end stops); theta = 0 is upright, theta = pi hangs
 down, kept unwrapped.
 
@@ -119,7 +120,8 @@ class CartPoleTask(Task):
         force = action[:, 0]
         total_mass = c.cart_mass + c.pole_mass
         pole_mass_length = c.pole_mass * c.half_length
-        # GRL's bug: the centripetal term squares theta instead of theta_dot (grl-facts 0.3).
+        # GRL's bug: the centripetal term squares theta instead of theta_dot (cart_pole.cpp reads
+        # ``dtheta = state[3-2*end_stop_]``, the angle when end stops are on; docs/fidelity.md).
         omega = theta_dot if c.correct_dynamics else theta
         sin_theta, cos_theta = np.sin(theta), np.cos(theta)
         temp = (force + pole_mass_length * omega * omega * sin_theta) / total_mass

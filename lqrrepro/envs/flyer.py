@@ -2,7 +2,8 @@
 
 ## Description
 A planar quadrotor-like rod with a thruster at each end must fly from below-left of an obstacle slab to
-the origin and hover there (grl-facts 1.3, config ``cfg/flyer2d/ddpg_obstacle.yaml``). Internal state
+the origin and hover there (GRL c883b9e6 ``base/src/environments/flyer2d.cpp``, config
+``cfg/flyer2d/ddpg_obstacle.yaml``). Internal state
 ``[x, y, theta, x_dot, y_dot, theta_dot]``, theta kept unwrapped. With actions a = [a_L, a_R] the thrust
 per side is ``thrust_offset + a`` (0.5 N + a):
 

@@ -1,4 +1,5 @@
-"""Pendulum swing-up: GRL's ``dynamics/pendulum`` with ``task/pendulum/swingup`` (grl-facts 1.1).
+"""Pendulum swing-up: GRL's ``dynamics/pendulum`` with ``task/pendulum/swingup`` (GRL c883b9e6
+``base/src/environments/pendulum.cpp``).
 
 ## Description
 A DC motor drives a pendulum (a disc with an off-centre mass) that starts hanging down and must be swung

@@ -15,12 +15,13 @@ computes in double, never runs). :func:`mlp_forward` / :func:`mlp_backward` and 
 parameter gradients written straight into the gradient buffer, no graph and no per-update allocation of
 gradients.
 
-Initialisation is Keras' ``Dense`` default, which GRL's TensorFlow networks used (grl-facts 4): weights
+Initialisation is Keras' ``Dense`` default, which GRL's TensorFlow networks used (GRL c883b9e6
+``cfg/4layer_linear.py``, ``cfg/4layer_tanh_ddpg.py``): weights
 Glorot-uniform, ``U(-l, l)`` with ``l = sqrt(6 / (fan_in + fan_out))``, biases zero. Every seed draws its
 weights from its own ``torch.Generator``, layer by layer in order, so a seed's network does not depend on
 which cohort it is in.
 
-Networks (decisions.md "Learning protocol"):
+Networks (the layers of those two files; docs/fidelity.md, "Learning"):
 
 - ``q_net``: Q(s, a), input ``[features(s), action input]``, ``400 relu -> 300 relu -> 1``.
 - ``actor``: mu(s), ``400 relu -> 300 relu -> m tanh``.

@@ -7,7 +7,8 @@ For each seed s with ``mask[s]`` true, at its own step count ``t = step[s] + 1``
     lr_t  =  lr sqrt(1 - beta2^t) / (1 - beta1^t)
     theta <- theta - lr_t m / (sqrt(v) + eps)
 
-This is TF1's formulation (grl-facts 4): ``eps`` is added to ``sqrt(v)`` *without* bias correction, where
+This is TF1's formulation (``tf.train.AdamOptimizer``, which GRL c883b9e6 ``cfg/4layer_linear.py`` and
+``cfg/4layer_tanh_ddpg.py`` use): ``eps`` is added to ``sqrt(v)`` *without* bias correction, where
 PyTorch's ``torch.optim.Adam`` uses ``m_hat / (sqrt(v_hat) + eps)``. The two are the same update when
 PyTorch's eps is ``eps_tf / sqrt(1 - beta2^t)``, so :func:`adam_step` runs PyTorch's fused CPU Adam
 kernel (``torch._fused_adam_``, what ``torch.optim.Adam(fused=True)`` calls) with that eps.

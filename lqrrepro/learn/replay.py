@@ -1,7 +1,8 @@
 """Per-seed replay memories in one set of tensors shaped (S, capacity, ...).
 
 Each seed has its own memory (its own fill count) and samples uniformly *with replacement* from it with
-its own generator (GRL's ``agent/replay``, grl-facts 2). ``capacity = 0`` is the paper's unbounded
+its own generator (GRL's ``agent/replay``, GRL c883b9e6 ``base/src/agents/replay.cpp``). ``capacity = 0``
+is the paper's unbounded
 memory: the tensors grow by doubling. Otherwise a seed's memory is a circular buffer that overwrites its
 oldest transition (GRL's ``total % memory_size``).
 
