@@ -4,6 +4,7 @@ the integrated-action target, the learned-dynamics LQR, epsilon over the LQR opt
 from __future__ import annotations
 
 import copy
+import json
 
 import numpy as np
 import pytest
@@ -451,6 +452,19 @@ def test_variants_command_lists_what_each_combines():
     assert "integrated" in row and "learned" in row
     assert sum(1 for line in lines if line.split(" ")[0] in VARIANTS) == 12
     assert lines[-1].startswith("not defined: DDPG-LQR-A")  # says why it is not there
+
+
+def test_variants_json_is_one_object_per_variant_in_table_order():
+    result = CliRunner().invoke(app, ["variants", "--json"])
+    assert result.exit_code == 0
+    rows = [json.loads(line) for line in result.output.splitlines()]
+    assert [r["name"] for r in rows] == list(VARIANTS)
+    assert all(set(r) == {"name", "algorithm", "embedding", "dynamics", "description"} for r in rows)
+    by_name = {r["name"]: r for r in rows}
+    assert by_name["DQN"]["embedding"] == "none" and by_name["DQN"]["dynamics"] is None  # no LQR, no model
+    assert by_name["DDPG-LQR-IA"]["dynamics"] == "known"
+    assert (by_name["DQN-LQR-A-LD"]["algorithm"], by_name["DQN-LQR-A-LD"]["embedding"]) == ("dqn", "abstract")
+    assert by_name["DQN-LQR-A-LD"]["dynamics"] == "learned"
 
 
 def test_run_command_accepts_every_variant_and_refuses_ddpg_abstract(tmp_path):
