@@ -35,16 +35,17 @@ from typing import NamedTuple
 
 import numpy as np
 import torch
+from torch import Tensor
 
 from lqrrepro.envs import Task, make_task
 from lqrrepro.errors import LqrreproError
-from lqrrepro.learn.algorithm import CohortState, StepData, new_cohort_state
+from lqrrepro.learn.algorithm import Algorithm, CohortState, StepData, new_cohort_state
 from lqrrepro.learn.build import build_algorithm
 from lqrrepro.learn.checkpoint import CohortCheckpoints
 from lqrrepro.learn.evaluate import TestEpisode, run_test_episodes
 from lqrrepro.learn.sink import Sink, TestRecord
 from lqrrepro.learn.variants import parse_variant
-from lqrrepro.recipe import Recipe, run_length
+from lqrrepro.recipe import Recipe, ReplayConfig, RunLength, run_length
 
 __all__ = ["CohortProgress", "CohortResult", "flush_denormals", "train_cohort"]
 
@@ -116,8 +117,8 @@ def train_cohort(
     task = make_task(recipe, env)
     shared = recipe.protocol
     interval_s = shared.checkpoint_interval_s if checkpoint_interval_s is None else checkpoint_interval_s
-    limit_episodes, limit_steps, run_steps = run_length(task.config)
-    if not (limit_episodes or limit_steps):
+    length = run_length(task.config)
+    if not (length.episodes or length.steps):
         raise LqrreproError(f"{env}.protocol: set learning_episodes or learning_steps (both are 0)")
     algo, hooks = build_algorithm(recipe, v, task, device)
     state = new_cohort_state(algo, task, recipe, variant, env, seeds, device)
@@ -139,13 +140,12 @@ def train_cohort(
 
     def progress() -> None:
         if on_progress is not None:
-            on_progress(CohortProgress(list(seeds), state.learning_steps.copy(), run_steps,
+            on_progress(CohortProgress(list(seeds), state.learning_steps.copy(), length.expected_steps,
                                        state.learning_steps * task.control_step, last_return.copy(),
                                        state.finished.copy()))  # fmt: skip
 
-    batch_size, updates_per_step = recipe.replay.batch_size, recipe.replay.updates_per_step
     last_save = clock()
-    tick = clock()
+    stopwatch = _Stopwatch(clock)
     progress()
     while True:
         active = ~state.finished
@@ -158,18 +158,16 @@ def train_cohort(
         # TRY NOT TO MODIFY: learning-episode starts, each seed on its own
         starting = active & (state.ep_step == 0)
         if starting.any():
-            idx = np.flatnonzero(starting)
-            state.env_state[idx] = task.learning_start([state.rngs["starts"][s] for s in idx])
-            state.ou_noise[idx] = 0.0
+            _draw_starts(state, task, starting)
             hooks.on_episode_start(state, starting)  # -LD: refit and re-solve the LQR
 
         # ALGO LOGIC: act, step
         obs = task.observe(state.env_state)  # (S, n)
-        feat = torch.as_tensor(task.features(obs), dtype=torch.float32, device=device)  # (S, f)
+        feat = _features(task, obs, device)  # (S, f)
         action, choice = algo.act(state, obs, feat, active)  # (S, m), (S,)
         result = task.step(state.env_state, action)
         next_obs = task.observe(result.next_state)
-        next_feat = torch.as_tensor(task.features(next_obs), dtype=torch.float32, device=device)
+        next_feat = _features(task, next_obs, device)
         state.env_state = np.where(active[:, None], result.next_state, state.env_state)
         state.ep_step += active
         state.learning_steps += active
@@ -185,37 +183,20 @@ def train_cohort(
         state.replay.add(torch.as_tensor(add, device=device), rows)
         learn = hooks.learn_mask(state, obs, active) & (state.replay.count.cpu().numpy() >= algo.warmup)
 
-        # ALGO LOGIC: updates_per_step minibatches of batch_size for every seed past its warm-up
+        # ALGO LOGIC: train, every seed past its warm-up
         if learn.any():
-            index = state.replay.sample_indices(state.rngs["replay"], learn, (updates_per_step, batch_size))
-            mask = torch.as_tensor(learn, device=device)
-            for u in range(updates_per_step):
-                algo.update(state.learner, state.replay.gather(index[:, u]), mask)
+            _train(algo, state, learn, recipe.replay, device)
 
         # TRY NOT TO MODIFY: episode ends, test episodes, run ends
         state.learning_episodes += ended
         state.ep_step[ended] = 0
-        due = ended & (state.learning_episodes % shared.test_interval == 0)
-        if limit_episodes:
-            done = ended & (state.learning_episodes >= limit_episodes)
-        else:
-            done = active & (state.learning_steps >= limit_steps)
-        due |= done & (state.tested_at != state.learning_steps)
-        now = clock()
-        state.wall_time[active] += now - tick
-        tick = now
+        due, done = _due_and_done(state, active, ended, length, shared.test_interval)
+        stopwatch.charge(state.wall_time, active)
         if due.any():
             idx = np.flatnonzero(due)
-            episodes = run_test_episodes(
-                algo,
-                task,
-                algo.test_nets(state.learner, torch.as_tensor(idx, device=device)),
-                device,
-                len(idx),
-            )
-            now = clock()
-            state.wall_time[idx] += now - tick
-            tick = now
+            policy = algo.test_nets(state.learner, torch.as_tensor(idx, device=device))
+            episodes = run_test_episodes(algo, task, policy, device, len(idx))
+            stopwatch.charge(state.wall_time, idx)  # test episodes are wall time, not learning time
             sink.write_records(_record_tests(state, idx, episodes, task, shared.trace_every, sink))
             last_return[idx] = [ep["return"] for ep in episodes]
         if done.any():
@@ -237,6 +218,63 @@ def train_cohort(
         warnings=warnings,
         last_return={seed: float(last_return[s]) for s, seed in enumerate(seeds)},
     )
+
+
+class _Stopwatch:
+    """Charges the wall time since its last reading to the seeds that spent it."""
+
+    def __init__(self, clock: Callable[[], float]) -> None:
+        self.clock = clock
+        self.tick = clock()
+
+    def charge(self, wall_time: np.ndarray, seeds: np.ndarray) -> None:
+        """``wall_time[seeds] +=`` the seconds since the last reading (``seeds``: a mask or indices)."""
+        now = self.clock()
+        wall_time[seeds] += now - self.tick
+        self.tick = now
+
+
+def _features(task: Task, obs: np.ndarray, device: str) -> Tensor:
+    """The network inputs of observations (S, n), as float32 on ``device``."""
+    return torch.as_tensor(task.features(obs), dtype=torch.float32, device=device)
+
+
+def _draw_starts(state: CohortState, task: Task, starting: np.ndarray) -> None:
+    """A learning episode starts: its start state from the seed's ``starts`` stream, OU noise at 0."""
+    idx = np.flatnonzero(starting)
+    state.env_state[idx] = task.learning_start([state.rngs["starts"][s] for s in idx])
+    state.ou_noise[idx] = 0.0
+
+
+def _train(algo: Algorithm, state: CohortState, learn: np.ndarray, config: ReplayConfig, device: str) -> None:
+    """``config.updates_per_step`` minibatches of ``config.batch_size`` for the seeds in ``learn`` (GRL's
+    replay loop).
+
+    The indices of all minibatches are drawn first, from each learning seed's ``replay`` stream; a seed
+    outside ``learn`` draws nothing and its learner tensors stay bit-identical."""
+    index = state.replay.sample_indices(
+        state.rngs["replay"], learn, (config.updates_per_step, config.batch_size)
+    )
+    mask = torch.as_tensor(learn, device=device)
+    for u in range(config.updates_per_step):
+        algo.update(state.learner, state.replay.gather(index[:, u]), mask)
+
+
+def _due_and_done(
+    state: CohortState, active: np.ndarray, ended: np.ndarray, length: RunLength, test_interval: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """-> (seeds due a test episode now, seeds whose run ends now), both (S,) bool.
+
+    A test follows every ``test_interval``-th learning episode; a run ends at its length (learning
+    episodes, or learning steps, cutting the episode in progress) with a final test unless one was just
+    run at this learning step."""
+    due = ended & (state.learning_episodes % test_interval == 0)
+    if length.episodes:
+        done = ended & (state.learning_episodes >= length.episodes)
+    else:
+        done = active & (state.learning_steps >= length.steps)
+    due |= done & (state.tested_at != state.learning_steps)
+    return due, done
 
 
 def _record_tests(
