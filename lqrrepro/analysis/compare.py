@@ -44,6 +44,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from importlib import resources
 from typing import Literal
 
 import pandas as pd
@@ -68,6 +69,14 @@ Verdict = Literal["holds", "does not hold", "undecided"]
 HOLDS: Verdict = "holds"
 FAILS: Verdict = "does not hold"
 UNDECIDED: Verdict = "undecided"
+
+
+def read_published() -> pd.DataFrame:
+    """The paper's Table 1 (``lqrrepro/data/published-table1.csv``, package data; the wide form that
+    :func:`lqrrepro.analysis.stats.published_cells` reads)."""
+    with resources.files("lqrrepro").joinpath("data/published-table1.csv").open() as f:
+        return pd.read_csv(f)
+
 
 # --------------------------------------------------------------------------------------------
 # Cells.

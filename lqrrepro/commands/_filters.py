@@ -1,10 +1,13 @@
-"""Options shared by commands: run filters (``status``, ``retry``, ``cancel``) and rise-rule overrides."""
+"""Options shared by commands: run filters (``status``, ``retry``, ``cancel``), rise-rule overrides, and the
+one-line check of a choice among named values."""
 
 from __future__ import annotations
 
 from typing import Annotated
 
 import typer
+
+from lqrrepro.errors import LqrreproError
 
 RecipeFilter = Annotated[str | None, typer.Option("--recipe", help="only runs of the recipe with this name")]
 VariantFilter = Annotated[list[str], typer.Option("--variant", help="only this variant (repeatable)")]
@@ -24,3 +27,9 @@ ThresholdOption = Annotated[
         "--threshold", help="rise threshold ENV=VALUE, e.g. flyer=-7 (repeatable); default: recipe's"
     ),
 ]
+
+
+def check_choice(name: str, value: str, valid: tuple[str, ...]) -> None:
+    """Refuse ``value`` unless it is one of ``valid`` (a one-line error naming both)."""
+    if value not in valid:
+        raise LqrreproError(f"unknown {name} {value!r}; valid: {', '.join(valid)}")

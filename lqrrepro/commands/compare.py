@@ -2,26 +2,11 @@
 
 from __future__ import annotations
 
-from importlib import resources
-from typing import TYPE_CHECKING
-
 import typer
 
 from lqrrepro.commands._context import db_url
-from lqrrepro.commands._filters import RiseAtOption, ThresholdOption
-from lqrrepro.commands.table import check_choice, recipe_episodes
+from lqrrepro.commands._filters import RiseAtOption, ThresholdOption, check_choice
 from lqrrepro.recipe import load_recipe
-
-if TYPE_CHECKING:
-    import pandas as pd
-
-
-def read_published() -> pd.DataFrame:
-    """The paper's Table 1 (``lqrrepro/data/published-table1.csv``, package data)."""
-    import pandas as pd
-
-    with resources.files("lqrrepro").joinpath("data/published-table1.csv").open() as f:
-        return pd.read_csv(f)
 
 
 def compare(
@@ -48,13 +33,15 @@ def compare(
     lqrrepro compare --rise-at first
     """
     from lqrrepro.analysis.compare import compare as compare_tables
-    from lqrrepro.analysis.compare import render_comparison
+    from lqrrepro.analysis.compare import read_published, render_comparison
     from lqrrepro.analysis.stats import published_cells
     from lqrrepro.analysis.table import parse_thresholds, table_cells, table_spec
+    from lqrrepro.store.frames import recipe_test_episodes
 
     check_choice("format", fmt, ("latex", "markdown"))
     r = load_recipe(recipe)
     spec = table_spec(r, rise_at=rise_at, thresholds=parse_thresholds(threshold))
-    ours = table_cells(recipe_episodes(db_url(ctx), r, spec), spec, allow_partial=allow_partial)
+    episodes = recipe_test_episodes(db_url(ctx), r, spec.variants, spec.envs, spec.seeds)
+    ours = table_cells(episodes, spec, allow_partial=allow_partial)
     result = compare_tables(ours, published_cells(read_published()))
     typer.echo(render_comparison(result, fmt), nl=False)

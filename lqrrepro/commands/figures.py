@@ -8,7 +8,6 @@ from typing import TYPE_CHECKING
 import typer
 
 from lqrrepro.commands._context import db_url
-from lqrrepro.commands.table import recipe_episodes
 from lqrrepro.recipe import FlyerConfig, Recipe, load_recipe
 
 if TYPE_CHECKING:
@@ -103,12 +102,12 @@ def figures(
         trace_arrays,
     )
     from lqrrepro.analysis.table import table_spec
-    from lqrrepro.store.frames import recipe_runs, traces
+    from lqrrepro.store.frames import recipe_runs, recipe_test_episodes, traces
 
     url = db_url(ctx)
     r = load_recipe(recipe)
     spec = table_spec(r)
-    curves = learning_curves(recipe_episodes(url, r, spec))
+    curves = learning_curves(recipe_test_episodes(url, r, spec.variants, spec.envs, spec.seeds))
     fig = figure_learning_curves(curves, spec.thresholds, spec.envs, spec.variants)
     written = save_figure(fig, out, "learning_curves")
     if "flyer" in spec.envs:

@@ -7,7 +7,7 @@ from pathlib import Path
 import typer
 
 from lqrrepro.commands._context import db_url
-from lqrrepro.commands._filters import RiseAtOption, ThresholdOption
+from lqrrepro.commands._filters import RiseAtOption, ThresholdOption, check_choice
 from lqrrepro.recipe import load_recipe
 
 
@@ -42,6 +42,7 @@ def sensitivity(
     lqrrepro sensitivity --from-export results/sensitivity-ddpg \\
         --recipe results/sensitivity-ddpg/recipe.json --key ddpg.warmup_transitions
     """
+    from lqrrepro.analysis.compare import read_published
     from lqrrepro.analysis.sensitivity import (
         SENSITIVITY_FORMATS,
         check_keys,
@@ -52,8 +53,6 @@ def sensitivity(
     )
     from lqrrepro.analysis.stats import AnalysisError, published_cells
     from lqrrepro.analysis.table import parse_thresholds
-    from lqrrepro.commands.compare import read_published
-    from lqrrepro.commands.table import check_choice
     from lqrrepro.store.frames import runs_frame, test_episodes_frame
     from lqrrepro.store.sweep import canonical_envs, canonical_variants
 

@@ -8,27 +8,11 @@ import typer
 
 from lqrrepro.analysis import FORMATS
 from lqrrepro.commands._context import db_url
-from lqrrepro.commands._filters import RiseAtOption, ThresholdOption
-from lqrrepro.errors import LqrreproError
-from lqrrepro.recipe import Recipe, load_recipe
+from lqrrepro.commands._filters import RiseAtOption, ThresholdOption, check_choice
+from lqrrepro.recipe import load_recipe
 
 if TYPE_CHECKING:
-    import pandas as pd
-
     from lqrrepro.analysis.stats import BoldRule
-    from lqrrepro.analysis.table import TableSpec
-
-
-def recipe_episodes(url: str, recipe: Recipe, spec: TableSpec) -> pd.DataFrame:
-    """The test episodes of the recipe's finished runs in the table (one store query by run key)."""
-    from lqrrepro.store.frames import recipe_test_episodes
-
-    return recipe_test_episodes(url, recipe, spec.variants, spec.envs, spec.seeds)
-
-
-def check_choice(name: str, value: str, valid: tuple[str, ...]) -> None:
-    if value not in valid:
-        raise LqrreproError(f"unknown {name} {value!r}; valid: {', '.join(valid)}")
 
 
 def table(
@@ -55,11 +39,13 @@ def table(
     lqrrepro table --rise-at first --threshold flyer=-7
     """
     from lqrrepro.analysis.table import parse_thresholds, render_table, table_cells, table_spec
+    from lqrrepro.store.frames import recipe_test_episodes
 
     check_choice("format", fmt, FORMATS)
     check_choice("bold rule", bold, ("ci", "welch"))
     rule: BoldRule = "ci" if bold == "ci" else "welch"
     r = load_recipe(recipe)
     spec = table_spec(r, rise_at=rise_at, thresholds=parse_thresholds(threshold))
-    cells = table_cells(recipe_episodes(db_url(ctx), r, spec), spec, allow_partial=allow_partial, bold=rule)
+    episodes = recipe_test_episodes(db_url(ctx), r, spec.variants, spec.envs, spec.seeds)
+    cells = table_cells(episodes, spec, allow_partial=allow_partial, bold=rule)
     typer.echo(render_table(cells, spec, fmt, rule), nl=False)
