@@ -7,7 +7,7 @@ queue when stopping. A heartbeat thread extends the cohort's lease; a lost lease
 reclaimed after an expiry, or cancelled) makes every later write of that run a no-op, and when all runs
 of the cohort are lost the worker abandons it.
 
-Stopping: the first SIGINT/SIGTERM of the parent sets a shared event; workers checkpoint
+Stopping: the first SIGINT/SIGTERM of the parent writes to each worker's stop pipe; workers checkpoint
 (``should_stop``), release their runs (which go back to ``queued`` without using up an attempt) and
 exit. A second signal terminates them. A worker whose parent died stops the same way. SIGUSR1 and
 SIGUSR2 stop the pool like SIGTERM: they are what batch schedulers send as a warning before a time limit
@@ -27,8 +27,8 @@ from __future__ import annotations
 import json
 import multiprocessing as mp
 import os
+import pickle
 import platform
-import queue as queue_mod
 import re
 import signal
 import subprocess
@@ -37,6 +37,8 @@ import time
 import traceback
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from multiprocessing.connection import Connection
+from multiprocessing.connection import wait as wait_connections
 from pathlib import Path
 from typing import Any
 
@@ -233,11 +235,12 @@ class FencedSink:
 
 
 class _Worker:
-    def __init__(self, index: int, opts: WorkOptions, events: Any, stop: Any) -> None:
+    def __init__(self, index: int, opts: WorkOptions, events: Connection, stop: Connection) -> None:
         self.index = index
         self.opts = opts
         self.events = events
         self.stop = stop
+        self._send_lock = threading.Lock()  # the heartbeat thread emits too; a Connection is not thread-safe
         self.pid = os.getpid()
         self.parent = os.getppid()
         self.local_stop = threading.Event()
@@ -246,14 +249,21 @@ class _Worker:
 
     def emit(self, kind: str, **data: Any) -> None:
         try:
-            self.events.put(PoolEvent(self.index, self.pid, kind, data))
+            with self._send_lock:
+                self.events.send(PoolEvent(self.index, self.pid, kind, data))
         except (OSError, ValueError):  # the parent is gone
             self.local_stop.set()
 
     def stopping(self) -> bool:
         if os.getppid() != self.parent:
             self.local_stop.set()
-        return self.local_stop.is_set() or self.stop.is_set()
+        if not self.local_stop.is_set():
+            try:
+                if self.stop.poll():  # the parent's stop byte, or its end closed (the parent is gone)
+                    self.local_stop.set()
+            except OSError:
+                self.local_stop.set()
+        return self.local_stop.is_set()
 
     def run(self) -> None:
         import torch
@@ -413,7 +423,7 @@ class _Worker:
         )
 
 
-def _worker_main(index: int, opts: WorkOptions, events: Any, stop: Any) -> None:
+def _worker_main(index: int, opts: WorkOptions, events: Connection, stop: Connection) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole group: the parent decides
     worker = _Worker(index, opts, events, stop)
     for signum in STOP_SIGNALS[1:]:  # SIGTERM, and a scheduler's warning may reach every process of the job
@@ -508,17 +518,31 @@ class Pool:
             v.state, v.variant, v.env, v.seeds = ev.kind, "", "", ()
 
     def run(self, on_event: Callable[[PoolEvent], None], on_tick: Callable[[], None]) -> None:
+        # One pipe each way per worker, nothing shared: a worker SIGKILLed while it holds a lock shared by
+        # all (a multiprocessing Queue's write lock, an Event's condition) would hang every other worker
+        # at its next event or at exit. A dead worker's pipe only reads EOF.
         ctx = mp.get_context("spawn")
-        events = ctx.Queue()
-        stop = ctx.Event()
+        events = [ctx.Pipe(duplex=False) for _ in range(self.opts.jobs)]  # (parent reads, worker writes)
+        stops = [ctx.Pipe(duplex=False) for _ in range(self.opts.jobs)]  # (worker polls, parent writes)
         procs = [
-            ctx.Process(target=_worker_main, args=(i, self.opts, events, stop), name=f"lqrrepro-worker-{i}")
+            ctx.Process(
+                target=_worker_main,
+                args=(i, self.opts, events[i][1], stops[i][0]),
+                name=f"lqrrepro-worker-{i}",
+            )
             for i in range(self.opts.jobs)
         ]
 
+        def stop_workers() -> None:
+            for _, writer in stops:
+                try:
+                    writer.send_bytes(b"stop")
+                except OSError:  # that worker is gone
+                    pass
+
         def on_signal(signum: int, _frame: Any) -> None:
             self._signals += 1
-            stop.set()
+            stop_workers()
             on_event(PoolEvent(-1, os.getpid(), "stopping", {"signal": signum, "count": self._signals}))
             if self._signals >= 2:
                 for p in procs:
@@ -526,40 +550,49 @@ class Pool:
                         os.kill(p.pid, signal.SIGKILL)
 
         old = {s: signal.signal(s, on_signal) for s in STOP_SIGNALS}
+        reading: dict[Connection, int] = {}
         try:
-            for view, p in zip(self.views, procs, strict=True):
+            for i, (view, p) in enumerate(zip(self.views, procs, strict=True)):
                 p.start()
                 view.pid = p.pid or 0
+                events[i][1].close()  # the worker holds the only write end: its death reads as EOF
+                stops[i][0].close()
+                reading[events[i][0]] = i
             reported: set[int] = set()
             next_tick = 0.0
-            while True:
-                try:
-                    ev = events.get(timeout=0.2)
+            while reading or any(p.is_alive() for p in procs):
+                for conn in wait_connections(list(reading), timeout=0.2) if reading else ():
+                    try:
+                        ev = conn.recv()
+                    except (EOFError, OSError, pickle.UnpicklingError):  # exited, or killed mid-message
+                        del reading[conn]
+                        conn.close()
+                        continue
                     if ev.worker >= 0:
                         self._update(ev)
                     on_event(ev)
-                    continue_draining = True
-                except queue_mod.Empty:
-                    continue_draining = False
+                if not reading:
+                    time.sleep(0.05)
+                open_workers = set(reading.values())
                 for i, p in enumerate(procs):
-                    if continue_draining:  # a dead worker's own "died" event may still be queued
-                        break
-                    if not p.is_alive() and i not in reported and p.exitcode not in (0, None):
-                        reported.add(i)
-                        if self.views[i].state != "died":
-                            self.views[i].state = "died"
-                            ev = PoolEvent(i, p.pid or 0, "died", {"exitcode": p.exitcode})
-                            on_event(ev)
+                    # its pipe drained first, so a worker's own "died" event comes before this one
+                    if i in open_workers or p.is_alive() or i in reported or p.exitcode in (0, None):
+                        continue
+                    reported.add(i)
+                    if self.views[i].state != "died":
+                        self.views[i].state = "died"
+                        on_event(PoolEvent(i, p.pid or 0, "died", {"exitcode": p.exitcode}))
                 if time.monotonic() >= next_tick:
                     on_tick()
                     next_tick = time.monotonic() + 1.0
-                if not continue_draining and not any(p.is_alive() for p in procs):
-                    break
             on_tick()
         finally:
             for s, h in old.items():
                 signal.signal(s, h)
             for p in procs:
                 p.join(timeout=1)
-            events.close()
+            for conn in reading:
+                conn.close()
+            for _, writer in stops:
+                writer.close()
             self.store.close()

@@ -102,7 +102,7 @@ def test_crash_one_worker_killed_then_resumed(
     try:
         killed: list[int] = []
         held: set[int] = set()
-        deadline = time.monotonic() + 120
+        deadline = time.monotonic() + 600  # generous: a loaded machine starts workers slowly
         while not killed and time.monotonic() < deadline:
             for worker, _ in running_with_checkpoint(url, ckpt).items():
                 os.kill(int(worker.rsplit(":", 1)[1]), signal.SIGKILL)
