@@ -187,6 +187,11 @@ class FlyerConfig:
     "obs x, y normalisation range +-position_range (the network sees x / position_range)"
     exit_absorbing: bool = False
     "leaving the area is terminal absorbing (GRL before d4f267d7); false: bootstrapped (GRL at paper time)"
+    feature_scaling: Literal["signed", "unsigned"] = "signed"
+    """how the networks see the observation: "signed" is GRL's cfg/flyer2d/ddpg_obstacle.yaml projector
+    (normalizing signed: 1, geometric normalized: -1): [x, y, sin, cos, velocities] in [-1, 1]; "unsigned" is
+    the pattern of GRL's DQN configs (cfg/pendulum/replay_q_tensorflow_sincos.yaml: signed: 0, normalized: 1):
+    every range mapped to [0, 1] and the angle read as sin/cos of (theta + pi). GRL has no flyer DQN config"""
 
 
 TaskConfig = PendulumConfig | CartPoleConfig | FlyerConfig
@@ -405,6 +410,7 @@ ANALYSIS_ONLY_FIELDS: tuple[str, ...] = (
 LATER_FIELDS: dict[str, tuple[Any, tuple[str, ...]]] = {
     "ddpg.target_init": ("copy", ("ddpg",)),
     "task.exit_absorbing": (False, ("dqn", "ddpg")),
+    "task.feature_scaling": ("signed", ("dqn", "ddpg")),
 }
 """run-content path -> (the value that behaves as before the field existed, the algorithms it changes).
 

@@ -159,3 +159,21 @@ def test_probe_folder_orders_snapshots_by_learning_steps(tmp_path) -> None:
     frame = probe_folder(snaps, "paper", [*TINY, *NO_UPDATES], sample=32)
     assert list(frame["learning_steps"]) == [10, 150]
     assert list(frame["snapshot"]) == ["run-0002.pt", "run-0001.pt"]
+
+
+def test_unsigned_feature_scaling_is_grls_dqn_projector_pattern() -> None:
+    """GRL's DQN configs normalise to [0, 1] (``normalizing signed: 0``) and read the angle as sin/cos of
+    2 pi times its normalised value (``geometric normalized: 1``); the default stays DDPG's signed view."""
+    state = np.array([[0.5, -0.25, 0.3, 2.0, -4.0, 5.0]])
+    signed = make_task(load_recipe("paper"), "flyer").features(state)
+    unsigned = make_task(load_recipe("paper", ["flyer.feature_scaling=unsigned"]), "flyer").features(state)
+    w = 10 * np.pi
+    np.testing.assert_allclose(signed, [[0.5, -0.25, np.sin(0.3), np.cos(0.3), 0.2, -0.4, 5.0 / w]])
+    u = (state[0, 2] + np.pi) / (2 * np.pi)  # GRL's normalised angle in [0, 1]
+    expected = [0.75, 0.375, np.sin(2 * np.pi * u), np.cos(2 * np.pi * u), 0.6, 0.3, (5.0 + w) / (2 * w)]
+    np.testing.assert_allclose(unsigned, [expected], atol=1e-12)
+    paper = load_recipe("paper")
+    on = paper.replace({"flyer.feature_scaling": "unsigned"})
+    assert "feature_scaling" not in paper.run_content("DQN", "flyer")["task"]
+    assert on.run_key("DQN", "flyer", 0) != paper.run_key("DQN", "flyer", 0)
+    assert on.run_key("DQN", "pendulum", 0) == paper.run_key("DQN", "pendulum", 0)

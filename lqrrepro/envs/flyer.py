@@ -41,7 +41,8 @@ Applied as given (GRL's task does not clip; policies clip). Discrete learners us
 
 **Note:** the ranges are GRL's normalisation ranges (``position_range``, ``velocity_range``,
 ``angular_velocity_range``), not bounds. The networks see
-``features(obs) = [x, y, sin theta, cos theta, x_dot/10, y_dot/10, theta_dot/(10 pi)]``.
+``features(obs) = [x, y, sin theta, cos theta, x_dot/10, y_dot/10, theta_dot/(10 pi)]`` (GRL's DDPG flyer
+projector); ``feature_scaling = "unsigned"`` maps every range to [0, 1] as GRL's DQN configs do.
 
 ## Rewards
 GRL's regulator reward, evaluated on the state **before** the step (the pre-transition state) and the
@@ -200,19 +201,17 @@ class FlyerTask(Task):
         return np.array(obs, dtype=np.float64)
 
     def features(self, obs: np.ndarray) -> np.ndarray:
-        """(S, 7) ``[x/P, y/P, sin theta, cos theta, x_dot/V, y_dot/V, theta_dot/W]`` (recipe ranges)."""
+        """(S, 7) ``[x/P, y/P, sin theta, cos theta, x_dot/V, y_dot/V, theta_dot/W]`` (recipe ranges).
+
+        With ``feature_scaling = "unsigned"`` (GRL's DQN projector pattern) each range maps to [0, 1]
+        instead, ``(v/R + 1)/2``, and the angle, normalised to [0, 1] first, is read as
+        ``sin, cos of 2 pi (theta + pi)/(2 pi)`` = ``-sin theta, -cos theta``."""
         c = self.config
         p, v, w = c.position_range, c.velocity_range, c.angular_velocity_range
         theta = obs[:, 2]
-        return np.stack(
-            [
-                obs[:, 0] / p,
-                obs[:, 1] / p,
-                np.sin(theta),
-                np.cos(theta),
-                obs[:, 3] / v,
-                obs[:, 4] / v,
-                obs[:, 5] / w,
-            ],
-            axis=1,
-        )
+        signed = np.stack([obs[:, 0] / p, obs[:, 1] / p, obs[:, 3] / v, obs[:, 4] / v, obs[:, 5] / w], axis=1)
+        if c.feature_scaling == "unsigned":
+            ranged, sin, cos = (signed + 1.0) / 2.0, np.sin(theta + np.pi), np.cos(theta + np.pi)
+        else:
+            ranged, sin, cos = signed, np.sin(theta), np.cos(theta)
+        return np.concatenate([ranged[:, :2], sin[:, None], cos[:, None], ranged[:, 2:]], axis=1)
