@@ -24,13 +24,14 @@ FULL_STEPS = 400
 
 
 def load_grid(folder: Path) -> pd.DataFrame:
-    """Every test episode of every ``grid-*`` export under ``folder``, with ``point`` and ``export`` columns."""
+    """Every test episode of every ``grid-*`` export under ``folder``, with its ``point`` and ``export``."""
     frames = []
     for export in sorted(folder.glob("grid-*")):
         labels = json.loads((export / "points.json").read_text())
         runs = pd.read_csv(export / "runs.csv")
         runs["grid_point"] = runs["grid_point"].astype(object).where(runs["grid_point"].notna(), "")
-        runs["point"] = [labels.get(f"{v}|{g}") for v, g in zip(runs["variant"], runs["grid_point"], strict=True)]
+        keys = zip(runs["variant"], runs["grid_point"], strict=True)
+        runs["point"] = [labels.get(f"{v}|{g}") for v, g in keys]
         runs = runs.dropna(subset=["point"])
         eps = pd.read_csv(export / "test_episodes.csv")
         eps = eps.merge(runs[["run_id", "point"]], on="run_id")
@@ -99,7 +100,9 @@ def figure(episodes: pd.DataFrame, out: Path) -> Path:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("folder", type=Path)
     parser.add_argument("--figure", type=Path)
     args = parser.parse_args(argv)
