@@ -4,7 +4,8 @@ Each folder under ``results/flyer-collapse/`` named ``grid-*`` is one ``lqrrepro
 ``points.json`` that names its grid points: ``{"<variant>|<grid_point or ''>": "<label>"}``. Prints one
 markdown row per run (seed) and writes the figure of test returns over learning time, one panel per point:
 
-    python bench/flyer_grid.py results/flyer-collapse --figure docs/figures/flyer-collapse-grid.png
+    python bench/flyer_grid.py results/flyer-collapse --figure docs/figures/flyer-collapse-grid.png \
+        --probe-figure docs/figures/flyer-collapse-grid-probe.png
 
 Columns: how far the run got (learning time), its best full-length (400-step) test return, and its last
 10 % of test episodes *by learning time* (the table's end-performance window of the run so far): their
@@ -99,17 +100,68 @@ def figure(episodes: pd.DataFrame, out: Path) -> Path:
     return out
 
 
+PROBE_PANELS = (
+    ("start_q_max", "max Q at the test start"),
+    ("td_y_inside_mean", "mean TD target, transitions that stay inside"),
+    ("td_y_exit_mean", "mean TD target, transitions that leave the area"),
+)
+"what the probe figure shows: every true value is <= 0 (every flyer reward is), so > 0 is overestimation"
+
+
+def probe_figure(folder: Path, out: Path) -> Path | None:
+    """Q at the test start and the TD targets' scale over learning, from each export's ``probe-*.csv``
+    (``bench/flyer_probe.py eval`` of the runs' kept checkpoints), one line per point and seed."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    probes = []
+    for export in sorted(folder.glob("grid-*")):
+        labels = (
+            json.loads((export / "probe-labels.json").read_text())
+            if (export / "probe-labels.json").exists()
+            else {}
+        )
+        for path in sorted(export.glob("probe-*.csv")):
+            frame = pd.read_csv(path).copy()
+            frame = frame.assign(point=labels.get(path.stem.removeprefix("probe-"), path.stem))
+            probes.append(frame)
+    if not probes:
+        return None
+    frame = pd.concat(probes, ignore_index=True)
+    fig, axes = plt.subplots(1, len(PROBE_PANELS), figsize=(13, 3.6), squeeze=False)
+    for ax, (column, title) in zip(axes[0], PROBE_PANELS, strict=True):
+        for (point, seed), f in frame.groupby(["point", "seed"], sort=False):
+            f = f.sort_values("learning_steps")
+            ax.plot(f["learning_steps"], f[column], ".-", ms=3, lw=0.8, label=f"{point} s{seed}")
+        ax.axhline(0.0, color="k", lw=0.5)
+        ax.set_yscale("symlog", linthresh=1.0)
+        ax.set_title(title, fontsize=8)
+        ax.set_xlabel("learning steps", fontsize=8)
+        ax.tick_params(labelsize=7)
+    axes[0, 0].legend(fontsize=5)
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument("folder", type=Path)
     parser.add_argument("--figure", type=Path)
+    parser.add_argument("--probe-figure", type=Path)
     args = parser.parse_args(argv)
     episodes = load_grid(args.folder)
     print(markdown(run_summary(episodes)))
     if args.figure:
         figure(episodes, args.figure)
+    if args.probe_figure:
+        probe_figure(args.folder, args.probe_figure)
     return 0
 
 
