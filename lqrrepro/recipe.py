@@ -236,6 +236,8 @@ def _check_task(task: TaskConfig, source: str, prefix: str) -> None:
 class NetworkConfig:
     hidden: tuple[int, ...] = (400, 300)
     "hidden layer widths (ReLU)"
+    matmul_precision: Literal["fp32", "bf16"] = "fp32"
+    "what the networks' matrix products compute in; bf16 (opt-in) keeps fp32 weights and Adam state"
 
 
 @dataclass(frozen=True)
@@ -405,6 +407,7 @@ ANALYSIS_ONLY_FIELDS: tuple[str, ...] = (
 LATER_FIELDS: dict[str, tuple[Any, tuple[str, ...]]] = {
     "ddpg.target_init": ("copy", ("ddpg",)),
     "task.exit_absorbing": (False, ("dqn", "ddpg")),
+    "network.matmul_precision": ("fp32", ("dqn", "ddpg")),
 }
 """run-content path -> (the value that behaves as before the field existed, the algorithms it changes).
 

@@ -115,6 +115,12 @@ def test_run_keys_of_0_1_0_survive_the_new_fields() -> None:
         == "f5ac33e20a74c9952bb7e67e"
     )
     assert paper.run_key("DDPG", "pendulum", 0) != "f5ac33e20a74c9952bb7e67e"  # GRL's start is another run
+    # the bf16 matrix products are opt-in: their default leaves every key, bf16 is another run
+    fp32 = paper.replace({"network.matmul_precision": "fp32"})
+    assert fp32.run_key("DQN", "pendulum", 0) == "8e54bf2e21d5dffecade130c"
+    bf16 = paper.replace({"network.matmul_precision": "bf16"})
+    assert bf16.run_key("DQN", "pendulum", 0) != "8e54bf2e21d5dffecade130c"
+    assert bf16.run_key("DDPG", "pendulum", 0) != paper.run_key("DDPG", "pendulum", 0)
     # analysis-only settings never change a key
     for change in ({"protocol.rise_at": "first"}, {"flyer.protocol.rise_requires_full_episode": False}):
         assert paper.replace(change).run_key("DDPG", "flyer", 3) == paper.run_key("DDPG", "flyer", 3)
@@ -182,6 +188,10 @@ def test_sensitivity_rows_per_value_from_real_runs(tmp_path: Path) -> None:
     assert table["value"].tolist() == [0.0001, 0.001]
     assert table["n"].tolist() == [2, 2]
     assert table["recipe_value"].tolist() == [True, False]
+    # the other value against the recipe's own runs: 2 against 2 seeds, exact p in {1/3, 2/3, 1}
+    for column in ("rise_p", "end_p"):
+        assert table[column].isna().tolist() == [True, False]
+    assert min(abs(table["end_p"].iloc[1] - p) for p in (1 / 3, 2 / 3, 1.0)) < 1e-12
     assert (table["paper_rise_mean"] == 213.0).all() and (table["paper_end_mean"] == -731.0).all()
     md = _cli("--db", url, "sensitivity", "--recipe", "smoke", "--key", "ddpg.actor_learning_rate")
     assert "| DDPG | pendulum swing-up | 0.0001 (recipe) | 2 |" in md

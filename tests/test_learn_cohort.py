@@ -91,11 +91,13 @@ def test_test_episode_leaves_every_learner_tensor_and_stream_unchanged():
         assert run_test_episodes(algo, task, nets, "cpu")[0]["return"] == out[0]["return"]
 
 
-@pytest.mark.parametrize("variant", ["DQN", "DDPG", "DDPG-copy-target"])
+@pytest.mark.parametrize("variant", ["DQN", "DDPG", "DDPG-copy-target", "DQN-bf16", "DDPG-bf16"])
 def test_cohort_invariance_seed_7_alone_and_in_a_cohort_of_4(variant, tmp_path):
     recipe = tiny("pendulum.protocol.learning_episodes=4")
     if variant == "DDPG-copy-target":  # the default target start is GRL's blend; the copy must hold too
         variant, recipe = "DDPG", recipe.replace({"ddpg.target_init": "copy"})
+    if variant.endswith("-bf16"):  # the opt-in bf16 matrix products keep it too
+        variant, recipe = variant[: -len("-bf16")], recipe.replace({"network.matmul_precision": "bf16"})
     alone, together = ListSink(), ListSink()
     train_cohort(recipe, variant, "pendulum", [7], alone, checkpoint_dir=tmp_path / "a")
     train_cohort(recipe, variant, "pendulum", [5, 6, 7, 8], together, checkpoint_dir=tmp_path / "b")
@@ -109,9 +111,11 @@ def test_cohort_invariance_seed_7_alone_and_in_a_cohort_of_4(variant, tmp_path):
     assert a["rng"] == b["rng"]
 
 
-@pytest.mark.parametrize("variant", ["DQN", "DDPG"])  # DDPG: with GRL's blended target start
+@pytest.mark.parametrize("variant", ["DQN", "DDPG", "DQN-bf16", "DDPG-bf16"])  # DDPG: GRL's target start
 def test_stop_mid_episode_and_resume_in_another_cohort_is_bit_identical(variant, tmp_path):
     recipe = tiny()
+    if variant.endswith("-bf16"):
+        variant, recipe = variant[: -len("-bf16")], recipe.replace({"network.matmul_precision": "bf16"})
     reference = ListSink()
     train_cohort(recipe, variant, "pendulum", [0, 1, 2], reference)
     calls = {"n": 0}

@@ -426,3 +426,46 @@ def test_flat_adam_a_seed_alone_equals_that_seed_among_others_at_other_step_coun
         assert torch.equal(cohort[k][2], alone[k][0]), k
         assert torch.equal(state.m[k][2], state_alone.m[k][0]), k
     assert state.step.tolist() == [8, 2, 3, 10] and state_alone.step.tolist() == [3]
+
+
+# ---- the opt-in bf16 matrix products (network.matmul_precision) ---------------------------------
+
+
+def _low_is_fresh(net) -> bool:
+    """The bf16 copy the products read equals the fp32 master weights rounded now (no stale cache)."""
+    from lqrrepro.learn.nets import matmul_weights
+
+    return torch.equal(matmul_weights(net).flat, net.flat.to(torch.bfloat16))
+
+
+def test_bf16_dqn_keeps_fp32_state_reads_fresh_bf16_weights_and_stays_close_to_fp32():
+    batch = random_batch(3, 16, 2, 3, 1)
+    mask = torch.tensor([True, False, True])
+    fp32 = dqn.dqn_init(4, [400, 300], gens([0, 1, 2]), "cpu")
+    bf16 = dqn.dqn_init(4, [400, 300], gens([0, 1, 2]), "cpu", precision="bf16")
+    loss32, loss16 = _dqn_update(fp32, batch, mask, interval=2), _dqn_update(bf16, batch, mask, interval=2)
+    # the products differ in their last bits, the loss does not move by more than bf16's rounding
+    assert not torch.equal(loss32, loss16)
+    torch.testing.assert_close(loss16, loss32, rtol=2e-2, atol=0.0)
+    for u in range(1, 6):  # Adam steps, a masked seed, hard target copies every 2nd update
+        _dqn_update(bf16, random_batch(3, 16, 2, 3, 1, seed=u), mask, interval=2)
+        assert _low_is_fresh(bf16.q_net) and _low_is_fresh(bf16.q_target), u
+    for tensors in (bf16.q_net, bf16.adam.m, bf16.adam.v):
+        assert all(t.dtype == torch.float32 for t in tensors.values())  # master weights and moments
+    before = bf16.q_net.flat[1].clone()
+    _dqn_update(bf16, batch, mask)
+    assert torch.equal(bf16.q_net.flat[1], before)  # a masked seed stays bit-identical in bf16 too
+
+
+def test_bf16_ddpg_targets_and_test_policy_read_fresh_bf16_weights():
+    learner = ddpg.ddpg_init(3, 1, [400, 300], gens([0, 1]), "cpu", target_init="grl", tau=0.01,
+                             precision="bf16")  # fmt: skip
+    for u in range(1, 5):
+        ddpg.ddpg_update(learner, random_batch(2, 16, 2, 3, 1, seed=u), torch.ones(2, dtype=torch.bool),
+                         **_ddpg_kwargs(interval=2))  # fmt: skip
+        for net in (learner.actor, learner.critic, learner.actor_target, learner.critic_target):
+            assert net.precision == "bf16" and _low_is_fresh(net), u
+    from lqrrepro.learn.nets import select
+
+    policy = select(learner.actor, torch.tensor([1]))
+    assert policy.precision == "bf16" and torch.equal(policy.flat[0], learner.actor.flat[1])

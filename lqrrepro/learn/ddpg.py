@@ -84,6 +84,7 @@ def ddpg_init(
     *,
     target_init: str = "copy",
     tau: float = 1.0,
+    precision: str = "fp32",
 ) -> DdpgLearner:
     """Actor first, then critic, then (``target_init="grl"``) each target's own init, per seed.
 
@@ -92,12 +93,13 @@ def ddpg_init(
     ``synchronize()`` at reset blends it once, ``theta' = tau theta + (1 - tau) theta'_init`` (GRL
     ``base/include/grl/representation.h`` ``synchronize``, which ignores its force flag since 997b0d3c).
     The extra draws come after the online networks' from the same init generator, so the online networks
-    are the same in both modes.
+    are the same in both modes. ``precision``: what the networks' matrix products compute in
+    (``network.matmul_precision``; weights, gradients and Adam state are fp32 either way).
     """
     if target_init not in TARGET_INITS:
         raise ValueError(f"unknown target_init {target_init!r}; valid: {', '.join(TARGET_INITS)}")
-    actor = init_actor(feature_dim, action_dim, hidden, generators, device)
-    crit = init_critic(feature_dim, action_dim, hidden, generators, device)
+    actor = init_actor(feature_dim, action_dim, hidden, generators, device, precision)
+    crit = init_critic(feature_dim, action_dim, hidden, generators, device, precision)
     for p in [*actor.values(), *crit.values()]:
         p.requires_grad_(True)
     if target_init == "grl":
@@ -120,7 +122,7 @@ def _blend(net: Params, target: Params, tau: float) -> Params:
     """theta' <- tau theta + (1 - tau) theta', the soft update's arithmetic, as a new target."""
     with torch.no_grad():
         if isinstance(net, Net) and isinstance(target, Net):  # the same arithmetic on the whole buffer
-            return Net.from_flat(tau * net.flat + (1.0 - tau) * target.flat, net.layout)
+            return Net.from_flat(tau * net.flat + (1.0 - tau) * target.flat, net.layout, net.precision)
         return {k: tau * p.detach() + (1.0 - tau) * target[k] for k, p in net.items()}
 
 
@@ -286,7 +288,7 @@ def make_algorithm(
     def init(generators: Sequence[torch.Generator]) -> DdpgLearner:
         return ddpg_init(
             task.feature_dim, task.action_dim, recipe.network.hidden, generators, device,
-            target_init=cfg.target_init, tau=cfg.tau,
+            target_init=cfg.target_init, tau=cfg.tau, precision=recipe.network.matmul_precision,
         )  # fmt: skip
 
     def best_of(crit: Params, feat: Tensor, mu: np.ndarray, extra: Tensor) -> tuple[Tensor, np.ndarray]:

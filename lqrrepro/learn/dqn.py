@@ -81,9 +81,15 @@ class DqnLearner:
 
 
 def dqn_init(
-    input_dim: int, hidden: Sequence[int], generators: Sequence[torch.Generator], device: str
+    input_dim: int,
+    hidden: Sequence[int],
+    generators: Sequence[torch.Generator],
+    device: str,
+    precision: str = "fp32",
 ) -> DqnLearner:
-    q_net = init_q_net(input_dim, hidden, generators, device)
+    """The Q network and its target (an exact copy), Adam state, counters; ``precision`` is what the
+    networks' matrix products compute in (``network.matmul_precision``)."""
+    q_net = init_q_net(input_dim, hidden, generators, device, precision)
     for p in q_net.values():
         p.requires_grad_(True)
     return DqnLearner(
@@ -313,7 +319,10 @@ def make_algorithm(
     betas = (adam.beta1, adam.beta2)
 
     def init(generators: Sequence[torch.Generator]) -> DqnLearner:
-        return dqn_init(task.feature_dim + options.width, recipe.network.hidden, generators, device)
+        return dqn_init(
+            task.feature_dim + options.width, recipe.network.hidden, generators, device,
+            recipe.network.matmul_precision,
+        )  # fmt: skip
 
     # ALGO LOGIC: epsilon-greedy over every option, each seed from its own stream
     def act(state: CohortState, obs: np.ndarray, feat: Tensor, active: np.ndarray):

@@ -20,6 +20,14 @@ Glorot-uniform, ``U(-l, l)`` with ``l = sqrt(6 / (fan_in + fan_out))``, biases z
 weights from its own ``torch.Generator``, layer by layer in order, so a seed's network does not depend on
 which cohort it is in.
 
+Matrix-product precision (``network.matmul_precision``): a :class:`Net` made with ``precision="bf16"``
+keeps its fp32 buffer (the master weights; gradients and Adam moments stay fp32 too) and a bfloat16 copy
+of it that the matrix products read (:func:`matmul_weights`, remade whenever the buffer changed, which
+torch's version counter of ``flat`` says). Every matrix product of such a network, forward and backward,
+rounds its operands to bf16, multiplies them with fp32 accumulation (oneDNN; AMX where the CPU has it)
+and returns the product rounded to bf16, then widened to fp32; biases, activations, the loss and Adam are
+fp32. ``"fp32"`` is the default and computes exactly as before the setting existed.
+
 Networks (decisions.md "Learning protocol"):
 
 - ``q_net``: Q(s, a), input ``[features(s), action input]``, ``400 relu -> 300 relu -> 1``.
@@ -47,6 +55,9 @@ def glorot_uniform(fan_in: int, fan_out: int, generators: Sequence[torch.Generat
     return (torch.stack(draws) * 2.0 - 1.0) * limit
 
 
+MATMUL_PRECISIONS = ("fp32", "bf16")
+"``network.matmul_precision``: what the matrix products compute in (module docstring)"
+
 ALIGN = 16
 "floats: a 64-byte cache line, and a whole number of the fused Adam kernel's vectors (AVX-512: 16, AVX2: 8)"
 
@@ -60,11 +71,17 @@ class Net(dict[str, Tensor]):
 
     flat: Tensor
     layout: dict[str, tuple[int, tuple[int, ...]]]
+    precision: str = "fp32"
+    "what its matrix products compute in (:data:`MATMUL_PRECISIONS`)"
 
     @staticmethod
-    def from_flat(flat: Tensor, layout: dict[str, tuple[int, tuple[int, ...]]]) -> Net:
+    def from_flat(
+        flat: Tensor, layout: dict[str, tuple[int, tuple[int, ...]]], precision: str = "fp32"
+    ) -> Net:
+        if precision not in MATMUL_PRECISIONS:
+            raise ValueError(f"unknown matmul precision {precision!r}; valid: {', '.join(MATMUL_PRECISIONS)}")
         net = Net()
-        net.flat, net.layout = flat, layout
+        net.flat, net.layout, net.precision = flat, layout, precision
         S = flat.shape[0]
         for name, (offset, shape) in layout.items():
             size = math.prod(shape)
@@ -79,6 +96,23 @@ def net_layout(shapes: dict[str, tuple[int, ...]]) -> tuple[dict[str, tuple[int,
         layout[name] = (offset, tuple(shape))
         offset += math.prod(shape)
     return layout, -(-offset // ALIGN) * ALIGN
+
+
+def matmul_weights(net: Params) -> Params:
+    """The tensors ``net``'s matrix products read: ``net`` itself, or for a bf16 :class:`Net` its bf16 copy
+    (a Net of the same layout), cast again only when ``net.flat`` changed since (its version counter,
+    which every in-place write through any view bumps: Adam, target copies, checkpoint restores)."""
+    if not isinstance(net, Net) or net.precision == "fp32":
+        return net
+    low: Net | None = getattr(net, "low", None)
+    version = net.flat._version
+    if low is None:
+        low = net.low = Net.from_flat(torch.empty_like(net.flat, dtype=torch.bfloat16), net.layout)
+    elif net.low_version == version:
+        return low
+    low.flat.copy_(net.flat)
+    net.low_version = version
+    return low
 
 
 def zeros_like_net(net: Params) -> Params:
@@ -100,15 +134,20 @@ def gradient_buffer(net: Params) -> Params:
 
 
 def init_layers(
-    fans: Sequence[tuple[int, int]], generators: Sequence[torch.Generator], device: str | torch.device = "cpu"
+    fans: Sequence[tuple[int, int]],
+    generators: Sequence[torch.Generator],
+    device: str | torch.device = "cpu",
+    precision: str = "fp32",
 ) -> Net:
-    """A batched stack of dense layers with Glorot weights and zero biases; ``fans[i] = (in_i, out_i)``."""
+    """A batched stack of dense layers with Glorot weights and zero biases; ``fans[i] = (in_i, out_i)``.
+
+    ``precision``: what its matrix products compute in (the weights are fp32 either way)."""
     S = len(generators)
     shapes: dict[str, tuple[int, ...]] = {}
     for i, (fan_in, fan_out) in enumerate(fans):
         shapes[f"w{i}"], shapes[f"b{i}"] = (fan_in, fan_out), (1, fan_out)
     layout, P = net_layout(shapes)
-    net = Net.from_flat(torch.zeros((S, P), dtype=torch.float32, device=device), layout)
+    net = Net.from_flat(torch.zeros((S, P), dtype=torch.float32, device=device), layout, precision)
     with torch.no_grad():
         for i, (fan_in, fan_out) in enumerate(fans):
             net[f"w{i}"].copy_(glorot_uniform(fan_in, fan_out, generators))  # biases stay zero
@@ -116,10 +155,13 @@ def init_layers(
 
 
 def init_mlp(
-    sizes: Sequence[int], generators: Sequence[torch.Generator], device: str | torch.device = "cpu"
+    sizes: Sequence[int],
+    generators: Sequence[torch.Generator],
+    device: str | torch.device = "cpu",
+    precision: str = "fp32",
 ) -> Params:
     """A batched MLP with layer widths ``sizes = [in, h1, ..., out]``."""
-    return init_layers(list(zip(sizes[:-1], sizes[1:], strict=True)), generators, device)
+    return init_layers(list(zip(sizes[:-1], sizes[1:], strict=True)), generators, device, precision)
 
 
 def dense(b: Tensor, x: Tensor, w: Tensor) -> Tensor:
@@ -132,20 +174,36 @@ def dense(b: Tensor, x: Tensor, w: Tensor) -> Tensor:
     gradient is exactly the seed's own. Measured on this machine's CPU (MKL): every other layer shape
     of the paper's networks, forward and backward, is bit-identical between S = 1 and S >= 2;
     ``tests/test_learn_cohort.py`` checks the whole loop.
+
+    A bf16 ``w`` (:func:`matmul_weights` of a bf16 network) makes it ``b + bf16(x) @ w`` in fp32.
     """
+    if w.dtype == torch.bfloat16:
+        return _bmm(x, w) + b
     if x.shape[0] == 1 and w.shape[-1] == 1:
         return torch.baddbmm(torch.cat([b, b]), torch.cat([x, x]), torch.cat([w, w]))[:1]
     return torch.baddbmm(b, x, w)
 
 
-def _bmm(a: Tensor, b: Tensor, out: Tensor | None = None) -> Tensor:
+def _bmm(a: Tensor, b: Tensor, out: Tensor | None = None, low: bool = False) -> Tensor:
     """``a @ b`` per seed, into ``out`` (a view of a :class:`Net` buffer) if given.
 
     Into a buffer view, torch multiplies seed by seed (one ``mm`` each; a strided result rules out the
     batched kernel), and a seed alone gives the same bits (measured for every layer shape of the paper's
     networks). Into a new tensor, the batched kernel runs, and a batch of one seed with a unit dimension
     is computed as a batch of two (the seed twice), as in :func:`dense`.
+
+    ``low`` (or a bf16 operand): both operands rounded to bf16, the batched bf16 kernel, the product
+    widened to fp32 (and copied into ``out`` if given). The bf16 kernel gives a lone seed other bits than
+    a batch for some shapes with no unit dimension too (``g @ w^T`` of the 300 x 400 layer, measured), so
+    a lone seed is always computed as a batch of two there.
     """
+    if low or a.dtype == torch.bfloat16 or b.dtype == torch.bfloat16:
+        a, b = a.to(torch.bfloat16), b.to(torch.bfloat16)
+        if a.shape[0] == 1:
+            product = torch.bmm(_twice(a), _twice(b))[:1]
+        else:
+            product = torch.bmm(a, b)
+        return product.float() if out is None else out.copy_(product)
     if out is not None:
         return torch.bmm(a, b, out=out)
     if a.shape[0] == 1 and 1 in (a.shape[1], a.shape[2], b.shape[2]):
@@ -153,14 +211,22 @@ def _bmm(a: Tensor, b: Tensor, out: Tensor | None = None) -> Tensor:
     return torch.bmm(a, b)
 
 
+def _twice(t: Tensor) -> Tensor:
+    """(1, m, n) -> (2, m, n), the seed twice, in the same inner layout (a transposed view stays one):
+    the bf16 kernel's blocking follows the operands' layout, and the lone seed must match a cohort's."""
+    if t.dim() == 3 and t.stride(-2) == 1 and t.stride(-1) != 1:
+        return torch.cat([t.mT, t.mT]).mT
+    return torch.cat([t, t])
+
+
 def mlp(params: Params, x: Tensor, out: str = "linear") -> Tensor:
     """Forward pass: ReLU between layers, ``out`` = ``"linear"`` or ``"tanh"`` on the last.
 
     x: (S, B, in) -> (S, B, out).
     """
-    n = len(params) // 2
+    n, weights = len(params) // 2, matmul_weights(params)
     for i in range(n):
-        x = dense(params[f"b{i}"], x, params[f"w{i}"])  # (S, B, out_i)
+        x = dense(params[f"b{i}"], x, weights[f"w{i}"])  # (S, B, out_i)
         if i < n - 1:
             x = torch.relu(x)
     return torch.tanh(x) if out == "tanh" else x
@@ -170,10 +236,14 @@ def mlp(params: Params, x: Tensor, out: str = "linear") -> Tensor:
 
 
 def init_q_net(
-    input_dim: int, hidden: Sequence[int], generators: Sequence[torch.Generator], device: str = "cpu"
+    input_dim: int,
+    hidden: Sequence[int],
+    generators: Sequence[torch.Generator],
+    device: str = "cpu",
+    precision: str = "fp32",
 ) -> Params:
     """Q(s, a) with the action as an input and one output: ``[input_dim, *hidden, 1]``."""
-    return init_mlp([input_dim, *hidden, 1], generators, device)
+    return init_mlp([input_dim, *hidden, 1], generators, device, precision)
 
 
 def init_actor(
@@ -182,9 +252,10 @@ def init_actor(
     hidden: Sequence[int],
     generators: Sequence[torch.Generator],
     device: str = "cpu",
+    precision: str = "fp32",
 ) -> Params:
     """mu(s): ``[feature_dim, *hidden, action_dim]``, tanh output (use ``mlp(..., out="tanh")``)."""
-    return init_mlp([feature_dim, *hidden, action_dim], generators, device)
+    return init_mlp([feature_dim, *hidden, action_dim], generators, device, precision)
 
 
 def init_critic(
@@ -193,21 +264,22 @@ def init_critic(
     hidden: Sequence[int],
     generators: Sequence[torch.Generator],
     device: str = "cpu",
+    precision: str = "fp32",
 ) -> Params:
     """DDPG critic: ``feature_dim -> h1``; ``h1 + action_dim -> h2 -> ... -> 1`` (action at layer 2)."""
     h = list(hidden)
     fans = [(feature_dim, h[0]), (h[0] + action_dim, h[1])]
     fans += list(zip(h[1:-1], h[2:], strict=True)) + [(h[-1], 1)]
-    return init_layers(fans, generators, device)
+    return init_layers(fans, generators, device, precision)
 
 
 def critic(params: Params, features: Tensor, action_in: Tensor) -> Tensor:
     """Q(s, a) of the DDPG critic. features (S, B, f), action_in (S, B, m) normalised -> (S, B)."""
-    n = len(params) // 2
-    h = torch.relu(dense(params["b0"], features, params["w0"]))  # (S, B, h1)
+    n, weights = len(params) // 2, matmul_weights(params)
+    h = torch.relu(dense(params["b0"], features, weights["w0"]))  # (S, B, h1)
     h = torch.cat([h, action_in], dim=-1)  # (S, B, h1 + m)
     for i in range(1, n):
-        h = dense(params[f"b{i}"], h, params[f"w{i}"])
+        h = dense(params[f"b{i}"], h, weights[f"w{i}"])
         if i < n - 1:
             h = torch.relu(h)
     return h.squeeze(-1)  # (S, B)
@@ -228,11 +300,11 @@ def q_values(params: Params, features: Tensor, action_in: Tensor) -> Tensor:
 
 def mlp_forward(params: Params, x: Tensor, out: str = "linear") -> tuple[Tensor, list[Tensor]]:
     """:func:`mlp` (same operations, same bits) that also returns each layer's input for the backward."""
-    n = len(params) // 2
+    n, weights = len(params) // 2, matmul_weights(params)
     inputs = []
     for i in range(n):
         inputs.append(x)
-        x = dense(params[f"b{i}"], x, params[f"w{i}"])
+        x = dense(params[f"b{i}"], x, weights[f"w{i}"])
         if i < n - 1:
             x = torch.relu(x)
     return (torch.tanh(x) if out == "tanh" else x), inputs
@@ -240,9 +312,11 @@ def mlp_forward(params: Params, x: Tensor, out: str = "linear") -> tuple[Tensor,
 
 def _dense_backward(params: Params, i: int, x: Tensor, g: Tensor, grads: Params | None) -> None:
     """Layer i's parameter gradients for output gradient g (S, B, out): baddbmm's autograd formulas,
-    ``dW = x^T g`` and ``db = sum_b g`` (autograd's reduction of the broadcast bias)."""
+    ``dW = x^T g`` and ``db = sum_b g`` (autograd's reduction of the broadcast bias); ``dW`` in bf16 for a
+    bf16 network."""
     if grads is not None:
-        _bmm(x.transpose(1, 2), g, out=grads[f"w{i}"])
+        low = isinstance(params, Net) and params.precision == "bf16"
+        _bmm(x.transpose(1, 2), g, out=grads[f"w{i}"], low=low)
         grads[f"b{i}"].copy_(g.sum(dim=1, keepdim=True))
 
 
@@ -262,13 +336,13 @@ def mlp_backward(
 ) -> Tensor | None:
     """Backward of :func:`mlp_forward`: parameter gradients into ``grads`` (None: skip them); the gradient
     of the input (S, B, in) if ``input_grad``. ``y`` is the forward's output (tanh's backward reads it)."""
-    n = len(params) // 2
+    n, weights = len(params) // 2, matmul_weights(params)
     g = torch.ops.aten.tanh_backward(grad_y, y) if out == "tanh" else grad_y
     for i in reversed(range(n)):
         _dense_backward(params, i, inputs[i], g, grads)
         if i == 0 and not input_grad:
             return None
-        g = _bmm(g, params[f"w{i}"].transpose(1, 2))  # (S, B, in_i)
+        g = _bmm(g, weights[f"w{i}"].transpose(1, 2))  # (S, B, in_i)
         if i > 0:
             g = _relu_backward(g, inputs[i])
     return g
@@ -276,12 +350,12 @@ def mlp_backward(
 
 def critic_forward(params: Params, features: Tensor, action_in: Tensor) -> tuple[Tensor, list[Tensor]]:
     """:func:`critic` (same bits) with the layer inputs kept. -> (S, B), inputs."""
-    n = len(params) // 2
-    h = torch.relu(dense(params["b0"], features, params["w0"]))
+    n, weights = len(params) // 2, matmul_weights(params)
+    h = torch.relu(dense(params["b0"], features, weights["w0"]))
     h = torch.cat([h, action_in], dim=-1)
     inputs = [features, h]
     for i in range(1, n):
-        h = dense(params[f"b{i}"], h, params[f"w{i}"])
+        h = dense(params[f"b{i}"], h, weights[f"w{i}"])
         if i < n - 1:
             h = torch.relu(h)
             inputs.append(h)
@@ -294,28 +368,31 @@ def critic_backward(
     """Backward of :func:`critic_forward` for grad_q (S, B): parameter gradients into ``grads`` (None:
     skip them, and the first layer too); the gradient of the action input (S, B, m) if ``action_grad``,
     through the action's rows of the second layer only."""
-    n = len(params) // 2
+    n, weights = len(params) // 2, matmul_weights(params)
     g = grad_q.unsqueeze(-1)  # (S, B, 1)
     for i in reversed(range(1, n)):
         _dense_backward(params, i, inputs[i], g, grads)
         if i == 1:
             break
-        g = _relu_backward(_bmm(g, params[f"w{i}"].transpose(1, 2)), inputs[i])
+        g = _relu_backward(_bmm(g, weights[f"w{i}"].transpose(1, 2)), inputs[i])
     h1 = params["b0"].shape[-1]
-    ga = _bmm(g, params["w1"][:, h1:].transpose(1, 2)) if action_grad else None
+    ga = _bmm(g, weights["w1"][:, h1:].transpose(1, 2)) if action_grad else None
     if grads is not None:
-        gh = _relu_backward(_bmm(g, params["w1"][:, :h1].transpose(1, 2)), inputs[1][..., :h1])
+        gh = _relu_backward(_bmm(g, weights["w1"][:, :h1].transpose(1, 2)), inputs[1][..., :h1])
         _dense_backward(params, 0, inputs[0], gh, grads)
     return ga
 
 
 def select(params: Params, index: Tensor) -> Params:
-    """The networks of a subset of seeds, as copies: ``index`` (S',) long."""
+    """The networks of a subset of seeds, as copies: ``index`` (S',) long (a :class:`Net` of a bf16 Net,
+    so a test policy computes in its learner's precision; plain tensors otherwise, as always)."""
+    if isinstance(params, Net) and params.precision != "fp32":
+        return Net.from_flat(params.flat.detach().index_select(0, index), params.layout, params.precision)
     return {k: v.index_select(0, index) for k, v in params.items()}
 
 
 def clone(params: Params) -> Params:
     """A detached copy (a target network), in the same layout."""
     if isinstance(params, Net):
-        return Net.from_flat(params.flat.detach().clone(), params.layout)
+        return Net.from_flat(params.flat.detach().clone(), params.layout, params.precision)
     return {k: v.detach().clone() for k, v in params.items()}

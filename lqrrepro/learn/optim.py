@@ -128,6 +128,9 @@ def adam_step(
             amsgrad=False,
             maximize=False,
         )
+    if flat:  # the kernel does not bump the buffers' version counters; nets.matmul_weights reads them
+        for b in (params, state.m, state.v):
+            torch.autograd.graph.increment_version(b.flat)
     state.step.copy_(new_step)
 
 
