@@ -15,10 +15,12 @@ from lqrrepro.analysis.stats import (
     RiseRule,
     bold_cells,
     cell_summaries,
+    censored_rise_values,
     end_count,
     end_performance,
     mean_ci,
     published_cells,
+    rank_permutation_p,
     rise_rule,
     rise_time,
     run_summaries,
@@ -265,3 +267,44 @@ def test_docstring_examples_of_the_analysis_modules() -> None:
     for module in (lqrrepro.analysis.stats, lqrrepro.analysis.table, lqrrepro.analysis.figures):
         result = doctest.testmod(module)
         assert result.attempted > 0 and result.failed == 0, module.__name__
+
+
+# ---------------------------------------------------------------------------------------------
+# Two-sample tests (sensitivity rows against the recipe's own).
+
+
+def test_rank_permutation_p_is_the_exact_mann_whitney_test_without_ties() -> None:
+    rng = np.random.default_rng(3)
+    for shift in (0.0, 0.7, 2.0):
+        x, y = rng.normal(size=10), rng.normal(shift, size=10)
+        exact = sps.mannwhitneyu(x, y, method="exact").pvalue
+        assert rank_permutation_p(x, y) == pytest.approx(exact, rel=1e-12)
+    # separated samples: the smallest two-sided p of 5 + 5 runs is 2 / C(10, 5)
+    assert rank_permutation_p(np.arange(5.0), np.arange(5.0) + 10) == pytest.approx(2 / 252)
+
+
+def test_rank_permutation_p_with_ties_and_small_or_large_samples() -> None:
+    assert rank_permutation_p(np.ones(4), np.ones(6)) == 1.0  # all tie: no evidence
+    assert math.isnan(rank_permutation_p(np.array([1.0]), np.arange(5.0)))
+    # a tie across the samples counts half (midranks): 3 of the 6 splits of (1, 2 | 2, 3) are as extreme
+    assert rank_permutation_p(np.array([1.0, 2.0]), np.array([2.0, 3.0])) == pytest.approx(4 / 6)
+    # beyond the exact limit: Monte Carlo, reproducible, close to the normal approximation
+    rng = np.random.default_rng(4)
+    x, y = rng.normal(size=40), rng.normal(0.5, size=40)
+    p = rank_permutation_p(x, y)
+    assert p == rank_permutation_p(x, y)
+    assert p == pytest.approx(sps.mannwhitneyu(x, y).pvalue, abs=0.01)
+
+
+def test_censored_rise_times_tie_above_every_risen_run() -> None:
+    rise = np.array([300.0, 900.0, 450.0, 900.0])
+    censored = np.array([False, True, False, True])
+    assert censored_rise_values(rise, censored, 900.0).tolist() == [300.0, 900.0, 450.0, 900.0]
+    # against a sample with a shorter run length, both are censored at it: a rise after 600 s is unknown
+    assert censored_rise_values(rise, censored, 600.0).tolist() == [300.0, 600.0, 450.0, 600.0]
+    # every run censored on both sides: identical distributions as far as can be known
+    all_censored = censored_rise_values(np.full(5, 900.0), np.ones(5, bool), 900.0)
+    assert rank_permutation_p(all_censored, all_censored.copy()) == 1.0
+    # censored runs rank above risen ones: 5 risen against 5 censored is the most extreme split
+    risen = censored_rise_values(np.full(5, 899.0), np.zeros(5, bool), 900.0)
+    assert rank_permutation_p(risen, all_censored) == pytest.approx(2 / 252)

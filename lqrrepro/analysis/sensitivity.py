@@ -8,6 +8,18 @@ by (variant, task, value); R's own runs are the row of R's value (a variant and 
 another value is left out when others have one: the key did not vary there). Each row carries rise time
 and end performance (mean +- 95 % CI, n, censored runs) under the recipe's rise rule, the published cell,
 and whether they are consistent (the cell rule of ``compare``: ``|ours - paper| <= sqrt(ci^2 + ci_paper^2)``).
+
+Each row of another value than the recipe's also carries two-sample p-values against the recipe's own
+row of that variant and task (``rise_p``, ``end_p``): is the distribution over seeds of the rise time, and
+of the end performance, consistent with the recipe's? Both are the exact permutation test of the
+Wilcoxon-Mann-Whitney rank sum (``stats.rank_permutation_p``); the rise times enter with their censoring
+(runs that never rose tie above every risen run, both sides censored at the shorter run length:
+Gehan's test, ``stats.censored_rise_values``). A rank test because the per-seed distributions are not
+normal (failed seeds make them bimodal) and, at 10 seeds a side, the permutation null is exact where
+t-tests and asymptotic approximations are not; Gehan rather than the log-rank test because every
+censoring happens at one time, the run length, after all observed rises, where Gehan's statistic is the
+plain rank sum and the log-rank test's proportional-hazards weighting buys nothing. The p-values are per
+row, not corrected for the number of rows compared.
 All pure: :mod:`lqrrepro.commands.sensitivity` reads the database.
 """
 
@@ -20,7 +32,15 @@ from typing import Any
 
 import pandas as pd
 
-from lqrrepro.analysis.stats import PAPER_ENVS, PAPER_VARIANTS, AnalysisError, cell_summaries, run_summaries
+from lqrrepro.analysis.stats import (
+    PAPER_ENVS,
+    PAPER_VARIANTS,
+    AnalysisError,
+    cell_summaries,
+    censored_rise_values,
+    rank_permutation_p,
+    run_summaries,
+)
 from lqrrepro.analysis.table import ENV_TITLES, format_mean_ci, run_length_s, table_spec
 from lqrrepro.recipe import Recipe, RecipeError, get_path
 
@@ -43,6 +63,8 @@ SENSITIVITY_COLUMNS = (
     "paper_end_ci",
     "rise_consistent",
     "end_consistent",
+    "rise_p",
+    "end_p",
 )
 
 
@@ -117,6 +139,7 @@ def sensitivity_table(
         value = tuple(row.point.get(k, base_v) for k, base_v in zip(keys, recipe_value, strict=True))
         groups.setdefault(tuple(json.dumps(v) for v in value), []).append(int(row.run_id))
     paper = published.set_index(["variant", "env", "metric"])
+    per_run: dict[tuple[str, ...], tuple[pd.DataFrame, dict[str, float]]] = {}  # by JSON of the value
     for value_key, run_ids in groups.items():
         value = tuple(json.loads(v) for v in value_key)
         varied = recipe.replace(dict(zip(keys, value, strict=True)))
@@ -124,7 +147,9 @@ def sensitivity_table(
         if eps.empty:
             continue
         lengths = {e: run_length_s(varied, e) for e in spec.envs}
-        cells = cell_summaries(run_summaries(eps, spec.rise_rules, lengths))
+        summaries = run_summaries(eps, spec.rise_rules, lengths)
+        per_run[value_key] = (summaries, lengths)
+        cells = cell_summaries(summaries)
         for (variant, env), g in cells.groupby(["variant", "env"], sort=False):
             c = g.set_index("metric")
             row: dict[str, Any] = {
@@ -140,6 +165,7 @@ def sensitivity_table(
                 "end_mean": float(c.loc["end", "mean"]),
                 "end_ci": float(c.loc["end", "ci"]),
                 "_sort": value,
+                "_key": value_key,
             }
             for metric in ("rise", "end"):
                 pm, pc = (float("nan"), float("nan"))
@@ -152,6 +178,9 @@ def sensitivity_table(
                     pd.NA if pd.isna(bound) or pd.isna(pm) else bool(abs(ours - pm) <= bound)
                 )
             rows.append(row)
+    recipe_key = tuple(json.dumps(v) for v in recipe_value)
+    for row in rows:
+        row["rise_p"], row["end_p"] = _against_recipe(per_run, row.pop("_key"), recipe_key, row)
     out = pd.DataFrame(rows, columns=[*SENSITIVITY_COLUMNS, "_sort"])
     if out.empty:
         return out.drop(columns="_sort")
@@ -167,6 +196,33 @@ def sensitivity_table(
     out["_s"] = out["_sort"].map(_sortable)
     out = out.sort_values(["_v", "_e", "_s"], kind="stable")
     return out.drop(columns=["_sort", "_v", "_e", "_s"]).reset_index(drop=True)
+
+
+def _against_recipe(
+    per_run: Mapping[tuple[str, ...], tuple[pd.DataFrame, dict[str, float]]],
+    value: tuple[str, ...],
+    recipe_value: tuple[str, ...],
+    row: Mapping[str, Any],
+) -> tuple[float, float]:
+    """(rise p, end p) of the row's runs against the recipe value's runs of its variant and task; NaN for
+    the recipe's own row and where the recipe has no runs there (module docstring: the test)."""
+    if value == recipe_value or recipe_value not in per_run or value not in per_run:
+        return float("nan"), float("nan")
+
+    def runs_of(v: tuple[str, ...]) -> tuple[pd.DataFrame, float]:
+        frame, lengths = per_run[v]
+        sel = frame[(frame["variant"] == row["variant"]) & (frame["env"] == row["env"])]
+        return sel, lengths[row["env"]]
+
+    (ours, length), (base, base_length) = runs_of(value), runs_of(recipe_value)
+    if base.empty:
+        return float("nan"), float("nan")
+    censor_at = min(length, base_length)
+    rise_p = rank_permutation_p(
+        censored_rise_values(ours["rise"].to_numpy(), ours["censored"].to_numpy(), censor_at),
+        censored_rise_values(base["rise"].to_numpy(), base["censored"].to_numpy(), censor_at),
+    )
+    return rise_p, rank_permutation_p(ours["end"].to_numpy(), base["end"].to_numpy())
 
 
 def _sortable(value: tuple[Any, ...]) -> tuple[Any, ...]:
@@ -206,6 +262,11 @@ def _word(x: object) -> str:
     return "-" if x is pd.NA or x is None or (isinstance(x, float) and pd.isna(x)) else "yes" if x else "no"
 
 
+def _p(p: float) -> str:
+    """A p-value to 2 significant digits ("-" where there is none: the recipe's own row)."""
+    return "-" if pd.isna(p) else f"{p:.2g}"
+
+
 def _pair(mean: float, ci: float, censored: int = 0) -> str:
     m, c = format_mean_ci(mean, ci)
     cell = m if c == "-" else f"{m} ± {c}"
@@ -219,7 +280,7 @@ def render_sensitivity(table: pd.DataFrame, fmt: str) -> str:
     if fmt == "csv":
         return table.to_csv(index=False)
     head = ["variant", "task", "value", "n", "rise (s)", "paper rise", "consistent", "end perf", "paper end",
-            "consistent"]  # fmt: skip
+            "consistent", "rise p vs recipe", "end p vs recipe"]  # fmt: skip
     body = []
     for r in table.itertuples(index=False):
         value = f"{r.value} (recipe)" if r.recipe_value else r.value
@@ -227,7 +288,7 @@ def render_sensitivity(table: pd.DataFrame, fmt: str) -> str:
             r.variant, ENV_TITLES.get(r.env, r.env), value, str(r.n),
             _pair(r.rise_mean, r.rise_ci, r.n_censored), _pair(r.paper_rise_mean, r.paper_rise_ci),
             _word(r.rise_consistent), _pair(r.end_mean, r.end_ci), _pair(r.paper_end_mean, r.paper_end_ci),
-            _word(r.end_consistent),
+            _word(r.end_consistent), _p(r.rise_p), _p(r.end_p),
         ])  # fmt: skip
     if fmt == "markdown":
         lines = ["| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|"]

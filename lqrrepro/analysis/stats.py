@@ -282,6 +282,64 @@ def welch_p(mean1: float, ci1: float, n1: int, mean2: float, ci2: float, n2: int
     return float(res.pvalue)
 
 
+PERMUTATION_EXACT_LIMIT = 200_000
+"two samples with at most this many ways to split the pooled runs get an exact permutation p-value"
+PERMUTATION_RESAMPLES = 20_000
+"random relabellings above that limit (a fixed generator, so the p-value is reproducible)"
+
+
+def rank_permutation_p(x: np.ndarray, y: np.ndarray, *, seed: int = 0) -> float:
+    """Two-sided p-value that samples ``x`` and ``y`` (one value per run) come from one distribution.
+
+    The Wilcoxon-Mann-Whitney rank-sum statistic (midranks for ties) with its permutation distribution:
+    under the null every split of the pooled runs into groups of len(x) and len(y) is equally likely, so
+    p is the share of splits whose rank sum lies at least as far from its mean as the observed one. Exact
+    (every split enumerated) up to :data:`PERMUTATION_EXACT_LIMIT` splits (10 + 10 seeds: 184 756),
+    Monte Carlo with :data:`PERMUTATION_RESAMPLES` relabellings beyond (``(k + 1) / (R + 1)``).
+
+    Why this test: a rank statistic assumes no shape (end performances of a cell are often bimodal, some
+    seeds never learn), the permutation null gives the exact level at 10 seeds with ties, where the
+    normal approximation of ``mannwhitneyu`` is rough, and a censored rise time can be ranked exactly
+    (:func:`censored_rise_values`). NaN with fewer than 2 runs on a side; 1.0 when all values tie.
+    """
+    x, y = np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64)
+    n1, n2 = len(x), len(y)
+    if n1 < 2 or n2 < 2:
+        return math.nan
+    ranks = sps.rankdata(np.concatenate([x, y]))  # midranks
+    n = n1 + n2
+    center = n1 * (n + 1) / 2.0
+    observed = abs(ranks[:n1].sum() - center)
+    if math.comb(n, n1) <= PERMUTATION_EXACT_LIMIT:
+        import itertools
+
+        index = np.fromiter(
+            itertools.chain.from_iterable(itertools.combinations(range(n), n1)), dtype=np.int64
+        ).reshape(-1, n1)
+        sums = ranks[index].sum(axis=1)
+        extreme = np.abs(sums - center) >= observed - 1e-9 * n * n
+        return float(extreme.mean())
+    rng = np.random.default_rng(seed)
+    sums = np.array([ranks[rng.permutation(n)[:n1]].sum() for _ in range(PERMUTATION_RESAMPLES)])
+    k = int((np.abs(sums - center) >= observed - 1e-9 * n * n).sum())
+    return (k + 1) / (PERMUTATION_RESAMPLES + 1)
+
+
+def censored_rise_values(rise: np.ndarray, censored: np.ndarray, censor_at: float) -> np.ndarray:
+    """Rise times made comparable for :func:`rank_permutation_p`: every run censored at ``censor_at``.
+
+    A run that never rose is censored at its run length, after every rise time that was observed, so in
+    a rank test it ties with the other censored runs above all risen ones: with one censoring time for
+    both samples that *is* Gehan's generalised Wilcoxon test for censored data, and its permutation null
+    is exact. Two samples with different run lengths are both censored at the shorter one (pass it as
+    ``censor_at``): a rise later than that is then unknown for one sample and counts as censored in both.
+    """
+    rise = np.asarray(rise, dtype=np.float64)
+    out = np.minimum(rise, censor_at)
+    out[np.asarray(censored, dtype=bool)] = censor_at
+    return out
+
+
 # --------------------------------------------------------------------------------------------
 # Frames.
 # --------------------------------------------------------------------------------------------
