@@ -2,6 +2,7 @@
 
     .venv/bin/python bench/bench_learn.py [--steps 300] [--sizes 10] [--algos DQN,DDPG] [--rounds 3]
                                           [--paths bare,real] [--base /path/to/other/checkout] [--procs 1]
+                                          [--precisions fp32,bf16]
 
 Every measurement runs in a fresh child process with one torch thread, on the pendulum, with updates
 from the first step (``ddpg.warmup_transitions = 1``):
@@ -15,6 +16,8 @@ from the first step (``ddpg.warmup_transitions = 1``):
 - ``real S``: what ``lqrrepro run`` / ``work`` do: the paper's recipe as it is (its test cadence and a
   final test episode, its sink, a checkpoint per run at the end), here into a JSONL file and a
   checkpoint directory, run length 3 episodes;
+- ``--precisions fp32,bf16``: the bare and real rows once per ``network.matmul_precision`` (bf16: the
+  opt-in bf16 matrix products; the reference stays fp32);
 - ``--base DIR``: the bare and real rows again with the engine of another checkout (e.g. a
   ``git worktree`` of an older commit; its ``lqrrepro`` package is put first on the child's path), so
   before/after ratios come from one invocation.
@@ -193,7 +196,7 @@ def reference(algo: str, steps: int) -> np.ndarray:
     return steps / (_clock() - t0)
 
 
-def cohort(algo: str, S: int, steps: int, real: bool) -> np.ndarray:
+def cohort(algo: str, S: int, steps: int, real: bool, precision: str = "fp32") -> np.ndarray:
     """Seed-steps per second [CPU, wall] of train_cohort with S seeds, after its first SKIP steps."""
     from lqrrepro.learn.cohort import train_cohort
     from lqrrepro.learn.sink import JsonlSink, NullSink
@@ -208,7 +211,10 @@ def cohort(algo: str, S: int, steps: int, real: bool) -> np.ndarray:
             "protocol.test_interval=1000000",
         ]
     )
-    recipe = load_recipe("paper", [*length, "ddpg.warmup_transitions=1"])
+    overrides = [*length, "ddpg.warmup_transitions=1"]
+    if precision != "fp32":  # the field is newer than --base checkouts may be
+        overrides.append(f"network.matmul_precision={precision}")
+    recipe = load_recipe("paper", overrides)
     marks: dict[int, np.ndarray] = {}
 
     def on_progress(p) -> None:  # noqa: ANN001
@@ -234,19 +240,24 @@ def _clock() -> np.ndarray:
     return np.array([time.process_time(), time.perf_counter()])
 
 
-def _one(kind: str, algo: str, S: int, steps: int) -> dict[str, float]:
+def _one(kind: str, algo: str, S: int, steps: int, precision: str = "fp32") -> dict[str, float]:
     """One measurement in this process: seed-steps/s by CPU time and by wall time."""
     torch.set_num_threads(1)
     torch.set_flush_denormal(True)
-    rates = reference(algo, steps) if kind == "reference" else cohort(algo, S, steps, kind == "real")
+    if kind == "reference":
+        rates = reference(algo, steps)
+    else:
+        rates = cohort(algo, S, steps, kind == "real", precision)
     return {"cpu": float(rates[0]), "wall": float(rates[1])}
 
 
-def measure(kind: str, algo: str, S: int, steps: int, procs: int, base: str | None) -> dict[str, float]:
+def measure(
+    kind: str, algo: str, S: int, steps: int, procs: int, base: str | None, precision: str = "fp32"
+) -> dict[str, float]:
     """Seed-steps/s (cpu and wall; summed over ``procs`` copies at once) of one child run each."""
     code = (
         f"import sys, json; sys.path.insert(0, {str(BENCH_DIR)!r}); import bench_learn as b; "
-        f"print(json.dumps(b._one({kind!r}, {algo!r}, {S}, {steps})))"
+        f"print(json.dumps(b._one({kind!r}, {algo!r}, {S}, {steps}, {precision!r})))"
     )
     env = dict(os.environ)
     if base is not None:
@@ -270,6 +281,7 @@ def main() -> None:
     parser.add_argument("--paths", default="bare,real", help="bare: the training loop; real: run/work")
     parser.add_argument("--rounds", type=int, default=3)
     parser.add_argument("--procs", type=int, default=1)
+    parser.add_argument("--precisions", default="fp32", help="network.matmul_precision values: fp32,bf16")
     parser.add_argument(
         "--base", default=None, help="another checkout whose engine to measure beside this one"
     )
@@ -289,15 +301,23 @@ def main() -> None:
         "| vs reference | share of matmul rate |"
     )
     print("|---|---|---|---|---|---|---|---|")
+    precisions = args.precisions.split(",")
     for algo in args.algos.split(","):
-        rows = [("reference (1 seed, plain, fused Adam)", "-", "reference", 1, None)]
-        rows += [(f"{p} S={S}", name, p, S, root) for S in sizes for p in paths for name, root in engines]
+        rows = [("reference (1 seed, plain, fused Adam)", "-", "reference", 1, None, "fp32")]
+        rows += [
+            (f"{p} S={S}" + ("" if prec == "fp32" else f" {prec}"), name, p, S, root, prec)
+            for S in sizes
+            for p in paths
+            for prec in precisions
+            for name, root in engines
+            if prec == "fp32" or root is None  # an older checkout's recipe has no matmul_precision
+        ]
         got: dict[int, list[dict[str, float]]] = {i: [] for i in range(len(rows))}
         for _ in range(args.rounds):
-            for i, (_, _, kind, S, root) in enumerate(rows):
-                got[i].append(measure(kind, algo, S, args.steps, args.procs, root))
+            for i, (_, _, kind, S, root, prec) in enumerate(rows):
+                got[i].append(measure(kind, algo, S, args.steps, args.procs, root, prec))
         flops = flops_per_seed_step(algo)
-        for i, (label, engine, _, _, _) in enumerate(rows):
+        for i, (label, engine, *_) in enumerate(rows):
             cpu = statistics.median(r["cpu"] for r in got[i])
             wall = statistics.median(r["wall"] for r in got[i])
             ratio_cpu = statistics.median(

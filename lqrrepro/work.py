@@ -78,11 +78,15 @@ class WorkerStopped(LqrreproError):
     """A worker gave up: the database stayed unavailable through every retry."""
 
 
+DEFAULT_COHORT = 20
+"``work --cohort``'s default: most runs (seeds) a worker trains in lockstep"
+
+
 @dataclass(frozen=True)
 class WorkOptions:
     url: str
     jobs: int = 1
-    cohort_size: int = 20
+    cohort_size: int = DEFAULT_COHORT
     device: str = "cpu"
     checkpoint_dir: Path = Path("checkpoints")
     forever: bool = False

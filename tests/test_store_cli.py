@@ -62,10 +62,13 @@ def test_queue_all_is_idempotent(any_db_url: str) -> None:
 
 def test_queue_paper_sweep_size_and_dry_run(tmp_path: Path) -> None:
     db = tmp_path / "dry.db"
-    r = cli(f"sqlite:///{db}", "queue", "--all", "--dry-run")
+    r = cli(f"sqlite:///{db}", "queue", "--all", "--dry-run", "--calibrate-s", "0")
     assert r.exit_code == 0, r.output
     assert "Would queue recipe paper" in r.stdout and "= 720 runs" in r.stdout
-    assert "core-hours" in r.stdout
+    assert "Compute: 123,120,000 learning steps" in r.stdout
+    # no database and no calibration: no rate, and no number pretending to be one
+    assert "DQN pendulum (400x300, fp32, 4 x 16 per step): none" in r.stdout
+    assert "Wall time: no estimate" in r.stdout
     assert not db.exists(), "a dry run does not touch the database"
     r = cli(f"sqlite:///{db}", "queue", "--all")
     assert "Queued 720 new runs" in r.stdout

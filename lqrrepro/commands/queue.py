@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import typer
 
 from lqrrepro.commands._context import db_url
 from lqrrepro.errors import LqrreproError
-from lqrrepro.recipe import load_recipe
+from lqrrepro.recipe import Recipe, load_recipe
 from lqrrepro.store import Store, sweep
 
 
@@ -17,7 +19,21 @@ def queue(
     variant: list[str] = typer.Option([], "--variant", help="only this variant (repeatable)"),  # noqa: B008
     env: list[str] = typer.Option([], "--env", help="only this task (repeatable)"),  # noqa: B008
     seeds: str | None = typer.Option(None, "--seeds", help="seeds, e.g. 0-19 or 0,3,5-7"),
-    dry_run: bool = typer.Option(False, "--dry-run", help="show what would be queued and its compute"),
+    dry_run: bool = typer.Option(
+        False, "--dry-run", help="show what would be queued, its compute and the wall time of work -j JOBS"
+    ),
+    jobs: int | None = typer.Option(
+        None, "--jobs", "-j", help="--dry-run: the workers of the estimate (default: this machine's CPUs)"
+    ),
+    cohort: int | None = typer.Option(
+        None, "--cohort", help="--dry-run: work --cohort of the estimate (default: work's default)"
+    ),
+    calibrate_s: float = typer.Option(
+        3.0,
+        "--calibrate-s",
+        help="--dry-run: seconds of training per algorithm and task to measure a rate the database "
+        "has none for (0: none; those runs are left out of the estimate)",
+    ),  # fmt: skip
     set_: list[str] = typer.Option([], "--set", help="recipe override path.to.key=value (repeatable)"),  # noqa: B008
     grid: list[str] = typer.Option(  # noqa: B008
         [],
@@ -33,7 +49,7 @@ def queue(
     \b
         lqrrepro queue --all
         lqrrepro queue --recipe smoke --variant DQN --env pendulum --seeds 0-1
-        lqrrepro queue --all --dry-run
+        lqrrepro queue --all --dry-run    # what it would queue, and how long work -j $(nproc) takes
         lqrrepro queue --variant DDPG --env pendulum --seeds 0-4 --grid ddpg.actor_learning_rate=3e-4,1e-3
     """
     r = load_recipe(recipe, set_)
@@ -64,12 +80,8 @@ def queue(
         ests = [sweep.estimate(r.replace(p) if p else r, selection) for p in points]
         steps = sum(e.learning_steps for e in ests)
         updates = sum(e.updates for e in ests)
-        typer.echo(
-            f"Compute: {steps:,} learning steps, {updates:,} minibatch updates; roughly "
-            f"{sum(e.core_hours for e in ests):,.1f} core-hours for lone seeds at "
-            f"{sweep.UPDATES_PER_CORE_SECOND:.0f} updates/s per core (an upper bound; cohorts of seeds run "
-            "several times faster per run)"
-        )
+        typer.echo(f"Compute: {steps:,} learning steps, {updates:,} minibatch updates")
+        _echo_wall_time(ctx, r, points, selection, jobs, cohort, calibrate_s)
         return
     with Store.open(db_url(ctx)) as store:
         result = store.queue(specs)
@@ -78,3 +90,71 @@ def queue(
     typer.echo(f"Queued {result.queued} new runs of recipe {r.name} ({shape}) in {where}")
     if existing:
         typer.echo(f"Already in the database, left as they are: {existing}")
+
+
+def _echo_wall_time(
+    ctx: typer.Context,
+    recipe: Recipe,
+    points: list[dict[str, Any]],
+    selection: sweep.Selection,
+    jobs: int | None,
+    cohort: int | None,
+    calibrate_s: float,
+) -> None:
+    """The wall time of ``work -j jobs`` for the selection, from the rates the database's last ``work``
+    measured, else from a short calibration here (``store.sweep`` module docstring)."""
+    import os
+
+    from lqrrepro.work import DEFAULT_COHORT
+
+    jobs = (os.cpu_count() or 1) if jobs is None else jobs
+    cohort = DEFAULT_COHORT if cohort is None else cohort
+    if jobs < 1 or cohort < 1:
+        raise LqrreproError(f"--jobs {jobs} --cohort {cohort}: both must be at least 1")
+    if calibrate_s < 0:
+        raise LqrreproError(f"--calibrate-s {calibrate_s:g}: must be >= 0 (0: no calibration)")
+    measured: list[Any] = []
+    try:
+        with Store.open(db_url(ctx), create=False) as store:  # a dry run never creates the database
+            measured = store.cohort_rates()
+    except LqrreproError:
+        pass  # no database (yet), or one this lqrrepro cannot read: calibrate
+
+    def calibrating(key: sweep.CostKey, size: int) -> None:
+        typer.echo(
+            f"calibrating {sweep.describe_cost_key(key)}: {calibrate_s:g} s of {key[0]} at cohort {size}"
+        )
+
+    est, rates, wanted = sweep.sweep_wall_time(
+        recipe, points, selection, measured, jobs=jobs, cohort_size=cohort, calibrate_s=calibrate_s,
+        on_calibrate=calibrating,
+    )  # fmt: skip
+    typer.echo(f"Rates (seed-steps per second of one worker) on {platform_name()}:")
+    for key in wanted:
+        rate = rates.get(key)
+        if rate is None:
+            typer.echo(f"  {sweep.describe_cost_key(key)}: none (left out of the estimate)")
+        else:
+            typer.echo(
+                f"  {sweep.describe_cost_key(key)}: {rate.seed_steps_per_s:,.1f} "
+                f"at cohort {rate.cohort_size}, {rate.source}"
+            )
+    if not est.cohorts:
+        typer.echo(
+            "Wall time: no estimate (no rate; pass --calibrate-s SECONDS or run work on a sample first)"
+        )
+        return
+    partial = " for the runs with a rate" if est.missing else ""
+    typer.echo(
+        f"Wall time of work -j {jobs} --cohort {cohort}{partial}: about {sweep.format_duration(est.seconds)} "
+        f"({len(est.cohorts)} cohort{'' if len(est.cohorts) == 1 else 's'}, "
+        f"{sweep.format_duration(est.worker_seconds)} of one worker)"
+    )
+
+
+def platform_name() -> str:
+    """This host's name and CPU count, for the estimate's label."""
+    import os
+    import platform
+
+    return f"{platform.node()} ({os.cpu_count()} CPUs)"

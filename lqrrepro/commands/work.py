@@ -13,7 +13,7 @@ from rich.text import Text
 
 from lqrrepro.commands._context import db_url
 from lqrrepro.store import sweep
-from lqrrepro.work import DEFAULT_LEASE_S, Pool, PoolEvent, WorkOptions
+from lqrrepro.work import DEFAULT_COHORT, DEFAULT_LEASE_S, Pool, PoolEvent, WorkOptions
 
 
 def _duration(seconds: float) -> str:
@@ -59,7 +59,9 @@ def _event_line(ev: PoolEvent) -> str | None:
 def work(
     ctx: typer.Context,
     jobs: int = typer.Option(1, "-j", "--jobs", help="worker processes (one torch thread each)"),
-    cohort: int = typer.Option(20, "--cohort", help="most runs (seeds) a worker trains in lockstep"),
+    cohort: int = typer.Option(
+        DEFAULT_COHORT, "--cohort", help="most runs (seeds) a worker trains in lockstep"
+    ),
     device: str = typer.Option("cpu", "--device", help="torch device of the workers, e.g. cpu, cuda"),
     checkpoint_dir: Path = typer.Option(  # noqa: B008
         Path("checkpoints"), "--checkpoint-dir", help="per-run checkpoints; shared by all hosts of a queue"

@@ -179,6 +179,30 @@ class StatusReport:
 
 
 @dataclass(frozen=True)
+class CohortRate:
+    """How fast ``work`` trained one cohort (one claim, one lease token) from scratch to done."""
+
+    variant: str
+    env: str
+    cohort_size: int
+    "runs (seeds) in the cohort"
+    seed_steps: int
+    "learning steps of all its runs"
+    wall_s: float
+    "from the claim to the last run's completion, on the database's clock"
+    host: str
+    worker: str
+    started_at: float
+    finished_at: float
+    recipe_content: str
+    "the runs' recipe as JSON (what decides their cost: networks, precision, minibatches)"
+
+    @property
+    def seed_steps_per_s(self) -> float:
+        return self.seed_steps / self.wall_s if self.wall_s > 0 else math.nan
+
+
+@dataclass(frozen=True)
 class RetryResult:
     requeued: int
     exhausted: int
@@ -770,6 +794,61 @@ class Store:
 
     # ----------------------------------------------------------------------------------------
     # Reads for frames and tests.
+
+    def cohort_rates(self) -> list[CohortRate]:
+        """The real-path rate of every cohort ``work`` trained here from scratch to done, oldest first.
+
+        Read from what ``work`` writes anyway: the ``attempts`` of one lease token (its claim) and the
+        learning steps of their runs. A cohort with a resumed or unfinished run says nothing about a whole
+        run's cost and is left out, and so are imported runs (no wall time here)."""
+        with self.session(write=False) as s:
+            rows = s.execute(
+                select(
+                    AttemptModel.lease_token,
+                    AttemptModel.outcome,
+                    AttemptModel.resumed,
+                    AttemptModel.cohort_size,
+                    AttemptModel.host,
+                    AttemptModel.worker,
+                    AttemptModel.started_at,
+                    AttemptModel.finished_at,
+                    RunModel.variant,
+                    RunModel.env,
+                    RunModel.learning_steps,
+                    RunModel.recipe_content,
+                )  # fmt: skip
+                .join(RunModel, RunModel.run_id == AttemptModel.run_id)
+                .where(AttemptModel.outcome != "imported")
+                .order_by(AttemptModel.attempt_id)
+            ).all()
+        by_token: dict[str, list[Any]] = {}
+        for row in rows:
+            by_token.setdefault(row.lease_token, []).append(row)
+        out = []
+        for group in by_token.values():
+            first = group[0]
+            whole = len(group) == first.cohort_size and all(
+                r.outcome == "done" and not r.resumed and r.finished_at is not None and r.learning_steps
+                for r in group
+            )
+            if not whole:
+                continue
+            finished = max(r.finished_at for r in group)
+            out.append(
+                CohortRate(
+                    variant=first.variant,
+                    env=first.env,
+                    cohort_size=first.cohort_size,
+                    seed_steps=sum(int(r.learning_steps) for r in group),
+                    wall_s=finished - first.started_at,
+                    host=first.host,
+                    worker=first.worker,
+                    started_at=first.started_at,
+                    finished_at=finished,
+                    recipe_content=first.recipe_content,
+                )  # fmt: skip
+            )
+        return sorted(out, key=lambda c: c.finished_at)
 
     def attempts(self, run_id: int | None = None) -> list[dict[str, Any]]:
         """Provenance rows, oldest first."""

@@ -1,13 +1,25 @@
-"""From a recipe and a selection to the runs to queue, with a rough compute estimate.
+"""From a recipe and a selection to the runs to queue, with a compute and wall-time estimate.
 
 No SQL here: :func:`expand` builds :class:`RunSpec` rows that :meth:`Store.queue` inserts.
+
+Wall time (``queue --dry-run``): a run's cost is its learning steps at the rate its cohort trains them,
+in seed-steps per wall second of one worker, on the path users run (tests, sinks, checkpoints, the
+database). :func:`measured_rates` takes those rates from the cohorts the last ``work`` on the database
+finished (:meth:`Store.cohort_rates`); where there are none, ``queue`` measures them with a short
+calibration (:func:`lqrrepro.learn.calibrate.calibrate`). A rate is keyed by what decides the cost
+(:func:`cost_key`: algorithm, task, network widths, matrix-product precision, minibatch size and count),
+so a smoke sweep's small networks never price the paper's. :func:`wall_estimate` splits each (variant,
+task, grid point) into the cohorts ``work --cohort C`` claims and hands them, in queue order, to the
+first free of J workers, as ``work -j J`` does.
 """
 
 from __future__ import annotations
 
+import heapq
 import json
+import math
 import re
-from collections.abc import Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -325,3 +337,178 @@ def estimate(recipe: Recipe, selection: Selection) -> Estimate:
                 GroupEstimate(variant, env, selection.seeds, steps, steps * recipe.replay.updates_per_step)
             )
     return Estimate(tuple(groups))
+
+
+# --------------------------------------------------------------------------------------------
+# Wall time from measured rates.
+# --------------------------------------------------------------------------------------------
+
+CostKey = tuple[Any, ...]
+"(algorithm, task, hidden widths, matmul precision, batch size, updates per step): what a step costs"
+
+
+def cost_key(recipe: Recipe, variant: str, env: str) -> CostKey:
+    """What decides the cost of a learning step of (variant, env) under ``recipe`` (module docstring)."""
+    return (
+        variant.split("-", 1)[0].upper(),
+        env,
+        tuple(recipe.network.hidden),
+        recipe.network.matmul_precision,
+        recipe.replay.batch_size,
+        recipe.replay.updates_per_step,
+    )
+
+
+def describe_cost_key(key: CostKey) -> str:
+    algorithm, env, hidden, precision, batch, updates = key
+    return f"{algorithm} {env} ({'x'.join(map(str, hidden))}, {precision}, {updates} x {batch} per step)"
+
+
+@dataclass(frozen=True)
+class Rate:
+    """Seed-steps per wall second of one worker training a cohort of ``cohort_size`` seeds."""
+
+    seed_steps_per_s: float
+    cohort_size: int
+    source: str
+    "where the number comes from (the work on the database, or a calibration), for the output"
+
+
+def measured_rates(cohorts: Iterable[Any]) -> dict[CostKey, Rate]:
+    """Rates per cost key from :meth:`Store.cohort_rates`: the cohorts of the last ``work`` there.
+
+    The "last work" of a cost key is its cohorts that finished on the host of its latest cohort, within
+    the day before it; their seed-steps over their summed wall seconds, at their most common size.
+    """
+    by_key: dict[CostKey, list[Any]] = {}
+    recipes: dict[str, Recipe] = {}
+    for c in cohorts:
+        if c.recipe_content not in recipes:
+            try:
+                recipes[c.recipe_content] = Recipe.from_dict(json.loads(c.recipe_content))
+            except (LqrreproError, ValueError, TypeError):
+                continue  # a recipe this lqrrepro cannot read (an older schema): no rate from it
+        by_key.setdefault(cost_key(recipes[c.recipe_content], c.variant, c.env), []).append(c)
+    rates = {}
+    for key, group in by_key.items():
+        last = max(group, key=lambda c: c.finished_at)
+        recent = [c for c in group if c.host == last.host and c.finished_at >= last.finished_at - 86400.0]
+        steps, wall = sum(c.seed_steps for c in recent), sum(c.wall_s for c in recent)
+        if wall <= 0:
+            continue
+        sizes = [c.cohort_size for c in recent]
+        size = max(set(sizes), key=sizes.count)
+        n = len(recent)
+        rates[key] = Rate(
+            steps / wall, size, f"work on {last.host}: {n} cohort{'s' if n > 1 else ''} of {size} seeds"
+        )
+    return rates
+
+
+@dataclass(frozen=True)
+class CohortEstimate:
+    variant: str
+    env: str
+    seeds: int
+    seconds: float
+    rate: Rate
+
+
+@dataclass(frozen=True)
+class WallEstimate:
+    seconds: float
+    "wall seconds of ``work -j jobs`` for the whole selection"
+    worker_seconds: float
+    "the sum over cohorts (what one worker alone would take)"
+    cohorts: tuple[CohortEstimate, ...]
+    missing: tuple[CostKey, ...]
+    "cost keys with no rate: their runs are not in the estimate"
+
+
+def wall_estimate(
+    runs: Sequence[tuple[Recipe, str, str, int]],
+    rates: Mapping[CostKey, Rate],
+    jobs: int,
+    cohort_size: int,
+) -> WallEstimate:
+    """Wall time of ``work -j jobs --cohort cohort_size`` for ``runs``: (recipe, variant, env, number of
+    seeds) in queue order, one entry per (variant, task, grid point).
+
+    Each entry becomes ceil(seeds / cohort_size) cohorts as equal as the claim makes them (full ones
+    first); a cohort takes its seeds x learning steps per run / the rate of its cost key (the measured
+    seed-steps per second of one worker, taken as independent of the cohort size: the rate's own cohort
+    size is printed beside it); cohorts go in order to the first free worker.
+    """
+    cohorts: list[CohortEstimate] = []
+    missing: list[CostKey] = []
+    for recipe, variant, env, n_seeds in runs:
+        key = cost_key(recipe, variant, env)
+        rate = rates.get(key)
+        if rate is None or not rate.seed_steps_per_s > 0:
+            if key not in missing:
+                missing.append(key)
+            continue
+        steps = run_length(recipe.task(env)).expected_steps
+        left = n_seeds
+        while left > 0:
+            size = min(cohort_size, left)
+            left -= size
+            cohorts.append(CohortEstimate(variant, env, size, size * steps / rate.seed_steps_per_s, rate))
+    free = [0.0] * max(1, jobs)
+    for c in cohorts:
+        heapq.heapreplace(free, free[0] + c.seconds)  # the first worker to become free takes it
+    return WallEstimate(max(free), math.fsum(c.seconds for c in cohorts), tuple(cohorts), tuple(missing))
+
+
+def format_duration(seconds: float) -> str:
+    """``3 d 4 h``, ``2 h 05 min``, ``7 min 30 s``, ``12 s``."""
+    s = int(round(seconds))
+    if s >= 86400:
+        return f"{s // 86400} d {s // 3600 % 24} h"
+    if s >= 3600:
+        return f"{s // 3600} h {s // 60 % 60:02d} min"
+    if s >= 60:
+        return f"{s // 60} min {s % 60:02d} s"
+    return f"{s} s"
+
+
+CALIBRATION_SOURCE = "calibration here, {seconds:g} s of training (no tests, database, checkpoints)"
+
+
+def sweep_wall_time(
+    recipe: Recipe,
+    points: Sequence[GridPoint],
+    selection: Selection,
+    cohorts: Iterable[Any],
+    *,
+    jobs: int,
+    cohort_size: int,
+    calibrate_s: float,
+    on_calibrate: Callable[[CostKey, int], None] | None = None,
+) -> tuple[WallEstimate, dict[CostKey, Rate], list[CostKey]]:
+    """``queue --dry-run``'s wall time: the selection at every grid point, in queue order, priced by the
+    rates of ``cohorts`` (:meth:`Store.cohort_rates`) and, for a cost key they lack, by a calibration of
+    ``calibrate_s`` seconds of its plain algorithm at the cohort size the selection gives (none if 0).
+    -> (the estimate, the rates used, the cost keys of the selection in order)."""
+    runs = [
+        (recipe.replace(p) if p else recipe, variant, env, len(selection.seeds))
+        for p in points
+        for variant in selection.variants
+        for env in selection.envs
+    ]
+    rates = measured_rates(cohorts)
+    wanted: dict[CostKey, tuple[Recipe, str]] = {}
+    for r, variant, env, _ in runs:
+        wanted.setdefault(cost_key(r, variant, env), (r, env))
+    if calibrate_s > 0:
+        from lqrrepro.learn.calibrate import calibrate
+
+        size = min(cohort_size, len(selection.seeds))
+        for key, (r, env) in wanted.items():
+            if key in rates:
+                continue
+            if on_calibrate is not None:
+                on_calibrate(key, size)
+            rate = calibrate(r, key[0], env, size, calibrate_s)  # the plain algorithm for its variants
+            rates[key] = Rate(rate, size, CALIBRATION_SOURCE.format(seconds=calibrate_s))
+    return wall_estimate(runs, rates, jobs, cohort_size), rates, list(wanted)
