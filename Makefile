@@ -78,7 +78,7 @@ SENS_Q = $(BIN)/lqrrepro --db $(SENS_DB) queue --recipe sensitivity-ddpg --env p
 SENS_KEYS := ddpg.actor_learning_rate pendulum.protocol.ddpg_target_interval ddpg.warmup_transitions \
 	replay.batch_size:replay.updates_per_step dqn.learning_rate ddpg.target_init
 
-.PHONY: sensitivity-ddpg sensitivity-tables
+.PHONY: sensitivity-ddpg sensitivity-tables bf16-pendulum bf16-tables
 sensitivity-ddpg: setup
 	$(SENS_Q) --variant DDPG --variant DQN
 	$(SENS_Q) --variant DDPG --grid ddpg.actor_learning_rate=1e-3,3e-4
@@ -102,3 +102,24 @@ sensitivity-tables: setup
 	  echo "### pendulum.protocol.ddpg_target_interval, read with $$opt"; echo; \
 	  $(BIN)/lqrrepro sensitivity --from-export $(SENS_DIR) --recipe $(SENS_DIR)/recipe.json \
 	  --key pendulum.protocol.ddpg_target_interval $$opt || exit 1; echo; done
+
+# The bf16 study (issue 9): DQN and DDPG on the pendulum, 300 learning episodes, 10 seeds, fp32 (the
+# recipe's own runs) and bf16 matrix products; exported with the recipe and the commit under
+# results/bf16-pendulum/. `queue --dry-run` with the same arguments prints its wall time on this machine.
+BF16_DB ?= sqlite:///bf16-pendulum.db
+BF16_DIR := results/bf16-pendulum
+BF16_Q = $(BIN)/lqrrepro --db $(BF16_DB) queue --recipe bf16-pendulum --variant DQN --variant DDPG \
+	--env pendulum --seeds 0-9 --grid network.matmul_precision=fp32,bf16
+
+bf16-pendulum: setup
+	$(BF16_Q)
+	$(BIN)/lqrrepro --db $(BF16_DB) work -j $(JOBS) --checkpoint-dir bf16-checkpoints
+	$(BIN)/lqrrepro --db $(BF16_DB) export $(BF16_DIR)
+	$(BIN)/python -c 'import json; from lqrrepro.recipe import load_recipe; \
+	  print(json.dumps(load_recipe("bf16-pendulum").to_dict(), indent=1))' > $(BF16_DIR)/recipe.json
+	git rev-parse HEAD > $(BF16_DIR)/commit.txt
+
+# Its table (rise and end performance per precision, each bf16 row tested against fp32), from the CSVs.
+bf16-tables: setup
+	$(BIN)/lqrrepro sensitivity --from-export $(BF16_DIR) --recipe $(BF16_DIR)/recipe.json \
+	  --key network.matmul_precision

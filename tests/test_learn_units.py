@@ -432,10 +432,13 @@ def test_flat_adam_a_seed_alone_equals_that_seed_among_others_at_other_step_coun
 
 
 def _low_is_fresh(net) -> bool:
-    """The bf16 copy the products read equals the fp32 master weights rounded now (no stale cache)."""
+    """The bf16 copies the products read equal the fp32 master weights rounded now (no stale cache), for
+    the 400 x 300 layer; the small layers are read in fp32."""
     from lqrrepro.learn.nets import matmul_weights
 
-    return torch.equal(matmul_weights(net).flat, net.flat.to(torch.bfloat16))
+    low = matmul_weights(net)
+    assert low["w1"].dtype == torch.bfloat16 and low["w0"].dtype == low["w2"].dtype == torch.float32
+    return all(torch.equal(low[k], net[k].to(low[k].dtype)) for k in net)
 
 
 def test_bf16_dqn_keeps_fp32_state_reads_fresh_bf16_weights_and_stays_close_to_fp32():

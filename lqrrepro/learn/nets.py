@@ -21,12 +21,17 @@ weights from its own ``torch.Generator``, layer by layer in order, so a seed's n
 which cohort it is in.
 
 Matrix-product precision (``network.matmul_precision``): a :class:`Net` made with ``precision="bf16"``
-keeps its fp32 buffer (the master weights; gradients and Adam moments stay fp32 too) and a bfloat16 copy
-of it that the matrix products read (:func:`matmul_weights`, remade whenever the buffer changed, which
-torch's version counter of ``flat`` says). Every matrix product of such a network, forward and backward,
-rounds its operands to bf16, multiplies them with fp32 accumulation (oneDNN; AMX where the CPU has it)
-and returns the product rounded to bf16, then widened to fp32; biases, activations, the loss and Adam are
-fp32. ``"fp32"`` is the default and computes exactly as before the setting existed.
+keeps its fp32 buffer (the master weights; gradients and Adam moments stay fp32 too) and contiguous
+bfloat16 copies of its large weight matrices (both sides at least :data:`BF16_MIN_DIM`: the 400 x 300
+layers), which :func:`matmul_weights` casts again whenever the buffer changed (torch's version counter
+of ``flat`` says so). The forward products ``x @ W`` and the backward's ``g @ W^T`` of those layers round
+``x`` / ``g`` to bf16 and multiply with fp32 accumulation (oneDNN; AMX where the CPU has it), the
+product rounded to bf16 and widened to fp32; biases, activations, the loss, the weight gradients
+``x^T g`` and Adam are fp32. Measured on this project's CPU (Xeon with AMX, one thread, S = 10): bf16
+products of the small input and output layers (4 x 400, 300 x 1) are slower than fp32 ones, so are
+weight gradients computed in bf16 once they are cast back into the fp32 gradient buffer, and so is any
+bf16 product whose weight is a strided view (torch copies it first), hence contiguous copies.
+``"fp32"`` is the default and computes exactly as before the setting existed.
 
 Networks (decisions.md "Learning protocol"):
 
@@ -57,6 +62,9 @@ def glorot_uniform(fan_in: int, fan_out: int, generators: Sequence[torch.Generat
 
 MATMUL_PRECISIONS = ("fp32", "bf16")
 "``network.matmul_precision``: what the matrix products compute in (module docstring)"
+
+BF16_MIN_DIM = 64
+"a weight matrix with both sides at least this long is multiplied in bf16 by a bf16 network"
 
 ALIGN = 16
 "floats: a 64-byte cache line, and a whole number of the fused Adam kernel's vectors (AVX-512: 16, AVX2: 8)"
@@ -99,18 +107,24 @@ def net_layout(shapes: dict[str, tuple[int, ...]]) -> tuple[dict[str, tuple[int,
 
 
 def matmul_weights(net: Params) -> Params:
-    """The tensors ``net``'s matrix products read: ``net`` itself, or for a bf16 :class:`Net` its bf16 copy
-    (a Net of the same layout), cast again only when ``net.flat`` changed since (its version counter,
-    which every in-place write through any view bumps: Adam, target copies, checkpoint restores)."""
+    """The tensors ``net``'s matrix products read: ``net`` itself, or for a bf16 :class:`Net` a dict with
+    contiguous bf16 copies of its large weights (module docstring) and its own tensors otherwise, cast
+    again only when ``net.flat`` changed since (its version counter, which every in-place write through
+    any view bumps: target copies, checkpoint restores, and :func:`~lqrrepro.learn.optim.adam_step`)."""
     if not isinstance(net, Net) or net.precision == "fp32":
         return net
-    low: Net | None = getattr(net, "low", None)
+    low: dict[str, Tensor] | None = getattr(net, "low", None)
     version = net.flat._version
     if low is None:
-        low = net.low = Net.from_flat(torch.empty_like(net.flat, dtype=torch.bfloat16), net.layout)
+        low = net.low = dict(net)
+        for name, t in net.items():
+            if name.startswith("w") and min(t.shape[1:]) >= BF16_MIN_DIM:
+                low[name] = torch.empty(t.shape, dtype=torch.bfloat16, device=t.device)
     elif net.low_version == version:
         return low
-    low.flat.copy_(net.flat)
+    for name, t in low.items():
+        if t.dtype == torch.bfloat16:
+            t.copy_(net[name])
     net.low_version = version
     return low
 
@@ -175,7 +189,7 @@ def dense(b: Tensor, x: Tensor, w: Tensor) -> Tensor:
     of the paper's networks, forward and backward, is bit-identical between S = 1 and S >= 2;
     ``tests/test_learn_cohort.py`` checks the whole loop.
 
-    A bf16 ``w`` (:func:`matmul_weights` of a bf16 network) makes it ``b + bf16(x) @ w`` in fp32.
+    A bf16 ``w`` (from :func:`matmul_weights` of a bf16 network) makes it ``b + bf16(x) @ w`` in fp32.
     """
     if w.dtype == torch.bfloat16:
         return _bmm(x, w) + b
@@ -184,7 +198,7 @@ def dense(b: Tensor, x: Tensor, w: Tensor) -> Tensor:
     return torch.baddbmm(b, x, w)
 
 
-def _bmm(a: Tensor, b: Tensor, out: Tensor | None = None, low: bool = False) -> Tensor:
+def _bmm(a: Tensor, b: Tensor, out: Tensor | None = None) -> Tensor:
     """``a @ b`` per seed, into ``out`` (a view of a :class:`Net` buffer) if given.
 
     Into a buffer view, torch multiplies seed by seed (one ``mm`` each; a strided result rules out the
@@ -192,18 +206,18 @@ def _bmm(a: Tensor, b: Tensor, out: Tensor | None = None, low: bool = False) -> 
     networks). Into a new tensor, the batched kernel runs, and a batch of one seed with a unit dimension
     is computed as a batch of two (the seed twice), as in :func:`dense`.
 
-    ``low`` (or a bf16 operand): both operands rounded to bf16, the batched bf16 kernel, the product
-    widened to fp32 (and copied into ``out`` if given). The bf16 kernel gives a lone seed other bits than
-    a batch for some shapes with no unit dimension too (``g @ w^T`` of the 300 x 400 layer, measured), so
-    a lone seed is always computed as a batch of two there.
+    With a bf16 ``b`` (a weight of a bf16 network): ``a`` rounded to bf16, the batched bf16 kernel, the
+    product widened to fp32. The bf16 kernel gives a lone seed other bits than a batch for some shapes
+    with no unit dimension too (``g @ w^T`` of the 300 x 400 layer, measured), so a lone seed is always
+    computed as a batch of two there.
     """
-    if low or a.dtype == torch.bfloat16 or b.dtype == torch.bfloat16:
+    if b.dtype == torch.bfloat16:
         a, b = a.to(torch.bfloat16), b.to(torch.bfloat16)
         if a.shape[0] == 1:
             product = torch.bmm(_twice(a), _twice(b))[:1]
         else:
             product = torch.bmm(a, b)
-        return product.float() if out is None else out.copy_(product)
+        return product.float()
     if out is not None:
         return torch.bmm(a, b, out=out)
     if a.shape[0] == 1 and 1 in (a.shape[1], a.shape[2], b.shape[2]):
@@ -312,11 +326,10 @@ def mlp_forward(params: Params, x: Tensor, out: str = "linear") -> tuple[Tensor,
 
 def _dense_backward(params: Params, i: int, x: Tensor, g: Tensor, grads: Params | None) -> None:
     """Layer i's parameter gradients for output gradient g (S, B, out): baddbmm's autograd formulas,
-    ``dW = x^T g`` and ``db = sum_b g`` (autograd's reduction of the broadcast bias); ``dW`` in bf16 for a
-    bf16 network."""
+    ``dW = x^T g`` and ``db = sum_b g`` (autograd's reduction of the broadcast bias), fp32 in both
+    precisions."""
     if grads is not None:
-        low = isinstance(params, Net) and params.precision == "bf16"
-        _bmm(x.transpose(1, 2), g, out=grads[f"w{i}"], low=low)
+        _bmm(x.transpose(1, 2), g, out=grads[f"w{i}"])
         grads[f"b{i}"].copy_(g.sum(dim=1, keepdim=True))
 
 
@@ -376,9 +389,14 @@ def critic_backward(
             break
         g = _relu_backward(_bmm(g, weights[f"w{i}"].transpose(1, 2)), inputs[i])
     h1 = params["b0"].shape[-1]
-    ga = _bmm(g, weights["w1"][:, h1:].transpose(1, 2)) if action_grad else None
+    if weights["w1"].dtype == torch.bfloat16:  # one product through both row blocks (slices copy in bf16)
+        both = _bmm(g, weights["w1"].transpose(1, 2))  # (S, B, h1 + m)
+        ga, g_h = (both[..., h1:] if action_grad else None), both[..., :h1]
+    else:
+        ga = _bmm(g, weights["w1"][:, h1:].transpose(1, 2)) if action_grad else None
+        g_h = None if grads is None else _bmm(g, weights["w1"][:, :h1].transpose(1, 2))
     if grads is not None:
-        gh = _relu_backward(_bmm(g, weights["w1"][:, :h1].transpose(1, 2)), inputs[1][..., :h1])
+        gh = _relu_backward(g_h, inputs[1][..., :h1])
         _dense_backward(params, 0, inputs[0], gh, grads)
     return ga
 
