@@ -33,6 +33,7 @@ from typing import Any
 import pandas as pd
 
 from lqrrepro.analysis.stats import (
+    METRIC_TITLES,
     PAPER_ENVS,
     PAPER_VARIANTS,
     AnalysisError,
@@ -279,8 +280,9 @@ def render_sensitivity(table: pd.DataFrame, fmt: str) -> str:
         raise AnalysisError(f"unknown sensitivity format {fmt!r}; valid: {', '.join(SENSITIVITY_FORMATS)}")
     if fmt == "csv":
         return table.to_csv(index=False)
-    head = ["variant", "task", "value", "n", "rise (s)", "paper rise", "consistent", "end perf", "paper end",
-            "consistent", "rise p vs recipe", "end p vs recipe"]  # fmt: skip
+    rise, end = METRIC_TITLES["rise"].heading, METRIC_TITLES["end"].heading
+    head = ["variant", "task", "value", "n", rise, "paper rise", "consistent", end, "paper end", "consistent",
+            "rise p vs recipe", "end p vs recipe"]  # fmt: skip
     body = []
     for r in table.itertuples(index=False):
         value = f"{r.value} (recipe)" if r.recipe_value else r.value
