@@ -136,7 +136,7 @@ def plot(folder: Path, out: Path) -> list[Path]:
 STATE_NAMES = ("x", "y", "theta", "x_dot", "y_dot", "theta_dot")
 
 
-def top_targets(paths: list[Path], n: int = 6) -> pd.DataFrame:
+def top_targets(paths: list[Path], n: int = 6, overrides: list[str] | None = None) -> pd.DataFrame:
     """Where the largest bootstrapped values are: per checkpoint, the ``n`` replay rows with the largest
     max Q'(s', .) (target networks), their next states, and the share of rows whose max Q'(s') or V(s)
     is positive (impossible for true values: every flyer reward is <= 0)."""
@@ -148,7 +148,7 @@ def top_targets(paths: list[Path], n: int = 6) -> pd.DataFrame:
     from lqrrepro.learn.variants import parse_variant
     from lqrrepro.recipe import load_recipe
 
-    task = make_task(load_recipe("paper"), "flyer")
+    task = make_task(load_recipe("paper", overrides or []), "flyer")  # the runs' features
     rows = []
     for path in paths:
         ckpt = torch.load(path, map_location="cpu", weights_only=True)
@@ -203,9 +203,10 @@ def main(argv: list[str] | None = None) -> int:
     tp = sub.add_parser("top", help="the replay rows with the largest bootstrapped values, per snapshot")
     tp.add_argument("snapshots", nargs="+", type=Path)
     tp.add_argument("--out", type=Path, required=True)
+    tp.add_argument("--set", dest="overrides", action="append", default=[])
     args = parser.parse_args(argv)
     if args.cmd == "top":
-        frame = top_targets(args.snapshots)
+        frame = top_targets(args.snapshots, overrides=args.overrides)
         args.out.parent.mkdir(parents=True, exist_ok=True)
         frame.to_csv(args.out, index=False)
         print(f"{len(frame)} rows -> {args.out}")
