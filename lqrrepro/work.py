@@ -80,8 +80,13 @@ class WorkerStopped(LqrreproError):
     """A worker gave up: the database stayed unavailable through every retry."""
 
 
-DEFAULT_COHORT = 20
-"``work --cohort``'s default: most runs (seeds) a worker trains in lockstep"
+DEFAULT_COHORT = 10
+"""``work --cohort``'s default: most runs (seeds) a worker trains in lockstep. Measured, not assumed:
+``bench/bench_learn.py --paths real,bare --procs 2`` on this project's 2-core machine, quiet, gave the most
+seed-steps per second of the whole machine at S = 10 for both algorithms (DQN 2.59x the plain learner at
+S = 10 against 2.18x at S = 20; DDPG 2.41x against 2.25x; S = 1, 3, 5 lower still):
+``bench/results/cohort-size.md`` (why is not measured: presumably two workers' networks at S = 20 no
+longer fit the caches they share). A paper cell of 20 seeds is then 2 cohorts."""
 
 
 @dataclass(frozen=True)

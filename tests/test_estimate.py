@@ -13,6 +13,7 @@ from lqrrepro.cli import app
 from lqrrepro.recipe import load_recipe
 from lqrrepro.store import Store, sweep
 from lqrrepro.store.store import CohortRate
+from lqrrepro.work import DEFAULT_COHORT
 
 
 def _cli(*args: str) -> str:
@@ -78,9 +79,9 @@ def test_dry_run_reads_the_rates_the_last_work_measured(tmp_path: Path) -> None:
     assert line is not None, out
     rate = float(line.group(1).replace(",", ""))
     assert rate == pytest.approx(2 * 300 / wall, rel=1e-3, abs=0.05)  # 2 runs x 300 learning steps
-    # 4 seeds at the default cohort (20): one cohort of 4 on one of the 2 workers
+    # 4 seeds at the default cohort (10): one cohort of 4 on one of the 2 workers
     seconds = 4 * 300 / (2 * 300 / wall)
-    assert f"Wall time of work -j 2 --cohort 20: about {sweep.format_duration(seconds)} (1 cohort," in out
+    assert f"Wall time of work -j 2 --cohort {DEFAULT_COHORT}: about {sweep.format_duration(seconds)} (1 cohort," in out
 
 
 def test_dry_run_calibrates_a_cost_the_database_has_no_rate_for(tmp_path: Path) -> None:

@@ -243,7 +243,7 @@ def mlp(params: Params, x: Tensor, out: str = "linear") -> Tensor:
     for i in range(n):
         x = dense(params[f"b{i}"], x, weights[f"w{i}"])  # (S, B, out_i)
         if i < n - 1:
-            x = torch.relu(x)
+            x = torch.relu_(x)
     return torch.tanh(x) if out == "tanh" else x
 
 
@@ -291,12 +291,12 @@ def init_critic(
 def critic(params: Params, features: Tensor, action_in: Tensor) -> Tensor:
     """Q(s, a) of the DDPG critic. features (S, B, f), action_in (S, B, m) normalised -> (S, B)."""
     n, weights = len(params) // 2, matmul_weights(params)
-    h = torch.relu(dense(params["b0"], features, weights["w0"]))  # (S, B, h1)
+    h = torch.relu_(dense(params["b0"], features, weights["w0"]))  # (S, B, h1)
     h = torch.cat([h, action_in], dim=-1)  # (S, B, h1 + m)
     for i in range(1, n):
         h = dense(params[f"b{i}"], h, weights[f"w{i}"])
         if i < n - 1:
-            h = torch.relu(h)
+            h = torch.relu_(h)
     return h.squeeze(-1)  # (S, B)
 
 
@@ -321,7 +321,7 @@ def mlp_forward(params: Params, x: Tensor, out: str = "linear") -> tuple[Tensor,
         inputs.append(x)
         x = dense(params[f"b{i}"], x, weights[f"w{i}"])
         if i < n - 1:
-            x = torch.relu(x)
+            x = torch.relu_(x)
     return (torch.tanh(x) if out == "tanh" else x), inputs
 
 
@@ -365,13 +365,13 @@ def mlp_backward(
 def critic_forward(params: Params, features: Tensor, action_in: Tensor) -> tuple[Tensor, list[Tensor]]:
     """:func:`critic` (same bits) with the layer inputs kept. -> (S, B), inputs."""
     n, weights = len(params) // 2, matmul_weights(params)
-    h = torch.relu(dense(params["b0"], features, weights["w0"]))
+    h = torch.relu_(dense(params["b0"], features, weights["w0"]))
     h = torch.cat([h, action_in], dim=-1)
     inputs = [features, h]
     for i in range(1, n):
         h = dense(params[f"b{i}"], h, weights[f"w{i}"])
         if i < n - 1:
-            h = torch.relu(h)
+            h = torch.relu_(h)
             inputs.append(h)
     return h.squeeze(-1), inputs
 
