@@ -82,7 +82,9 @@ def _one(algo: str, S: int, steps: int) -> dict[str, float]:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--algos", default="DQN,DDPG")
     parser.add_argument("--sizes", default="10")
     parser.add_argument("--steps", type=int, default=300)
@@ -101,7 +103,8 @@ def main() -> None:
             r = json.loads(out.stdout.strip().splitlines()[-1])
             floor = 1e3 / (r["matmul_ms"] + r["adam_ms"])
             print(
-                f"{algo:5} {S:3d} {r['reference']:7.0f} {r['bare']:7.0f} {r['bare'] / r['reference']:5.2f}x | "
+                f"{algo:5} {S:3d} {r['reference']:7.0f} {r['bare']:7.0f} "
+                f"{r['bare'] / r['reference']:5.2f}x | "
                 f"{'':18}{r['bare_ms']:6.3f} {r['matmul_ms']:6.3f} {r['adam_ms']:6.3f} {r['rest_ms']:6.3f} | "
                 f"{floor:7.0f} {floor / r['reference']:6.2f}x",
                 flush=True,

@@ -81,7 +81,10 @@ def test_dry_run_reads_the_rates_the_last_work_measured(tmp_path: Path) -> None:
     assert rate == pytest.approx(2 * 300 / wall, rel=1e-3, abs=0.05)  # 2 runs x 300 learning steps
     # 4 seeds at the default cohort (10): one cohort of 4 on one of the 2 workers
     seconds = 4 * 300 / (2 * 300 / wall)
-    assert f"Wall time of work -j 2 --cohort {DEFAULT_COHORT}: about {sweep.format_duration(seconds)} (1 cohort," in out
+    assert (
+        f"Wall time of work -j 2 --cohort {DEFAULT_COHORT}: about {sweep.format_duration(seconds)} (1 cohort,"
+        in out
+    )
 
 
 def test_dry_run_calibrates_a_cost_the_database_has_no_rate_for(tmp_path: Path) -> None:
