@@ -7,6 +7,7 @@ import json
 import sqlite3
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pytest
 from typer.testing import CliRunner
@@ -15,6 +16,7 @@ from lqrrepro.cli import app
 from lqrrepro.learn.sink import JsonlSink, TestRecord, read_jsonl_records
 from lqrrepro.recipe import load_recipe
 from lqrrepro.store import sweep
+from lqrrepro.store.frames import runs_frame, test_episodes_frame
 
 GRID = "ddpg.actor_learning_rate=0.0001,0.001"
 
@@ -206,3 +208,14 @@ def test_sensitivity_rows_per_value_from_real_runs(tmp_path: Path) -> None:
     assert "DDPG" in _cli("--db", url, "status", "--runs")  # status lists every run, grid runs included
     res = CliRunner().invoke(app, ["--db", url, "sensitivity", "--recipe", "smoke", "--key", "ddpg.actr"])
     assert res.exit_code == 2 and "no key 'ddpg.actr'" in res.output
+    # --end-tests N: each run's last N tests instead of the last 10 %
+    sens = ("--db", url, "sensitivity", "--recipe", "smoke", "--key", "ddpg.actor_learning_rate")
+    last = pd.read_csv(pd.io.common.StringIO(_cli(*sens, "--end-tests", "2", "--format", "csv")))
+    episodes = test_episodes_frame(url, recipe="smoke", states=("done",)).sort_values("test_index")
+    runs = runs_frame(url, recipe="smoke", states=("done",))
+    grid_ids = runs.loc[runs["grid_point"].fillna("").str.contains("0.001"), "run_id"].tolist()
+    assert len(grid_ids) == 2 and episodes.groupby("run_id").size()[grid_ids].min() >= 3
+    expected = np.mean([episodes[episodes["run_id"] == i]["return"].iloc[-2:].mean() for i in grid_ids])
+    assert last.loc[last["value"] == 0.001, "end_mean"].item() == pytest.approx(expected, abs=1e-9)
+    res = CliRunner().invoke(app, [*sens, "--end-tests", "0"])
+    assert res.exit_code == 2 and "--end-tests 0: must be at least 1" in res.output

@@ -122,8 +122,12 @@ def sensitivity_table(
     *,
     rise_at: str | None = None,
     thresholds: Mapping[str, float] | None = None,
+    end_tests: int | None = None,
 ) -> pd.DataFrame:
     """One row per (variant, env, value of ``keys``): our cells under that value and the published ones.
+
+    ``end_tests``: end performance as the mean of each run's last that many test episodes instead of
+    Table 1's last 10 % (a study's own reading; the published cells stay Table 1's).
 
     ``runs``: the output of :func:`grid_membership` for finished runs; ``episodes``: their test episodes;
     ``published``: ``stats.published_cells`` (long). Rows in the paper's order, values ascending.
@@ -148,7 +152,7 @@ def sensitivity_table(
         if eps.empty:
             continue
         lengths = {e: run_length_s(varied, e) for e in spec.envs}
-        summaries = run_summaries(eps, spec.rise_rules, lengths)
+        summaries = run_summaries(eps, spec.rise_rules, lengths, end_tests=end_tests)
         per_run[value_key] = (summaries, lengths)
         cells = cell_summaries(summaries)
         for (variant, env), g in cells.groupby(["variant", "env"], sort=False):

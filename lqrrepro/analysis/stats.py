@@ -393,8 +393,12 @@ def run_summaries(
     rules: Mapping[str, RiseRule | float],
     run_lengths: Mapping[str, float],
     fraction: float = END_FRACTION,
+    end_tests: int | None = None,
 ) -> pd.DataFrame:
     """One row per run: its rise time (censored or not) and end performance.
+
+    End performance is the mean of the last ``fraction`` of a run's test episodes (Table 1's reading), or
+    of its last ``end_tests`` test episodes (all of them if it has fewer) when that is given.
 
     ``episodes`` has one row per test episode (columns ``SUMMARY_INPUT_COLUMNS``, and ``steps`` where a rule
     needs full-length episodes); ``rules`` maps each env to its :class:`RiseRule` (a bare number is a
@@ -428,7 +432,11 @@ def run_summaries(
                 "n_tests": len(g),
                 "rise": rt.time,
                 "censored": rt.censored,
-                "end": end_performance(g["return"].to_numpy(), fraction),
+                "end": (
+                    end_performance(g["return"].to_numpy(), fraction)
+                    if end_tests is None
+                    else float(g["return"].to_numpy()[-end_tests:].mean())
+                ),
                 "final_learning_time": float(g["learning_time"].iloc[-1]),
             }
         )

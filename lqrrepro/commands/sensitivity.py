@@ -22,6 +22,9 @@ def sensitivity(
     fmt: str = typer.Option("markdown", "--format", help="output format: markdown, csv or latex"),
     rise_at: RiseAtOption = None,
     threshold: ThresholdOption = [],  # noqa: B006
+    end_tests: int | None = typer.Option(
+        None, "--end-tests", help="end performance over each run's last N tests (default: the last 10 %)"
+    ),
     from_export: Path | None = typer.Option(  # noqa: B008
         None,
         "--from-export",
@@ -57,6 +60,8 @@ def sensitivity(
     from lqrrepro.store.sweep import canonical_envs, canonical_variants
 
     check_choice("format", fmt, SENSITIVITY_FORMATS)
+    if end_tests is not None and end_tests < 1:
+        raise AnalysisError(f"--end-tests {end_tests}: must be at least 1 (a count of test episodes)")
     r = load_recipe(recipe)
     keys = check_keys(r, key)
     thresholds = parse_thresholds(threshold)
@@ -70,8 +75,9 @@ def sensitivity(
         found, episodes = read_export(from_export, r.name, variants, envs)
     runs = grid_membership(found, r)
     table = sensitivity_table(
-        runs, episodes, r, keys, published_cells(read_published()), rise_at=rise_at, thresholds=thresholds
-    )
+        runs, episodes, r, keys, published_cells(read_published()), rise_at=rise_at, thresholds=thresholds,
+        end_tests=end_tests,
+    )  # fmt: skip
     if table.empty:
         raise AnalysisError(
             f"no finished runs of recipe {r.name} or of its grid over {key} for the selection"
