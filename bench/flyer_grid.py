@@ -131,10 +131,15 @@ def probe_figure(folder: Path, out: Path) -> Path | None:
         return None
     frame = pd.concat(probes, ignore_index=True)
     fig, axes = plt.subplots(1, len(PROBE_PANELS), figsize=(13, 3.6), squeeze=False)
+    colors = {p: plt.cm.tab10(i % 10) for i, p in enumerate(dict.fromkeys(frame["point"]))}
+    styles = ("-", "--", ":")  # seed 0, 1, 2: one colour per point, one line style per seed
     for ax, (column, title) in zip(axes[0], PROBE_PANELS, strict=True):
         for (point, seed), f in frame.groupby(["point", "seed"], sort=False):
             f = f.sort_values("learning_steps")
-            ax.plot(f["learning_steps"], f[column], ".-", ms=3, lw=0.8, label=f"{point} s{seed}")
+            ax.plot(
+                f["learning_steps"], f[column], marker=".", ls=styles[int(seed) % 3], ms=3, lw=0.9,
+                color=colors[point], label=f"{point} s{seed}",
+            )  # fmt: skip
         ax.axhline(0.0, color="k", lw=0.5)
         ax.set_yscale("symlog", linthresh=1.0)
         ax.set_title(title, fontsize=8)
