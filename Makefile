@@ -78,7 +78,7 @@ SENS_Q = $(BIN)/lqrrepro --db $(SENS_DB) queue --recipe sensitivity-ddpg --env p
 SENS_KEYS := ddpg.actor_learning_rate pendulum.protocol.ddpg_target_interval ddpg.warmup_transitions \
 	replay.batch_size:replay.updates_per_step dqn.learning_rate ddpg.target_init
 
-.PHONY: sensitivity-ddpg sensitivity-tables bf16-pendulum bf16-tables
+.PHONY: sensitivity-ddpg sensitivity-tables bf16-pendulum bf16-tables bf16-page
 sensitivity-ddpg: setup
 	$(SENS_Q) --variant DDPG --variant DQN
 	$(SENS_Q) --variant DDPG --grid ddpg.actor_learning_rate=1e-3,3e-4
@@ -119,7 +119,16 @@ bf16-pendulum: setup
 	  print(json.dumps(load_recipe("bf16-pendulum").to_dict(), indent=1))' > $(BF16_DIR)/recipe.json
 	git rev-parse HEAD > $(BF16_DIR)/commit.txt
 
-# Its table (rise and end performance per precision, each bf16 row tested against fp32), from the CSVs.
+# Its tables (rise and end performance per precision, each bf16 row tested against fp32), from the CSVs:
+# the recipe's reading (end = last 10 % of the tests) and issue 9's (end = the last 10 tests).
 bf16-tables: setup
-	$(BIN)/lqrrepro sensitivity --from-export $(BF16_DIR) --recipe $(BF16_DIR)/recipe.json \
+	@echo "#### Table 1's reading (end performance: the last 10 % of each run's tests)"; echo
+	@$(BIN)/lqrrepro sensitivity --from-export $(BF16_DIR) --recipe $(BF16_DIR)/recipe.json \
 	  --key network.matmul_precision
+	@echo; echo "#### End performance over each run's last 10 tests"; echo
+	@$(BIN)/lqrrepro sensitivity --from-export $(BF16_DIR) --recipe $(BF16_DIR)/recipe.json \
+	  --key network.matmul_precision --end-tests 10
+
+# docs/bf16.md's generated block, from those tables.
+bf16-page: setup
+	$(BIN)/python bench/fill_page.py docs/bf16.md bf16-tables -- $(MAKE) -s bf16-tables
