@@ -70,6 +70,16 @@ demo: setup
 	$(BIN)/lqrrepro --db $(DEMO_DB) figures --recipe demo --out demo/figures
 
 # ---- sensitivity studies (docs/sensitivity.md) ----------------------------------------------------
+# A study's last steps: work its queue (database $(1)), export it to $(3) with recipe $(2) resolved
+# (recipe.json) and the commit that ran it (commit.txt); checkpoints in $(4).
+define work_and_export
+	$(BIN)/lqrrepro --db $(1) work -j $(JOBS) --checkpoint-dir $(4)
+	$(BIN)/lqrrepro --db $(1) export $(3)
+	$(BIN)/python -c 'import json; from lqrrepro.recipe import load_recipe; \
+	  print(json.dumps(load_recipe("$(2)").to_dict(), indent=1))' > $(3)/recipe.json
+	git rev-parse HEAD > $(3)/commit.txt
+endef
+
 # The DDPG study: every grid point of recipes/sensitivity-ddpg.toml's runs, worked, exported with the
 # resolved recipe and the commit under results/sensitivity-ddpg/. About an hour of 2 cores.
 SENS_DB ?= sqlite:///sensitivity-ddpg.db
@@ -87,11 +97,7 @@ sensitivity-ddpg: setup
 	$(SENS_Q) --variant DDPG --grid replay.batch_size:replay.updates_per_step=64:1
 	$(SENS_Q) --variant DQN --grid dqn.learning_rate=3e-3
 	$(SENS_Q) --variant DDPG --grid ddpg.target_init=copy
-	$(BIN)/lqrrepro --db $(SENS_DB) work -j $(JOBS) --checkpoint-dir sensitivity-checkpoints
-	$(BIN)/lqrrepro --db $(SENS_DB) export $(SENS_DIR)
-	$(BIN)/python -c 'import json; from lqrrepro.recipe import load_recipe; \
-	  print(json.dumps(load_recipe("sensitivity-ddpg").to_dict(), indent=1))' > $(SENS_DIR)/recipe.json
-	git rev-parse HEAD > $(SENS_DIR)/commit.txt
+	$(call work_and_export,$(SENS_DB),sensitivity-ddpg,$(SENS_DIR),sensitivity-checkpoints)
 
 # The tables of docs/sensitivity.md, from the committed CSVs alone (no database, no rerun).
 sensitivity-tables: setup
@@ -113,11 +119,7 @@ BF16_Q = $(BIN)/lqrrepro --db $(BF16_DB) queue --recipe bf16-pendulum --variant 
 
 bf16-pendulum: setup
 	$(BF16_Q)
-	$(BIN)/lqrrepro --db $(BF16_DB) work -j $(JOBS) --checkpoint-dir bf16-checkpoints
-	$(BIN)/lqrrepro --db $(BF16_DB) export $(BF16_DIR)
-	$(BIN)/python -c 'import json; from lqrrepro.recipe import load_recipe; \
-	  print(json.dumps(load_recipe("bf16-pendulum").to_dict(), indent=1))' > $(BF16_DIR)/recipe.json
-	git rev-parse HEAD > $(BF16_DIR)/commit.txt
+	$(call work_and_export,$(BF16_DB),bf16-pendulum,$(BF16_DIR),bf16-checkpoints)
 
 # Its tables (rise and end performance per precision, each bf16 row tested against fp32), from the CSVs:
 # the recipe's reading (end = last 10 % of the tests) and issue 9's (end = the last 10 tests).

@@ -238,14 +238,17 @@ def end_count(n_tests: int, fraction: float = END_FRACTION) -> int:
     return max(1, math.ceil(round(fraction * n_tests, 9)))
 
 
-def end_performance(returns: np.ndarray, fraction: float = END_FRACTION) -> float:
-    """Mean of the last ``end_count(len(returns))`` test returns (in test order).
+def end_performance(returns: np.ndarray, fraction: float = END_FRACTION, last: int | None = None) -> float:
+    """Mean of the last ``end_count(len(returns))`` test returns (in test order), or of the last ``last``
+    of them when given (all of them if there are fewer: a study's own reading, not Table 1's).
 
     >>> end_performance([0.0] * 9 + [1.0, 2.0])  # 11 episodes: the last 2
     1.5
+    >>> end_performance([0.0] * 9 + [1.0, 2.0], last=3)
+    1.0
     """
     r = np.asarray(returns, dtype=float)
-    return float(r[-end_count(r.size, fraction) :].mean())
+    return float(r[-(end_count(r.size, fraction) if last is None else last) :].mean())
 
 
 # --------------------------------------------------------------------------------------------
@@ -432,11 +435,7 @@ def run_summaries(
                 "n_tests": len(g),
                 "rise": rt.time,
                 "censored": rt.censored,
-                "end": (
-                    end_performance(g["return"].to_numpy(), fraction)
-                    if end_tests is None
-                    else float(g["return"].to_numpy()[-end_tests:].mean())
-                ),
+                "end": end_performance(g["return"].to_numpy(), fraction, last=end_tests),
                 "final_learning_time": float(g["learning_time"].iloc[-1]),
             }
         )

@@ -129,9 +129,10 @@ def adam_step(
             amsgrad=False,
             maximize=False,
         )
-    if flat:  # the kernel does not bump the buffers' version counters; nets.matmul_weights reads them
-        for b in (params, state.m, state.v):
-            torch.autograd.graph.increment_version(b.flat)
+    if flat and params.precision != "fp32":
+        # the kernel does not bump the parameters' version counter, which a bf16 network's cast copies
+        # (nets.matmul_weights) are keyed on; an fp32 network reads nothing of it
+        torch.autograd.graph.increment_version(params.flat)
     state.step.copy_(new_step)
 
 

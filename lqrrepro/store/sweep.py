@@ -24,6 +24,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from lqrrepro.errors import LqrreproError
+from lqrrepro.learn.variants import ALGORITHMS, parse_variant
 from lqrrepro.recipe import TASK_NAMES, Recipe, run_length
 from lqrrepro.store.errors import UnknownSelection
 from lqrrepro.store.store import RunFilter, RunSpec
@@ -350,7 +351,7 @@ CostKey = tuple[Any, ...]
 def cost_key(recipe: Recipe, variant: str, env: str) -> CostKey:
     """What decides the cost of a learning step of (variant, env) under ``recipe`` (module docstring)."""
     return (
-        variant.split("-", 1)[0].upper(),
+        ALGORITHMS[parse_variant(variant).algorithm],
         env,
         tuple(recipe.network.hidden),
         recipe.network.matmul_precision,
@@ -383,12 +384,13 @@ def measured_rates(cohorts: Iterable[Any]) -> dict[CostKey, Rate]:
     by_key: dict[CostKey, list[Any]] = {}
     recipes: dict[str, Recipe] = {}
     for c in cohorts:
-        if c.recipe_content not in recipes:
-            try:
+        try:
+            if c.recipe_content not in recipes:
                 recipes[c.recipe_content] = Recipe.from_dict(json.loads(c.recipe_content))
-            except (LqrreproError, ValueError, TypeError):
-                continue  # a recipe this lqrrepro cannot read (an older schema): no rate from it
-        by_key.setdefault(cost_key(recipes[c.recipe_content], c.variant, c.env), []).append(c)
+            key = cost_key(recipes[c.recipe_content], c.variant, c.env)
+        except (LqrreproError, ValueError, TypeError):
+            continue  # a recipe or variant this lqrrepro cannot read (another version): no rate from it
+        by_key.setdefault(key, []).append(c)
     rates = {}
     for key, group in by_key.items():
         last = max(group, key=lambda c: c.finished_at)
