@@ -96,6 +96,14 @@ def test_dry_run_calibrates_a_cost_the_database_has_no_rate_for(tmp_path: Path) 
     assert "Wall time of work -j" in out and not db.exists()
 
 
+def test_estimate_options_without_dry_run_are_one_line_errors_and_queue_nothing(tmp_path: Path) -> None:
+    db = tmp_path / "x.db"
+    args = ["--db", f"sqlite:///{db}", "queue", "--recipe", "smoke", "--all", "-j", "2", "--cohort", "4"]
+    res = CliRunner().invoke(app, args)
+    assert res.exit_code == 2 and "-j, --cohort: only with --dry-run" in res.output, res.output
+    assert "Traceback" not in res.output and not db.exists()
+
+
 @pytest.mark.parametrize(
     ("args", "message"),
     [

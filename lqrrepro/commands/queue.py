@@ -11,6 +11,9 @@ from lqrrepro.errors import LqrreproError
 from lqrrepro.recipe import Recipe, load_recipe
 from lqrrepro.store import Store, sweep
 
+DEFAULT_CALIBRATE_S = 3.0
+"``queue --dry-run --calibrate-s``'s default: seconds of training per cost key without a stored rate"
+
 
 def queue(
     ctx: typer.Context,
@@ -28,11 +31,11 @@ def queue(
     cohort: int | None = typer.Option(
         None, "--cohort", help="--dry-run: work --cohort of the estimate (default: work's default)"
     ),
-    calibrate_s: float = typer.Option(
-        3.0,
+    calibrate_s: float | None = typer.Option(
+        None,
         "--calibrate-s",
         help="--dry-run: seconds of training per algorithm and task to measure a rate the database "
-        "has none for (0: none; those runs are left out of the estimate)",
+        f"has none for (default {DEFAULT_CALIBRATE_S:g}; 0: none, those runs are left out of the estimate)",
     ),  # fmt: skip
     set_: list[str] = typer.Option([], "--set", help="recipe override path.to.key=value (repeatable)"),  # noqa: B008
     grid: list[str] = typer.Option(  # noqa: B008
@@ -58,6 +61,16 @@ def queue(
             f"nothing selected: pass --all for the whole sweep of recipe {r.name}, "
             "or narrow it with --variant, --env, --seeds"
         )
+    if not dry_run:
+        given = [
+            f
+            for f, v in (("-j", jobs), ("--cohort", cohort), ("--calibrate-s", calibrate_s))
+            if v is not None
+        ]
+        if given:
+            raise LqrreproError(
+                f"{', '.join(given)}: only with --dry-run (they shape its estimate; work takes its own -j)"
+            )
     selection = sweep.select(r, variant, env, seeds)
     points = sweep.grid_points(sweep.parse_grid(r, grid))
     specs = [spec for point in points for spec in sweep.expand(r, selection, point)]
@@ -81,7 +94,8 @@ def queue(
         steps = sum(e.learning_steps for e in ests)
         updates = sum(e.updates for e in ests)
         typer.echo(f"Compute: {steps:,} learning steps, {updates:,} minibatch updates")
-        _echo_wall_time(ctx, r, points, selection, jobs, cohort, calibrate_s)
+        calibrate = DEFAULT_CALIBRATE_S if calibrate_s is None else calibrate_s
+        _echo_wall_time(ctx, r, points, selection, jobs, cohort, calibrate)
         return
     with Store.open(db_url(ctx)) as store:
         result = store.queue(specs)
