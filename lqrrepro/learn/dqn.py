@@ -156,7 +156,7 @@ def td_target(
 def bootstrapped(batch: Transitions, q_next: Tensor, gamma: float, reward_scale: float) -> Tensor:
     """``scale r + gamma**tau q_next``, no gamma term where absorbing (DQN's and DDPG's target). -> (S, B)."""
     discount = torch.pow(gamma, batch.n_steps.to(torch.float32))  # (S, B)
-    bootstrap = torch.where(batch.absorbing, torch.zeros_like(q_next), discount * q_next)
+    bootstrap = torch.where(batch.absorbing, 0.0, discount * q_next)
     return reward_scale * batch.reward + bootstrap
 
 
