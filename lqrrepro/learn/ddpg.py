@@ -209,12 +209,16 @@ def ddpg_update(
     sync = mask & (learner.updates % target_interval == 0)  # (S,)
     if bool(sync.any()):
         with torch.no_grad():
+            every_seed = bool(sync.all())
             for net, target in (
                 (learner.actor, learner.actor_target),
                 (learner.critic, learner.critic_target),
             ):
                 if isinstance(net, Net) and isinstance(target, Net):  # one op per network, same bits
                     p, t, keep = net.flat, target.flat, sync.view(-1, 1)
+                    if every_seed:  # in place: (1 - tau) t + tau p is tau p + (1 - tau) t, bit for bit
+                        t.mul_(1.0 - tau).add_(tau * p)
+                        continue
                     t.copy_(torch.where(keep, tau * p + (1.0 - tau) * t, t))
                     continue
                 for k, p in net.items():

@@ -87,14 +87,16 @@ def _step_groups(state: AdamState, mask: Tensor) -> tuple[Tensor, list[tuple[int
     return new_step, sorted(groups.items())
 
 
-def _whole_buffers(params: Net, grads: Net, state: AdamState) -> list[list[Tensor]]:
-    """The kernel's tensor lists for every seed at once: each buffer as one flat tensor (kept with the
-    state, and remade only if a buffer was replaced, e.g. by a restore)."""
+def _whole_buffers(params: Net, grads: Net, state: AdamState) -> tuple[list[list[Tensor]], Tensor]:
+    """The kernel's tensor lists for every seed at once, each buffer as one flat tensor, and a step
+    count tensor for it (kept with the state, and remade only if a buffer was replaced, e.g. by a
+    restore)."""
     key = (params.flat, grads.flat, state.m.flat, state.v.flat)
     cached = getattr(state, "_whole", None)
     if cached is None or any(a is not b for a, b in zip(cached[0], key, strict=True)):
-        cached = state._whole = (key, [[b.view(-1)] for b in key])
-    return cached[1]
+        count = torch.zeros((), device=params.flat.device)
+        cached = state._whole = (key, [[b.view(-1)] for b in key], count)
+    return cached[1], cached[2]
 
 
 def _fused_adam(
@@ -137,7 +139,8 @@ def adam_step(
         steps = state.step.tolist()
         if steps.count(steps[0]) == len(steps):  # the usual case: one kernel call on whole buffers
             t = steps[0] + 1
-            _fused_adam(_whole_buffers(params, grads, state), t, lr, beta1, beta2, eps)
+            tensors, count = _whole_buffers(params, grads, state)
+            _fused_adam(tensors, t, lr, beta1, beta2, eps, count=count.fill_(float(t)))
             if params.precision != "fp32":
                 torch.autograd.graph.increment_version(params.flat)  # see below
             state.step.add_(1)
