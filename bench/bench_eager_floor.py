@@ -1,0 +1,326 @@
+"""The fastest an eager-PyTorch cohort learner could be: only the operators an update cannot do without.
+
+    .venv/bin/python bench/bench_eager_floor.py [--algos DQN,DDPG] [--seeds 10] [--steps 300] [--rounds 3]
+                                                [--procs 1]
+
+``bench_floor.py`` bounds the engine by its matrix products and Adam alone; this bounds it by a whole
+update written with the fewest eager operators that compute it, so the element-wise work, the memory
+traffic between operators and the per-operator dispatch that any eager implementation pays are counted.
+Per control step, on the pendulum's shapes (S seeds, the paper's ``[400, 300]`` networks, the engine's
+own parameter buffers, :mod:`lqrrepro.learn.nets` layouts):
+
+- the behaviour: the features of every seed's observation, its forward pass (DQN: Q at the 3 actions,
+  epsilon-greedy with each seed's own generator; DDPG: mu plus Ornstein-Uhlenbeck noise, each seed's
+  own draws), the pendulum's step of all seeds at once (the engine's task), one row per seed stored;
+- 4 minibatch updates of 16, each: one ``index_select`` of a packed replay buffer (every field in one
+  tensor), the target (DQN: Q_target at the 3 candidates of each s', max; DDPG: mu'(s') and Q'), the
+  forward pass, the loss gradient, the backward passes written out (``baddbmm`` / ``bmm`` / ReLU's
+  ``threshold_backward`` / bias-gradient sums into the gradient buffer), one fused Adam call per
+  network; DDPG's soft target update every 50 minibatches, in place.
+
+Left out, so the bound is optimistic: episode bookkeeping, test episodes, sinks, checkpoints, the DQN
+target copy, masks, tie-breaking and every other Python-side decision; the replay buffer is a fixed
+20 000 rows of random numbers (overwritten as the loop stores), so its values are not learnt from.
+
+Each round measures, in a fresh process with one torch thread, CPU time: ``bench_learn``'s plain
+one-seed reference, the engine's bare training loop (``train_cohort``, as ``bench_floor.py``), and this
+floor loop; the table shows each row's median rate and its median ratio to the reference of the same
+round. With ``--procs 2`` two copies of every measurement run at once and their rates are summed: the
+whole 2-core machine, as issue 9's targets are stated.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+BENCH_DIR = Path(__file__).resolve().parent
+B, UPDATES, K, FEATURES, REPLAY = 16, 4, 3, 3, 20_000
+DDPG_SYNC = 50
+
+
+def _packed_replay(S: int, width: int, g: torch.Generator) -> torch.Tensor:
+    return torch.rand(S * REPLAY, width, generator=g)
+
+
+def _sample(replay: torch.Tensor, S: int, g: torch.Generator) -> torch.Tensor:
+    index = torch.randint(0, REPLAY, (S, B), generator=g) + torch.arange(S).unsqueeze(1) * REPLAY
+    return replay.index_select(0, index.view(-1)).view(S, B, -1)
+
+
+class _World:
+    """The environment side of a control step, as little of it as any cohort learner needs: the
+    features of every seed's observation, the pendulum's step of all seeds at once (the engine's own
+    task), and one row per seed written into the packed replay buffer."""
+
+    def __init__(self, S: int, replay: torch.Tensor) -> None:
+        from lqrrepro.envs import make_task
+        from lqrrepro.recipe import load_recipe
+
+        self.task = make_task(load_recipe("paper"), "pendulum")
+        self.S, self.high = S, float(self.task.action_high[0])
+        self.state = self.task.test_start(S)
+        self.rngs = [np.random.default_rng(s) for s in range(S)]
+        self.rows = replay.view(S, REPLAY, -1)
+        self.not_absorbing = torch.ones(S, 1)
+
+    def features(self) -> torch.Tensor:
+        """(S, 1, f) the networks' input at every seed's state."""
+        obs = self.task.observe(self.state)
+        return torch.as_tensor(self.task.features(obs), dtype=torch.float32).unsqueeze(1)
+
+    def step(self, t: int, feat: torch.Tensor, action: np.ndarray) -> None:
+        """Apply ``action`` (S, 1), store the transitions, start over every 100 steps."""
+        result = self.task.step(self.state, action)
+        next_feat = torch.as_tensor(
+            self.task.features(self.task.observe(result.next_state)), dtype=torch.float32
+        )
+        action_in = torch.as_tensor(action / self.high, dtype=torch.float32)
+        reward = torch.as_tensor(result.reward, dtype=torch.float32).unsqueeze(1)
+        self.rows[:, t % REPLAY] = torch.cat(
+            [feat.squeeze(1), action_in, reward, next_feat, self.not_absorbing], -1
+        )
+        self.state = result.next_state if (t + 1) % 100 else self.task.test_start(self.S)
+
+
+def dqn_floor(S: int, steps: int) -> float:
+    """Seed-steps per CPU second of the minimal DQN cohort loop."""
+    from lqrrepro.learn.nets import gradient_buffer, init_q_net
+    from lqrrepro.learn.optim import adam_init
+
+    gens = [torch.Generator().manual_seed(s) for s in range(S)]
+    q, q_t = init_q_net(FEATURES + 1, [400, 300], gens), init_q_net(FEATURES + 1, [400, 300], gens)
+    for p in q.values():
+        p.requires_grad_(False)
+    grads, adam = gradient_buffer(q), adam_init(q)
+    m, v = adam.m, adam.v
+    g = torch.Generator().manual_seed(0)
+    replay = _packed_replay(S, 2 * FEATURES + 3, g)  # feat, action in, reward, next feat, not-absorbing
+    cand = torch.rand(S, K, 1, generator=g)
+    count = torch.zeros(())
+    tensors = [[t.flat.view(-1)] for t in (q, grads, m, v)]
+    w1t, w2t = q["w1"].transpose(1, 2), q["w2"].transpose(1, 2)
+
+    world = _World(S, replay)
+    actions = np.asarray(world.task.discrete_actions, dtype=np.float64)  # (K, 1)
+
+    def step(t: int) -> None:
+        feat = world.features()
+        x = torch.cat([feat.expand(S, K, FEATURES), cand], -1)  # behaviour: Q at the K actions
+        h = torch.relu_(torch.baddbmm(q["b0"], x, q["w0"]))
+        h = torch.relu_(torch.baddbmm(q["b1"], h, q["w1"]))
+        choice = torch.baddbmm(q["b2"], h, q["w2"]).squeeze(-1).argmax(1).numpy()
+        for s, rng in enumerate(world.rngs):  # epsilon-greedy, each seed its own stream
+            if rng.random() < 0.05:
+                choice[s] = rng.integers(K)
+        world.step(t, feat, actions[choice])
+        for _ in range(UPDATES):
+            batch = _sample(replay, S, g)
+            nxt = batch[..., FEATURES + 2 : 2 * FEATURES + 2]
+            xn = torch.cat(
+                [nxt.unsqueeze(2).expand(S, B, K, FEATURES), cand.unsqueeze(1).expand(S, B, K, 1)], -1
+            )
+            h = torch.relu_(torch.baddbmm(q_t["b0"], xn.view(S, B * K, -1), q_t["w0"]))
+            h = torch.relu_(torch.baddbmm(q_t["b1"], h, q_t["w1"]))
+            q_next = torch.baddbmm(q_t["b2"], h, q_t["w2"]).view(S, B, K).amax(-1)
+            y = torch.addcmul(batch[..., FEATURES + 1], q_next, batch[..., -1], value=0.99)
+            x = batch[..., : FEATURES + 1]
+            h0 = torch.relu_(torch.baddbmm(q["b0"], x, q["w0"]))
+            h1 = torch.relu_(torch.baddbmm(q["b1"], h0, q["w1"]))
+            gq = (torch.baddbmm(q["b2"], h1, q["w2"]).squeeze(-1) - y).mul_(2.0 / B).unsqueeze(-1)
+            torch.bmm(h1.transpose(1, 2), gq, out=grads["w2"])
+            torch.sum(gq, 1, keepdim=True, out=grads["b2"])
+            g1 = torch.ops.aten.threshold_backward(torch.bmm(gq, w2t), h1, 0)
+            torch.bmm(h0.transpose(1, 2), g1, out=grads["w1"])
+            torch.sum(g1, 1, keepdim=True, out=grads["b1"])
+            g0 = torch.ops.aten.threshold_backward(torch.bmm(g1, w1t), h0, 0)
+            torch.bmm(x.transpose(1, 2), g0, out=grads["w0"])
+            torch.sum(g0, 1, keepdim=True, out=grads["b0"])
+            t += 1
+            torch._fused_adam_(*tensors, [], [count.fill_(t)], lr=1e-3, beta1=0.9, beta2=0.999,
+                               weight_decay=0.0, eps=1e-8, amsgrad=False, maximize=False)  # fmt: skip
+
+    return _rate(step, S, steps)
+
+
+def ddpg_floor(S: int, steps: int) -> float:
+    """Seed-steps per CPU second of the minimal DDPG cohort loop."""
+    from lqrrepro.learn.nets import gradient_buffer, init_actor, init_critic
+    from lqrrepro.learn.optim import adam_init
+
+    gens = [torch.Generator().manual_seed(s) for s in range(S)]
+    actor, actor_t = init_actor(FEATURES, 1, [400, 300], gens), init_actor(FEATURES, 1, [400, 300], gens)
+    crit, crit_t = init_critic(FEATURES, 1, [400, 300], gens), init_critic(FEATURES, 1, [400, 300], gens)
+    for p in [*actor.values(), *crit.values()]:
+        p.requires_grad_(False)
+    nets = {"actor": actor, "critic": crit}
+    grads = {k: gradient_buffer(n) for k, n in nets.items()}
+    kernel_lists = {}
+    for k, n in nets.items():
+        a = adam_init(n)
+        kernel_lists[k] = [[t.flat.view(-1)] for t in (n, grads[k], a.m, a.v)]
+    g = torch.Generator().manual_seed(0)
+    replay = _packed_replay(S, 2 * FEATURES + 3, g)  # feat, action, reward, next feat, not-absorbing
+    count = torch.zeros(())
+    minus_one = torch.full((S, B), -1.0)
+    H = 400
+
+    def mlp3(n, x, tanh: bool):  # noqa: ANN001, ANN202
+        h0 = torch.relu_(torch.baddbmm(n["b0"], x, n["w0"]))
+        h1 = torch.relu_(torch.baddbmm(n["b1"], h0, n["w1"]))
+        out = torch.baddbmm(n["b2"], h1, n["w2"])
+        return (torch.tanh_(out) if tanh else out), h0, h1
+
+    def critic(n, s, a):  # noqa: ANN001, ANN202
+        h = torch.cat([torch.relu_(torch.baddbmm(n["b0"], s, n["w0"])), a], -1)
+        h1 = torch.relu_(torch.baddbmm(n["b1"], h, n["w1"]))
+        return torch.baddbmm(n["b2"], h1, n["w2"]).squeeze(-1), h, h1
+
+    def adam(k: str, t: int, lr: float) -> None:
+        torch._fused_adam_(*kernel_lists[k], [], [count.fill_(t)], lr=lr, beta1=0.9, beta2=0.999,
+                           weight_decay=0.0, eps=1e-8, amsgrad=False, maximize=False)  # fmt: skip
+
+    world = _World(S, replay)
+    noise = np.zeros((S, 1))
+
+    def step(t: int) -> None:
+        nonlocal noise
+        feat = world.features()
+        mu = mlp3(actor, feat, tanh=True)[0].squeeze(1).numpy().astype(np.float64)  # behaviour: mu(s)
+        draws = np.array([rng.standard_normal(1) for rng in world.rngs])  # OU noise, each seed its own stream
+        noise = 0.85 * noise + draws
+        world.step(t, feat, np.clip((mu + noise) * world.high, -world.high, world.high))
+        for _ in range(UPDATES):
+            batch = _sample(replay, S, g)
+            s, a = batch[..., :FEATURES], batch[..., FEATURES : FEATURES + 1]
+            nxt = batch[..., FEATURES + 2 : 2 * FEATURES + 2]
+            q_next = critic(crit_t, nxt, mlp3(actor_t, nxt, tanh=True)[0])[0]
+            y = torch.addcmul(batch[..., FEATURES + 1], q_next, batch[..., -1], value=0.99)
+            q, h, h1 = critic(crit, s, a)
+            gq = (q - y).mul_(2.0 / B).unsqueeze(-1)
+            cg = grads["critic"]
+            torch.bmm(h1.transpose(1, 2), gq, out=cg["w2"])
+            torch.sum(gq, 1, keepdim=True, out=cg["b2"])
+            g1 = torch.ops.aten.threshold_backward(torch.bmm(gq, crit["w2"].transpose(1, 2)), h1, 0)
+            torch.bmm(h.transpose(1, 2), g1, out=cg["w1"])
+            torch.sum(g1, 1, keepdim=True, out=cg["b1"])
+            gh = torch.bmm(g1, crit["w1"][:, :H].transpose(1, 2))
+            g0 = torch.ops.aten.threshold_backward(gh, h[..., :H], 0)
+            torch.bmm(s.transpose(1, 2), g0, out=cg["w0"])
+            torch.sum(g0, 1, keepdim=True, out=cg["b0"])
+            t += 1
+            adam("critic", t, 1e-3)
+            mu, a0, a1 = mlp3(actor, s, tanh=True)
+            _, h, h1 = critic(crit, s, mu)
+            g1 = torch.ops.aten.threshold_backward(
+                torch.bmm(minus_one.unsqueeze(-1), crit["w2"].transpose(1, 2)), h1, 0
+            )
+            ga = torch.ops.aten.tanh_backward(torch.bmm(g1, crit["w1"][:, H:].transpose(1, 2)), mu)
+            ag = grads["actor"]
+            torch.bmm(a1.transpose(1, 2), ga, out=ag["w2"])
+            torch.sum(ga, 1, keepdim=True, out=ag["b2"])
+            g1 = torch.ops.aten.threshold_backward(torch.bmm(ga, actor["w2"].transpose(1, 2)), a1, 0)
+            torch.bmm(a0.transpose(1, 2), g1, out=ag["w1"])
+            torch.sum(g1, 1, keepdim=True, out=ag["b1"])
+            g0 = torch.ops.aten.threshold_backward(torch.bmm(g1, actor["w1"].transpose(1, 2)), a0, 0)
+            torch.bmm(s.transpose(1, 2), g0, out=ag["w0"])
+            torch.sum(g0, 1, keepdim=True, out=ag["b0"])
+            adam("actor", t, 1e-4)
+            if t % DDPG_SYNC == 0:
+                for n, nt in ((actor, actor_t), (crit, crit_t)):
+                    nt.flat.mul_(0.99).add_(0.01 * n.flat)
+
+    return _rate(step, S, steps)
+
+
+def _rate(step, S: int, steps: int) -> float:  # noqa: ANN001
+    with torch.no_grad():
+        for i in range(20):  # warm: allocator, kernels' first calls
+            step(i * UPDATES)
+        t0 = time.process_time()
+        for i in range(steps):
+            step((20 + i) * UPDATES)
+        return S * steps / (time.process_time() - t0)
+
+
+def _child(algo: str, row: str, S: int, steps: int) -> float:
+    """One row's rate, measured in this (fresh) process."""
+    torch.set_num_threads(1)
+    torch.set_flush_denormal(True)
+    sys.path.insert(0, str(BENCH_DIR))
+    if row == "reference":
+        import bench_learn
+
+        return float(bench_learn.reference(algo, steps)[0])
+    if row == "engine":
+        import bench_floor
+
+        engine = bench_floor._bare_loop(algo, S, steps)
+        engine()  # warm
+        t0 = time.process_time()
+        engine()
+        return S * steps / (time.process_time() - t0)
+    return (dqn_floor if algo == "DQN" else ddpg_floor)(S, steps)
+
+
+def _measure(algo: str, row: str, S: int, steps: int, procs: int) -> float:
+    """The row's rate: ``procs`` fresh processes at once, their rates summed (the whole machine)."""
+    code = (
+        f"import sys; sys.path.insert(0, {str(BENCH_DIR)!r}); import bench_eager_floor as b; "
+        f"print(b._child({algo!r}, {row!r}, {S}, {steps}))"
+    )
+    children = [
+        subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+        for _ in range(procs)
+    ]
+    outputs = [child.communicate()[0] for child in children]
+    if any(child.returncode for child in children):
+        raise SystemExit(f"a {algo} {row} measurement failed")
+    return sum(float(out.strip().splitlines()[-1]) for out in outputs)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--algos", default="DQN,DDPG")
+    parser.add_argument("--seeds", type=int, default=10)
+    parser.add_argument("--steps", type=int, default=300)
+    parser.add_argument("--rounds", type=int, default=3)
+    parser.add_argument(
+        "--procs", type=int, default=1, help="copies of each measurement at once (2: both cores)"
+    )
+    args = parser.parse_args()
+    S = args.seeds
+    print(
+        f"S = {S}, {args.procs} fresh process(es) at once per measurement (rates summed), "
+        "one torch thread each, CPU time, "
+        f"median of {args.rounds} rounds"
+    )
+    print("| algorithm | loop | seed-steps/CPU-s | vs reference |")
+    print("|---|---|---|---|")
+    labels = {
+        "reference": "reference (1 seed, plain, fused Adam)",
+        "engine": f"engine, bare training loop, S = {S}",
+        "floor": f"eager floor (this file), S = {S}",
+    }
+    for algo in args.algos.split(","):
+        rates: dict[str, list[float]] = {name: [] for name in labels}
+        for _ in range(args.rounds):
+            for name in labels:
+                rates[name].append(_measure(algo, name, S, args.steps, args.procs))
+        for name, label in labels.items():
+            ratios = [r / ref for r, ref in zip(rates[name], rates["reference"], strict=True)]
+            rate, ratio = statistics.median(rates[name]), statistics.median(ratios)
+            print(f"| {algo} | {label} | {rate:.0f} | {ratio:.2f}x |", flush=True)
+
+
+if __name__ == "__main__":
+    main()
