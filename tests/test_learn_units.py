@@ -324,6 +324,10 @@ def test_replay_grows_samples_own_memory_and_circular_capacity():
     assert idx.shape == (2, 4, 16) and int(idx[1].max()) < 500
     batch = mem.gather(idx[:, 0])
     assert torch.all(batch.reward[1] % 3 == 0)  # seed 1 only holds every third transition
+    rows = torch.arange(2).unsqueeze(1)
+    for name, field in batch._asdict().items():  # the linear gather is the per-seed fancy index
+        expected = mem.data[name][rows, idx[:, 0]]
+        assert field.dtype == expected.dtype and torch.equal(field, expected), name
     ring = Replay.empty(1, 2, 3, 1, capacity=4)
     for i in range(6):
         ring.add(torch.tensor([True]), _rows(1, float(i)))
@@ -426,6 +430,25 @@ def test_flat_adam_a_seed_alone_equals_that_seed_among_others_at_other_step_coun
         assert torch.equal(cohort[k][2], alone[k][0]), k
         assert torch.equal(state.m[k][2], state_alone.m[k][0]), k
     assert state.step.tolist() == [8, 2, 3, 10] and state_alone.step.tolist() == [3]
+
+
+def test_flat_adam_all_seeds_at_once_equals_masked_groups_bit_for_bit():
+    from lqrrepro.learn import nets
+
+    together = init_q_net(4, [400, 300], gens([0, 1, 2]))
+    grouped = nets.clone(together)
+    state, state_grouped = adam_init(together), adam_init(grouped)
+    g = torch.Generator().manual_seed(3)
+    for _ in range(3):
+        grads = nets.zeros_like_net(together)  # a new buffer each time: the kernel's cached views follow it
+        for k in grads:
+            grads[k].normal_(generator=g)
+        adam_step(together, grads, state, torch.tensor([True, True, True]), 1e-3)  # one whole-buffer call
+        adam_step(grouped, grads, state_grouped, torch.tensor([True, False, True]), 1e-3)
+        adam_step(grouped, grads, state_grouped, torch.tensor([False, True, False]), 1e-3)
+    assert torch.equal(together.flat, grouped.flat)
+    assert torch.equal(state.m.flat, state_grouped.m.flat) and torch.equal(state.v.flat, state_grouped.v.flat)
+    assert state.step.tolist() == state_grouped.step.tolist() == [3, 3, 3]
 
 
 # ---- the opt-in bf16 matrix products (network.matmul_precision) ---------------------------------
