@@ -138,9 +138,9 @@ class Replay:
     def gather(self, index: Tensor) -> Transitions:
         """The transitions at ``index`` (S, B) of each seed's memory.
 
-        One linear index into every field's (S * allocated, ...) view and ``index_select``: the same
-        rows as ``data[name][rows, index]``, with a fraction of advanced indexing's per-call cost (this
-        runs for every minibatch)."""
+        One linear index, computed once, then one ``index_select`` per field on its (S * allocated, ...)
+        view: the same rows as ``data[name][rows, index]`` (tested), without advanced indexing's
+        broadcast of the two index tensors for each of the nine fields."""
         S, B = index.shape
         allocated = self.allocated
         linear = (index + torch.arange(S, device=index.device).unsqueeze(1) * allocated).view(-1)  # (S B,)
