@@ -440,7 +440,7 @@ def test_flat_adam_all_seeds_at_once_equals_masked_groups_bit_for_bit():
     state, state_grouped = adam_init(together), adam_init(grouped)
     g = torch.Generator().manual_seed(3)
     for _ in range(3):
-        grads = nets.zeros_like_net(together)  # a new buffer each time: the kernel's cached views follow it
+        grads = nets.zeros_like_net(together)  # a new gradient buffer each step, as a caller from elsewhere
         for k in grads:
             grads[k].normal_(generator=g)
         adam_step(together, grads, state, torch.tensor([True, True, True]), 1e-3)  # one whole-buffer call

@@ -87,39 +87,6 @@ def _step_groups(state: AdamState, mask: Tensor) -> tuple[Tensor, list[tuple[int
     return new_step, sorted(groups.items())
 
 
-def _whole_buffers(params: Net, grads: Net, state: AdamState) -> tuple[list[list[Tensor]], Tensor]:
-    """The kernel's tensor lists for every seed at once, each buffer as one flat tensor, and a step
-    count tensor for it (kept with the state, and remade only if a buffer was replaced, e.g. by a
-    restore)."""
-    key = (params.flat, grads.flat, state.m.flat, state.v.flat)
-    cached = getattr(state, "_whole", None)
-    if cached is None or any(a is not b for a, b in zip(cached[0], key, strict=True)):
-        count = torch.zeros((), device=params.flat.device)
-        cached = state._whole = (key, [[b.view(-1)] for b in key], count)
-    return cached[1], cached[2]
-
-
-def _fused_adam(
-    tensors: list[list[Tensor]], t: int, lr: float, beta1: float, beta2: float, eps: float,
-    count: Tensor | None = None,
-) -> None:  # fmt: skip
-    """One ``torch._fused_adam_`` call over ``tensors`` (params, grads, m, v lists) at step ``t``."""
-    if count is None:
-        count = torch.tensor(float(t), device=tensors[0][0].device)
-    torch._fused_adam_(
-        *tensors,
-        [],
-        [count] * len(tensors[0]),
-        lr=lr,
-        beta1=beta1,
-        beta2=beta2,
-        weight_decay=0.0,
-        eps=eps / math.sqrt(1.0 - beta2**t),  # TF1's eps placement (module docstring)
-        amsgrad=False,
-        maximize=False,
-    )
-
-
 @torch.no_grad()
 def adam_step(
     params: Params,
@@ -134,18 +101,8 @@ def adam_step(
     """One masked TF1-Adam step in place. ``mask`` (S,) bool: which seeds update."""
     if not hasattr(torch, "_fused_adam_"):
         return adam_step_reference(params, grads, state, mask, lr, beta1, beta2, eps)
-    flat = isinstance(params, Net) and isinstance(state.m, Net) and isinstance(state.v, Net)
-    if flat and isinstance(grads, Net) and bool(mask.all()):
-        steps = state.step.tolist()
-        if steps.count(steps[0]) == len(steps):  # the usual case: one kernel call on whole buffers
-            t = steps[0] + 1
-            tensors, count = _whole_buffers(params, grads, state)
-            _fused_adam(tensors, t, lr, beta1, beta2, eps, count=count.fill_(float(t)))
-            if params.precision != "fp32":
-                torch.autograd.graph.increment_version(params.flat)  # see below
-            state.step.add_(1)
-            return
     new_step, groups = _step_groups(state, mask)
+    flat = isinstance(params, Net) and isinstance(state.m, Net) and isinstance(state.v, Net)
     if flat and not isinstance(grads, Net):  # gradients from elsewhere: into the buffer's layout
         buffer = zeros_like_net(params)
         with torch.no_grad():
@@ -160,7 +117,18 @@ def adam_step(
             tensors = [[b.flat[i:j].view(-1) for i, j in runs] for b in (params, grads, state.m, state.v)]
         else:
             tensors = [[b[k][s] for s in group for k in names] for b in (params, grads, state.m, state.v)]
-        _fused_adam(tensors, t, lr, beta1, beta2, eps, count=count)
+        torch._fused_adam_(
+            *tensors,
+            [],
+            [count] * len(tensors[0]),
+            lr=lr,
+            beta1=beta1,
+            beta2=beta2,
+            weight_decay=0.0,
+            eps=eps / math.sqrt(1.0 - beta2**t),  # TF1's eps placement (module docstring)
+            amsgrad=False,
+            maximize=False,
+        )
     if flat and params.precision != "fp32":
         # the kernel does not bump the parameters' version counter, which a bf16 network's cast copies
         # (nets.matmul_weights) are keyed on; an fp32 network reads nothing of it

@@ -136,21 +136,9 @@ class Replay:
         return torch.from_numpy(out).to(self.count.device)
 
     def gather(self, index: Tensor) -> Transitions:
-        """The transitions at ``index`` (S, B) of each seed's memory.
-
-        One linear index, computed once, then one ``index_select`` per field on its (S * allocated, ...)
-        view: the same rows as ``data[name][rows, index]`` (tested), without advanced indexing's
-        broadcast of the two index tensors for each of the nine fields."""
-        S, B = index.shape
-        allocated = self.allocated
-        linear = (index + torch.arange(S, device=index.device).unsqueeze(1) * allocated).view(-1)  # (S B,)
-        return Transitions(
-            **{
-                name: (t := self.data[name]).view(S * allocated, *t.shape[2:]).index_select(0, linear)
-                .view(S, B, *t.shape[2:])
-                for name in FIELDS
-            }
-        )  # fmt: skip
+        """The transitions at ``index`` (S, B) of each seed's memory."""
+        rows = torch.arange(index.shape[0], device=index.device).unsqueeze(1)  # (S, 1)
+        return Transitions(**{name: self.data[name][rows, index] for name in FIELDS})
 
     # ---- per-seed views for checkpoints -------------------------------------------------------
 
