@@ -4,19 +4,19 @@
                                                 [--procs 1]
 
 ``bench_floor.py`` bounds the engine by its matrix products and Adam alone; this bounds it by a whole
-update written with the fewest eager operators that compute it, so the element-wise work, the memory
-traffic between operators and the per-operator dispatch that any eager implementation pays are counted.
-Per control step, on the pendulum's shapes (S seeds, the paper's ``[400, 300]`` networks, the engine's
-own parameter buffers, :mod:`lqrrepro.learn.nets` layouts):
+step written with the fewest eager operators around the engine's own passes, so the element-wise work,
+the memory traffic between operators and the per-operator dispatch that any eager implementation pays
+are counted. Per control step, on the pendulum's shapes (S seeds, the paper's ``[400, 300]`` networks),
+calling :mod:`lqrrepro.learn.nets`' forward and written-out backward passes and
+:func:`lqrrepro.learn.optim.adam_step` on the engine's own buffers:
 
 - the behaviour: the features of every seed's observation, its forward pass (DQN: Q at the 3 actions,
   epsilon-greedy with each seed's own generator; DDPG: mu plus Ornstein-Uhlenbeck noise, each seed's
   own draws), the pendulum's step of all seeds at once (the engine's task), one row per seed stored;
 - 4 minibatch updates of 16, each: one ``index_select`` of a packed replay buffer (every field in one
   tensor), the target (DQN: Q_target at the 3 candidates of each s', max; DDPG: mu'(s') and Q'), the
-  forward pass, the loss gradient, the backward passes written out (``baddbmm`` / ``bmm`` / ReLU's
-  ``threshold_backward`` / bias-gradient sums into the gradient buffer), one fused Adam call per
-  network; DDPG's soft target update every 50 minibatches, in place.
+  forward pass, the loss gradient, the backward passes into the gradient buffers, one Adam step per
+  network with every seed updating; DDPG's soft target update every 50 minibatches, in place.
 
 Left out, so the bound is optimistic: episode bookkeeping, test episodes, sinks, checkpoints, the DQN
 target copy, masks, tie-breaking and every other Python-side decision; the replay buffer is a fixed
@@ -92,31 +92,22 @@ class _World:
 
 def dqn_floor(S: int, steps: int) -> float:
     """Seed-steps per CPU second of the minimal DQN cohort loop."""
-    from lqrrepro.learn.nets import gradient_buffer, init_q_net
-    from lqrrepro.learn.optim import adam_init
+    from lqrrepro.learn.nets import gradient_buffer, init_q_net, mlp_backward, mlp_forward, q_values
+    from lqrrepro.learn.optim import adam_init, adam_step
 
     gens = [torch.Generator().manual_seed(s) for s in range(S)]
     q, q_t = init_q_net(FEATURES + 1, [400, 300], gens), init_q_net(FEATURES + 1, [400, 300], gens)
-    for p in q.values():
-        p.requires_grad_(False)
     grads, adam = gradient_buffer(q), adam_init(q)
-    m, v = adam.m, adam.v
     g = torch.Generator().manual_seed(0)
     replay = _packed_replay(S, 2 * FEATURES + 3, g)  # feat, action in, reward, next feat, not-absorbing
-    cand = torch.rand(S, K, 1, generator=g)
-    count = torch.zeros(())
-    tensors = [[t.flat.view(-1)] for t in (q, grads, m, v)]
-    w1t, w2t = q["w1"].transpose(1, 2), q["w2"].transpose(1, 2)
-
+    cand = torch.rand(S, 1, K, 1, generator=g)  # the K candidates' network input
+    every_seed = torch.ones(S, dtype=torch.bool)
     world = _World(S, replay)
     actions = np.asarray(world.task.discrete_actions, dtype=np.float64)  # (K, 1)
 
     def step(t: int) -> None:
         feat = world.features()
-        x = torch.cat([feat.expand(S, K, FEATURES), cand], -1)  # behaviour: Q at the K actions
-        h = torch.relu_(torch.baddbmm(q["b0"], x, q["w0"]))
-        h = torch.relu_(torch.baddbmm(q["b1"], h, q["w1"]))
-        choice = torch.baddbmm(q["b2"], h, q["w2"]).squeeze(-1).argmax(1).numpy()
+        choice = q_values(q, feat, cand).squeeze(1).argmax(1).numpy()  # behaviour: Q at the K actions
         for s, rng in enumerate(world.rngs):  # epsilon-greedy, each seed its own stream
             if rng.random() < 0.05:
                 choice[s] = rng.integers(K)
@@ -124,116 +115,64 @@ def dqn_floor(S: int, steps: int) -> float:
         for _ in range(UPDATES):
             batch = _sample(replay, S, g)
             nxt = batch[..., FEATURES + 2 : 2 * FEATURES + 2]
-            xn = torch.cat(
-                [nxt.unsqueeze(2).expand(S, B, K, FEATURES), cand.unsqueeze(1).expand(S, B, K, 1)], -1
-            )
-            h = torch.relu_(torch.baddbmm(q_t["b0"], xn.view(S, B * K, -1), q_t["w0"]))
-            h = torch.relu_(torch.baddbmm(q_t["b1"], h, q_t["w1"]))
-            q_next = torch.baddbmm(q_t["b2"], h, q_t["w2"]).view(S, B, K).amax(-1)
+            q_next = q_values(q_t, nxt, cand.expand(S, B, K, 1)).amax(-1)
             y = torch.addcmul(batch[..., FEATURES + 1], q_next, batch[..., -1], value=0.99)
-            x = batch[..., : FEATURES + 1]
-            h0 = torch.relu_(torch.baddbmm(q["b0"], x, q["w0"]))
-            h1 = torch.relu_(torch.baddbmm(q["b1"], h0, q["w1"]))
-            gq = (torch.baddbmm(q["b2"], h1, q["w2"]).squeeze(-1) - y).mul_(2.0 / B).unsqueeze(-1)
-            torch.bmm(h1.transpose(1, 2), gq, out=grads["w2"])
-            torch.sum(gq, 1, keepdim=True, out=grads["b2"])
-            g1 = torch.ops.aten.threshold_backward(torch.bmm(gq, w2t), h1, 0)
-            torch.bmm(h0.transpose(1, 2), g1, out=grads["w1"])
-            torch.sum(g1, 1, keepdim=True, out=grads["b1"])
-            g0 = torch.ops.aten.threshold_backward(torch.bmm(g1, w1t), h0, 0)
-            torch.bmm(x.transpose(1, 2), g0, out=grads["w0"])
-            torch.sum(g0, 1, keepdim=True, out=grads["b0"])
-            t += 1
-            torch._fused_adam_(*tensors, [], [count.fill_(t)], lr=1e-3, beta1=0.9, beta2=0.999,
-                               weight_decay=0.0, eps=1e-8, amsgrad=False, maximize=False)  # fmt: skip
+            out, inputs = mlp_forward(q, batch[..., : FEATURES + 1])
+            mlp_backward(q, inputs, out, (out.squeeze(-1) - y).mul_(2.0 / B).unsqueeze(-1), grads)
+            adam_step(q, grads, adam, every_seed, 1e-3)
 
     return _rate(step, S, steps)
 
 
 def ddpg_floor(S: int, steps: int) -> float:
     """Seed-steps per CPU second of the minimal DDPG cohort loop."""
-    from lqrrepro.learn.nets import gradient_buffer, init_actor, init_critic
-    from lqrrepro.learn.optim import adam_init
+    from lqrrepro.learn.nets import (
+        critic,
+        critic_backward,
+        critic_forward,
+        gradient_buffer,
+        init_actor,
+        init_critic,
+        mlp,
+        mlp_backward,
+        mlp_forward,
+    )
+    from lqrrepro.learn.optim import adam_init, adam_step
 
     gens = [torch.Generator().manual_seed(s) for s in range(S)]
     actor, actor_t = init_actor(FEATURES, 1, [400, 300], gens), init_actor(FEATURES, 1, [400, 300], gens)
     crit, crit_t = init_critic(FEATURES, 1, [400, 300], gens), init_critic(FEATURES, 1, [400, 300], gens)
-    for p in [*actor.values(), *crit.values()]:
-        p.requires_grad_(False)
-    nets = {"actor": actor, "critic": crit}
-    grads = {k: gradient_buffer(n) for k, n in nets.items()}
-    kernel_lists = {}
-    for k, n in nets.items():
-        a = adam_init(n)
-        kernel_lists[k] = [[t.flat.view(-1)] for t in (n, grads[k], a.m, a.v)]
+    actor_grads, crit_grads = gradient_buffer(actor), gradient_buffer(crit)
+    actor_adam, crit_adam = adam_init(actor), adam_init(crit)
     g = torch.Generator().manual_seed(0)
     replay = _packed_replay(S, 2 * FEATURES + 3, g)  # feat, action, reward, next feat, not-absorbing
-    count = torch.zeros(())
     minus_one = torch.full((S, B), -1.0)
-    H = 400
-
-    def mlp3(n, x, tanh: bool):  # noqa: ANN001, ANN202
-        h0 = torch.relu_(torch.baddbmm(n["b0"], x, n["w0"]))
-        h1 = torch.relu_(torch.baddbmm(n["b1"], h0, n["w1"]))
-        out = torch.baddbmm(n["b2"], h1, n["w2"])
-        return (torch.tanh_(out) if tanh else out), h0, h1
-
-    def critic(n, s, a):  # noqa: ANN001, ANN202
-        h = torch.cat([torch.relu_(torch.baddbmm(n["b0"], s, n["w0"])), a], -1)
-        h1 = torch.relu_(torch.baddbmm(n["b1"], h, n["w1"]))
-        return torch.baddbmm(n["b2"], h1, n["w2"]).squeeze(-1), h, h1
-
-    def adam(k: str, t: int, lr: float) -> None:
-        torch._fused_adam_(*kernel_lists[k], [], [count.fill_(t)], lr=lr, beta1=0.9, beta2=0.999,
-                           weight_decay=0.0, eps=1e-8, amsgrad=False, maximize=False)  # fmt: skip
-
+    every_seed = torch.ones(S, dtype=torch.bool)
     world = _World(S, replay)
     noise = np.zeros((S, 1))
 
     def step(t: int) -> None:
         nonlocal noise
         feat = world.features()
-        mu = mlp3(actor, feat, tanh=True)[0].squeeze(1).numpy().astype(np.float64)  # behaviour: mu(s)
+        mu = mlp(actor, feat, out="tanh").squeeze(1).numpy().astype(np.float64)  # behaviour: mu(s)
         draws = np.array([rng.standard_normal(1) for rng in world.rngs])  # OU noise, each seed its own stream
         noise = 0.85 * noise + draws
         world.step(t, feat, np.clip((mu + noise) * world.high, -world.high, world.high))
-        for _ in range(UPDATES):
+        for u in range(UPDATES):
             batch = _sample(replay, S, g)
             s, a = batch[..., :FEATURES], batch[..., FEATURES : FEATURES + 1]
             nxt = batch[..., FEATURES + 2 : 2 * FEATURES + 2]
-            q_next = critic(crit_t, nxt, mlp3(actor_t, nxt, tanh=True)[0])[0]
+            q_next = critic(crit_t, nxt, mlp(actor_t, nxt, out="tanh"))
             y = torch.addcmul(batch[..., FEATURES + 1], q_next, batch[..., -1], value=0.99)
-            q, h, h1 = critic(crit, s, a)
-            gq = (q - y).mul_(2.0 / B).unsqueeze(-1)
-            cg = grads["critic"]
-            torch.bmm(h1.transpose(1, 2), gq, out=cg["w2"])
-            torch.sum(gq, 1, keepdim=True, out=cg["b2"])
-            g1 = torch.ops.aten.threshold_backward(torch.bmm(gq, crit["w2"].transpose(1, 2)), h1, 0)
-            torch.bmm(h.transpose(1, 2), g1, out=cg["w1"])
-            torch.sum(g1, 1, keepdim=True, out=cg["b1"])
-            gh = torch.bmm(g1, crit["w1"][:, :H].transpose(1, 2))
-            g0 = torch.ops.aten.threshold_backward(gh, h[..., :H], 0)
-            torch.bmm(s.transpose(1, 2), g0, out=cg["w0"])
-            torch.sum(g0, 1, keepdim=True, out=cg["b0"])
-            t += 1
-            adam("critic", t, 1e-3)
-            mu, a0, a1 = mlp3(actor, s, tanh=True)
-            _, h, h1 = critic(crit, s, mu)
-            g1 = torch.ops.aten.threshold_backward(
-                torch.bmm(minus_one.unsqueeze(-1), crit["w2"].transpose(1, 2)), h1, 0
-            )
-            ga = torch.ops.aten.tanh_backward(torch.bmm(g1, crit["w1"][:, H:].transpose(1, 2)), mu)
-            ag = grads["actor"]
-            torch.bmm(a1.transpose(1, 2), ga, out=ag["w2"])
-            torch.sum(ga, 1, keepdim=True, out=ag["b2"])
-            g1 = torch.ops.aten.threshold_backward(torch.bmm(ga, actor["w2"].transpose(1, 2)), a1, 0)
-            torch.bmm(a0.transpose(1, 2), g1, out=ag["w1"])
-            torch.sum(g1, 1, keepdim=True, out=ag["b1"])
-            g0 = torch.ops.aten.threshold_backward(torch.bmm(g1, actor["w1"].transpose(1, 2)), a0, 0)
-            torch.bmm(s.transpose(1, 2), g0, out=ag["w0"])
-            torch.sum(g0, 1, keepdim=True, out=ag["b0"])
-            adam("actor", t, 1e-4)
-            if t % DDPG_SYNC == 0:
+            q, inputs = critic_forward(crit, s, a)
+            critic_backward(crit, inputs, (q - y).mul_(2.0 / B), crit_grads)
+            adam_step(crit, crit_grads, crit_adam, every_seed, 1e-3)
+            mu, actor_inputs = mlp_forward(actor, s, out="tanh")
+            _, inputs = critic_forward(crit, s, mu)
+            grad_mu = critic_backward(crit, inputs, minus_one, None, action_grad=True)
+            mlp_backward(actor, actor_inputs, mu, grad_mu, actor_grads, out="tanh")
+            adam_step(actor, actor_grads, actor_adam, every_seed, 1e-4)
+            if (t * UPDATES + u + 1) % DDPG_SYNC == 0:
                 for n, nt in ((actor, actor_t), (crit, crit_t)):
                     nt.flat.mul_(0.99).add_(0.01 * n.flat)
 
@@ -243,10 +182,10 @@ def ddpg_floor(S: int, steps: int) -> float:
 def _rate(step, S: int, steps: int) -> float:  # noqa: ANN001
     with torch.no_grad():
         for i in range(20):  # warm: allocator, kernels' first calls
-            step(i * UPDATES)
+            step(i)
         t0 = time.process_time()
         for i in range(steps):
-            step((20 + i) * UPDATES)
+            step(20 + i)
         return S * steps / (time.process_time() - t0)
 
 
