@@ -20,7 +20,9 @@ calling :mod:`lqrrepro.learn.nets`' forward and written-out backward passes and
 
 Left out, so the bound is optimistic: episode bookkeeping, test episodes, sinks, checkpoints, the DQN
 target copy, masks, tie-breaking and every other Python-side decision; the replay buffer is a fixed
-20 000 rows of random numbers (overwritten as the loop stores), so its values are not learnt from.
+20 000 rows of random numbers (overwritten as the loop stores), so its values are not learnt from, and
+the learning constants (gamma 0.99, epsilon 0.05, learning rates, tau 0.01) are written in here rather
+than read from a recipe: they decide no operator's cost.
 
 Each round measures, in a fresh process with one torch thread, CPU time: ``bench_learn``'s plain
 one-seed reference, the engine's bare training loop (``train_cohort``, as ``bench_floor.py``), and this
