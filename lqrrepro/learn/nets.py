@@ -195,7 +195,7 @@ def dense(b: Tensor, x: Tensor, w: Tensor) -> Tensor:
     if w.dtype == torch.bfloat16:
         return _bmm(x, w) + b
     if x.shape[0] == 1 and w.shape[-1] == 1:
-        return torch.baddbmm(torch.cat([b, b]), torch.cat([x, x]), torch.cat([w, w]))[:1]
+        return torch.baddbmm(_twice(b), _twice(x), _twice(w))[:1]
     return torch.baddbmm(b, x, w)
 
 
@@ -222,7 +222,7 @@ def _bmm(a: Tensor, b: Tensor, out: Tensor | None = None) -> Tensor:
     if out is not None:
         return torch.bmm(a, b, out=out)
     if a.shape[0] == 1 and 1 in (a.shape[1], a.shape[2], b.shape[2]):
-        return torch.bmm(torch.cat([a, a]), torch.cat([b, b]))[:1]
+        return torch.bmm(_twice(a), _twice(b))[:1]
     return torch.bmm(a, b)
 
 
