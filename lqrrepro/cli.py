@@ -12,7 +12,7 @@ from __future__ import annotations
 import typer
 from typer.core import TyperGroup
 
-from lqrrepro import __version__
+from lqrrepro import __version__, kernels
 from lqrrepro.commands._context import DEFAULT_DB, AppContext
 from lqrrepro.commands.cancel import cancel
 from lqrrepro.commands.compare import compare
@@ -76,6 +76,10 @@ def _main(
         False, "--version", callback=_version, is_eager=True, help="print the version"
     ),
 ) -> None:
+    try:
+        kernels.requested_kernels()
+    except ValueError as e:  # an unknown LQRREPRO_KERNELS: nothing would be pinned
+        raise LqrreproError(str(e)) from None
     ctx.obj = AppContext(db_url=db)
 
 

@@ -152,9 +152,12 @@ def _git(root: Path, *args: str) -> str | None:
 
 
 def provenance(device: str) -> Provenance:
-    """Versions and, when lqrrepro runs from a git checkout, its commit and dirty flag."""
+    """Versions, the CPU and the kernels' code path, and, when lqrrepro runs from a git checkout, its
+    commit and dirty flag."""
     import numpy
     import torch
+
+    from lqrrepro import kernels
 
     root = Path(__file__).resolve().parent.parent
     commit = dirty = None
@@ -170,6 +173,9 @@ def provenance(device: str) -> Provenance:
         git_dirty=dirty,
         torch_version=torch.__version__,
         numpy_version=numpy.__version__,
+        cpu_model=kernels.cpu_model(),
+        cpu_isa=kernels.cpu_isa(),
+        kernels=kernels.kernel_path(),
     )
 
 

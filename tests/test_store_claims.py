@@ -219,7 +219,7 @@ def test_schema_newer_is_refused(sqlite_url: str) -> None:
     with Store.open(sqlite_url) as store:
         with store.session() as s:
             s.execute(update(SchemaVersionModel).values(version=99))
-    with pytest.raises(SchemaTooNew, match=r"schema version 99 \(revision 0002.*\), newer than"):
+    with pytest.raises(SchemaTooNew, match=r"schema version 99 \(revision 0003.*\), newer than"):
         Store.open(sqlite_url)
     with Store(__import__("lqrrepro.store.engine", fromlist=["x"]).parse_url(sqlite_url)) as raw:
         with raw.session() as s:

@@ -154,7 +154,7 @@ def test_upgrade_from_the_6db1fa3_schema_keeps_everything(any_db_url: str, tmp_p
     r = cli(any_db_url, "status")
     assert r.exit_code == 2 and r.stderr.count("\n") == 1, r.output
     assert "has schema version 1 (made before migrations" in r.stderr, r.stderr
-    assert "db upgrade" in r.stderr and "needs schema version 2" in r.stderr
+    assert "db upgrade" in r.stderr and f"needs schema version {SCHEMA_VERSION}" in r.stderr
     with pytest.raises(SchemaTooOld):
         Store.open(any_db_url)
     assert rows(any_db_url) == before, "refusing wrote nothing"
@@ -164,7 +164,7 @@ def test_upgrade_from_the_6db1fa3_schema_keeps_everything(any_db_url: str, tmp_p
     r = cli(any_db_url, "db", "upgrade")
     assert r.exit_code == 0, r.output
     assert (
-        "from schema version 1" in r.stdout and f"to schema version 2 (revision {SCHEMA_REVISION}" in r.stdout
+        "from schema version 1" in r.stdout and f"to schema version {SCHEMA_VERSION} (revision {SCHEMA_REVISION}" in r.stdout
     )
     if any_db_url.startswith("sqlite"):
         (backup,) = tmp_path.glob("lqrrepro.db.schema1-*.bak")
@@ -173,11 +173,11 @@ def test_upgrade_from_the_6db1fa3_schema_keeps_everything(any_db_url: str, tmp_p
         with sqlite3.connect(backup) as con:
             assert "grid_point" not in {c[1] for c in con.execute("PRAGMA table_info(runs)")}
     r = cli(any_db_url, "db", "version")
-    assert r.exit_code == 0 and f"schema version 2 (revision {SCHEMA_REVISION}" in r.stdout, r.output
+    assert r.exit_code == 0 and f"schema version {SCHEMA_VERSION} (revision {SCHEMA_REVISION}" in r.stdout, r.output
     assert "current for lqrrepro" in r.stdout
 
     after = rows(any_db_url)
-    assert after["schema_version"] == [{**before["schema_version"][0], "version": 2}]
+    assert after["schema_version"] == [{**before["schema_version"][0], "version": SCHEMA_VERSION}]
     for name in TABLES[:-1]:
         assert after[name] == before[name], name
     assert schema_diff(any_db_url) == []
@@ -189,7 +189,7 @@ def test_upgrade_from_the_6db1fa3_schema_keeps_everything(any_db_url: str, tmp_p
     assert "DQN-LQR" in expected_table and expected_table.count("\n") == 7  # header + 2 variants x 3 tasks
 
     r = cli(any_db_url, "db", "upgrade")
-    assert r.exit_code == 0 and "already at schema version 2" in r.stdout, r.output
+    assert r.exit_code == 0 and f"already at schema version {SCHEMA_VERSION}" in r.stdout, r.output
     with Store.open(any_db_url) as store:
         c = store.claim(worker="w3", host="h", cohort_size=1, lease_s=60, provenance=PROV)
         assert c is not None
@@ -269,8 +269,8 @@ def test_newer_database_is_refused_and_unchanged(sqlite_url: str, tmp_path: Path
         r = cli(sqlite_url, *args)
         assert r.exit_code == 2, (args, r.output)
         assert re.fullmatch(
-            r"Error: database .* has schema version 2 \(revision 0042, created by lqrrepro .*\), newer than "
-            r"this lqrrepro .* understands \(2\); upgrade lqrrepro .*\n",
+            rf"Error: database .* has schema version {SCHEMA_VERSION} \(revision 0042, created by lqrrepro .*\), "
+            rf"newer than this lqrrepro .* understands \({SCHEMA_VERSION}\); upgrade lqrrepro .*\n",
             r.stderr,
         ), r.stderr
     with pytest.raises(SchemaTooNew):
@@ -293,7 +293,7 @@ def test_upgrade_of_a_version_1_database_that_already_has_grid_point(any_db_url:
         conn.execute(text("""UPDATE runs SET grid_point = '{"ddpg.tau": 0.1}' WHERE run_id <= 3"""))
     before = rows(any_db_url)
     r = cli(any_db_url, "db", "upgrade")
-    assert r.exit_code == 0 and "to schema version 2" in r.stdout, r.output
+    assert r.exit_code == 0 and f"to schema version {SCHEMA_VERSION}" in r.stdout, r.output
     after = rows(any_db_url)
     assert all(after[name] == before[name] for name in TABLES[:-1])
     assert schema_diff(any_db_url) == []

@@ -14,12 +14,12 @@ import enum
 from sqlalchemy import Boolean, Enum, Float, ForeignKey, Index, Integer, String, Text, UniqueConstraint
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
 
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
 """the schema's version: the number of the newest migration in ``store/migrations/versions``.
 
 Every change to the tables below comes with a migration that sets ``schema_version.version`` to its
 number (see docs/interfaces.md); a database with a larger version is refused."""
-SCHEMA_REVISION = "0002"
+SCHEMA_REVISION = "0003"
 "the Alembic revision of that newest migration (recorded in the ``alembic_version`` table)"
 
 
@@ -155,6 +155,12 @@ class AttemptModel(Base):
     python_version: Mapped[str] = mapped_column(String(32), nullable=False)
     torch_version: Mapped[str | None] = mapped_column(String(64))
     numpy_version: Mapped[str | None] = mapped_column(String(32))
+    cpu_model: Mapped[str | None] = mapped_column(String(255))
+    "the CPU's model name (lqrrepro.kernels.cpu_model); NULL before schema 3"
+    cpu_isa: Mapped[str | None] = mapped_column(String(64))
+    "its vector instruction sets, e.g. ``avx2 avx512`` (lqrrepro.kernels.cpu_isa)"
+    kernels: Mapped[str | None] = mapped_column(String(128))
+    "the libraries' code path in effect, e.g. ``avx2 mkl=AVX2 aten=AVX2 numpy=X86_V3``"
     started_at: Mapped[float] = mapped_column(Float, nullable=False)
     finished_at: Mapped[float | None] = mapped_column(Float)
     error: Mapped[str | None] = mapped_column(Text)

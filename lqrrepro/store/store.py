@@ -89,6 +89,10 @@ class Provenance:
     git_dirty: bool | None = None
     torch_version: str | None = None
     numpy_version: str | None = None
+    cpu_model: str | None = None
+    cpu_isa: str | None = None
+    kernels: str | None = None
+    "lqrrepro.kernels.kernel_path() of the worker"
 
 
 @dataclass(frozen=True)
@@ -475,6 +479,9 @@ class Store:
                         "python_version": provenance.python_version,
                         "torch_version": provenance.torch_version,
                         "numpy_version": provenance.numpy_version,
+                        "cpu_model": provenance.cpu_model,
+                        "cpu_isa": provenance.cpu_isa,
+                        "kernels": provenance.kernels,
                         "started_at": started,
                     }
                     for r in rows

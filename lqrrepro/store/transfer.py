@@ -451,6 +451,9 @@ def import_dir(url: str, directory: Path, *, provenance: Provenance | None = Non
             "python_version": provenance.python_version,
             "torch_version": provenance.torch_version,
             "numpy_version": provenance.numpy_version,
+            "cpu_model": provenance.cpu_model,
+            "cpu_isa": provenance.cpu_isa,
+            "kernels": provenance.kernels,
             "started_at": now,
             "finished_at": now,
             "error": (f"imported from {directory.resolve()}: exported from {manifest.get('source')} on "
