@@ -164,7 +164,8 @@ def test_upgrade_from_the_6db1fa3_schema_keeps_everything(any_db_url: str, tmp_p
     r = cli(any_db_url, "db", "upgrade")
     assert r.exit_code == 0, r.output
     assert (
-        "from schema version 1" in r.stdout and f"to schema version {SCHEMA_VERSION} (revision {SCHEMA_REVISION}" in r.stdout
+        "from schema version 1" in r.stdout
+        and f"to schema version {SCHEMA_VERSION} (revision {SCHEMA_REVISION}" in r.stdout
     )
     if any_db_url.startswith("sqlite"):
         (backup,) = tmp_path.glob("lqrrepro.db.schema1-*.bak")
@@ -173,7 +174,8 @@ def test_upgrade_from_the_6db1fa3_schema_keeps_everything(any_db_url: str, tmp_p
         with sqlite3.connect(backup) as con:
             assert "grid_point" not in {c[1] for c in con.execute("PRAGMA table_info(runs)")}
     r = cli(any_db_url, "db", "version")
-    assert r.exit_code == 0 and f"schema version {SCHEMA_VERSION} (revision {SCHEMA_REVISION}" in r.stdout, r.output
+    current = f"schema version {SCHEMA_VERSION} (revision {SCHEMA_REVISION}"
+    assert r.exit_code == 0 and current in r.stdout, r.output
     assert "current for lqrrepro" in r.stdout
 
     after = rows(any_db_url)
@@ -269,8 +271,8 @@ def test_newer_database_is_refused_and_unchanged(sqlite_url: str, tmp_path: Path
         r = cli(sqlite_url, *args)
         assert r.exit_code == 2, (args, r.output)
         assert re.fullmatch(
-            rf"Error: database .* has schema version {SCHEMA_VERSION} \(revision 0042, created by lqrrepro .*\), "
-            rf"newer than this lqrrepro .* understands \({SCHEMA_VERSION}\); upgrade lqrrepro .*\n",
+            rf"Error: database .* has schema version {SCHEMA_VERSION} \(revision 0042, created by lqrrepro "
+            rf".*\), newer than this lqrrepro .* understands \({SCHEMA_VERSION}\); upgrade lqrrepro .*\n",
             r.stderr,
         ), r.stderr
     with pytest.raises(SchemaTooNew):
