@@ -19,6 +19,11 @@ a worker whose database stays unavailable past it gives its runs back if it stil
 one line (it is not restarted: no crash loop). A checkpoint that cannot be written (a full disk) is
 a warning, noted on the attempt; training goes on from memory.
 
+Time budget (``work --for`` / ``--until``, :attr:`WorkOptions.deadline`): before each claim a worker
+prices the claimable cohorts with the rates ``queue --dry-run`` reads (:func:`budget_fit`) and claims
+only one that finishes before the deadline, or one with no measured rate; at the deadline the parent
+stops the workers as a first Ctrl-C does (checkpoint, release, exit).
+
 The pool reports to its caller through :class:`PoolEvent` callbacks; it never prints.
 """
 
@@ -35,7 +40,7 @@ import subprocess
 import threading
 import time
 import traceback
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from multiprocessing.connection import Connection
 from multiprocessing.connection import wait as wait_connections
@@ -44,8 +49,8 @@ from typing import Any
 
 from lqrrepro import __version__
 from lqrrepro.errors import LqrreproError
-from lqrrepro.recipe import Recipe, RecipeError
-from lqrrepro.store import Claim, Provenance, Store
+from lqrrepro.recipe import Recipe, RecipeError, run_length
+from lqrrepro.store import Claim, ClaimableCohort, Provenance, Store, sweep
 from lqrrepro.store.errors import DatabaseUnavailable, StoreError
 
 DEFAULT_LEASE_S = 60.0
@@ -103,6 +108,8 @@ class WorkOptions:
     "how often an idle worker looks for work"
     keep_checkpoints: bool = False
     "keep a run's checkpoint after it is done (they hold the replay memory: tens of MB each)"
+    deadline: float | None = None
+    "Unix time to stop at (checkpoint, release, exit); no cohort is claimed that would end after it"
 
     @property
     def heartbeat_s(self) -> float:
@@ -112,7 +119,9 @@ class WorkOptions:
 @dataclass(frozen=True)
 class PoolEvent:
     """Something a worker did. ``kind``: started, claimed, progress, finished, failed, lost, warning,
-    idle, exited (from the worker), died (the parent saw it exit abnormally)."""
+    idle, over_budget (a cohort it will not claim: it would not finish in the time left), exited (from
+    the worker), died (the parent saw it exit abnormally); stopping (worker -1: the pool stops, after a
+    signal or at its deadline)."""
 
     worker: int
     pid: int
@@ -134,6 +143,74 @@ class WorkerView:
     "simulated seconds of learning of the cohort's slowest unfinished run"
     fraction: float = 0.0
     "of the run length, for that run"
+
+
+# ------------------------------------------------------------------------------------------------
+# Time budget
+# ------------------------------------------------------------------------------------------------
+
+
+def budget_deadline(for_: str | None, until: str | None, now: float) -> float | None:
+    """The Unix time ``work --for DURATION`` or ``--until TIME`` stops at, from ``now``; None for neither.
+    A bad value, or both, is a :class:`WorkError` naming it (:func:`sweep.parse_duration`,
+    :func:`sweep.parse_until`)."""
+    if for_ is not None and until is not None:
+        raise WorkError(f"--for {for_} --until {until}: give one of them (a duration or a time to stop at)")
+    if for_ is not None:
+        return now + sweep.parse_duration(for_, "--for")
+    if until is not None:
+        return sweep.parse_until(until, now, "--until")
+    return None
+
+
+@dataclass(frozen=True)
+class OverBudget:
+    """A claimable cohort that the measured rate says cannot finish in the time left."""
+
+    cohort: ClaimableCohort
+    seconds: float
+    "its estimate"
+    left_s: float
+    "the time that was left"
+
+
+def budget_fit(
+    cohorts: Sequence[ClaimableCohort],
+    rates: Mapping[sweep.CostKey, sweep.Rate],
+    seconds_left: float,
+    checkpoint_dir: Path,
+) -> tuple[list[str], list[OverBudget]]:
+    """Which of ``cohorts`` (:meth:`Store.claimable_cohorts`) a worker with ``seconds_left`` may claim.
+
+    A cohort's estimate is :func:`sweep.cohort_seconds` at the rate of its cost key in ``rates`` (what
+    ``queue --dry-run`` uses: :func:`sweep.measured_rates` of the database's finished cohorts) for the
+    steps its furthest-behind run has left (a run with a checkpoint on disk resumes from its stored
+    progress, any other from the start). A cohort with no measured rate is claimed: the stop at the
+    deadline checkpoints it anyway. -> (the cohort keys to claim from, the cohorts that do not fit)."""
+    fit: list[str] = []
+    over: list[OverBudget] = []
+    recipes: dict[str, Recipe] = {}
+    for c in cohorts:
+        try:
+            if c.recipe_content not in recipes:
+                recipes[c.recipe_content] = recipe_from_content(c.recipe_content)
+            recipe = recipes[c.recipe_content]
+            rate = rates.get(sweep.cost_key(recipe, c.variant, c.env))
+            whole = run_length(recipe.task(c.env)).expected_steps
+        except (LqrreproError, KeyError, ValueError):
+            rate = None  # a recipe or variant this lqrrepro cannot price: claim it, the learner says why
+        if rate is None or not rate.seed_steps_per_s > 0:
+            fit.append(c.cohort_key)
+            continue
+        steps = max(
+            whole - (r.learning_steps if (checkpoint_dir / f"{r.run_key}.pt").exists() else 0) for r in c.runs
+        )
+        seconds = sweep.cohort_seconds(rate, len(c.runs), max(steps, 0))
+        if seconds <= seconds_left:
+            fit.append(c.cohort_key)
+        else:
+            over.append(OverBudget(c, seconds, seconds_left))
+    return fit, over
 
 
 # ------------------------------------------------------------------------------------------------
@@ -255,6 +332,7 @@ class _Worker:
         self.local_stop = threading.Event()
         self.host = platform.node()
         self.name = f"{self.host}:{self.pid}"
+        self.reported_over: set[str] = set()
 
     def emit(self, kind: str, **data: Any) -> None:
         try:
@@ -284,13 +362,23 @@ class _Worker:
         self.emit("started")
         try:
             while not self.stopping():
+                keys: list[str] | None = None
+                if self.opts.deadline is not None:
+                    keys, over = self.db(self.budget)
+                    self.report_over(over)
+                    if over and not keys:  # runs are claimable, none would finish in the time left
+                        if not self.opts.forever:
+                            break
+                        self._sleep(self.opts.poll_s)
+                        continue
                 claim = self.db(
-                    lambda: self.store.claim(
+                    lambda keys=keys: self.store.claim(
                         worker=self.name,
                         host=self.host,
                         cohort_size=self.opts.cohort_size,
                         lease_s=self.opts.lease_s,
                         provenance=self.prov,
+                        cohort_keys=keys,
                     )
                 )
                 if claim is None:
@@ -304,6 +392,22 @@ class _Worker:
         finally:
             self.store.close()
             self.emit("exited")
+
+    def budget(self) -> tuple[list[str], list[OverBudget]]:
+        """:func:`budget_fit` of what is claimable now, at the rates measured on the database."""
+        assert self.opts.deadline is not None
+        rates = sweep.measured_rates(self.store.cohort_rates())
+        cohorts = self.store.claimable_cohorts(self.opts.cohort_size)
+        left = self.opts.deadline - time.time()
+        return budget_fit(cohorts, rates, left, self.opts.checkpoint_dir)
+
+    def report_over(self, over: Sequence[OverBudget]) -> None:
+        for o in over:
+            if o.cohort.cohort_key not in self.reported_over:
+                self.reported_over.add(o.cohort.cohort_key)
+                c = o.cohort
+                self.emit("over_budget", variant=c.variant, env=c.env, seeds=[r.seed for r in c.runs],
+                          seconds=o.seconds, left_s=o.left_s)  # fmt: skip
 
     def db(self, call: Callable[[], Any]) -> Any:
         """``call`` (a store method) through the worker's bounded retry."""
@@ -549,14 +653,17 @@ class Pool:
                 except OSError:  # that worker is gone
                     pass
 
-        def on_signal(signum: int, _frame: Any) -> None:
+        def request_stop(why: dict[str, Any]) -> None:
             self._signals += 1
             stop_workers()
-            on_event(PoolEvent(-1, os.getpid(), "stopping", {"signal": signum, "count": self._signals}))
+            on_event(PoolEvent(-1, os.getpid(), "stopping", {**why, "count": self._signals}))
             if self._signals >= 2:
                 for p in procs:
                     if p.is_alive() and p.pid is not None:
                         os.kill(p.pid, signal.SIGKILL)
+
+        def on_signal(signum: int, _frame: Any) -> None:
+            request_stop({"signal": signum})
 
         old = {s: signal.signal(s, on_signal) for s in STOP_SIGNALS}
         reading: dict[Connection, int] = {}
@@ -591,6 +698,8 @@ class Pool:
                     if self.views[i].state != "died":
                         self.views[i].state = "died"
                         on_event(PoolEvent(i, p.pid or 0, "died", {"exitcode": p.exitcode}))
+                if self.opts.deadline is not None and not self._signals and time.time() >= self.opts.deadline:
+                    request_stop({"deadline": True})  # the time is up: as a first Ctrl-C
                 if time.monotonic() >= next_tick:
                     on_tick()
                     next_tick = time.monotonic() + 1.0

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
 import typer
@@ -12,8 +13,8 @@ from rich.table import Table
 from rich.text import Text
 
 from lqrrepro.commands._context import db_url
-from lqrrepro.store import sweep
-from lqrrepro.work import DEFAULT_COHORT, DEFAULT_LEASE_S, Pool, PoolEvent, WorkOptions
+from lqrrepro.store import Store, StoreError, sweep
+from lqrrepro.work import DEFAULT_COHORT, DEFAULT_LEASE_S, Pool, PoolEvent, WorkOptions, budget_deadline
 
 
 def _duration(seconds: float) -> str:
@@ -49,7 +50,13 @@ def _event_line(ev: PoolEvent) -> str | None:
     if ev.kind == "died":
         why = d.get("error") or f"exit code {d.get('exitcode')}"
         return f"{w} died ({why}); its runs are reclaimed when their lease expires"
+    if ev.kind == "over_budget":
+        return (f"{w}: not claiming {d['variant']} {d['env']} seeds {sweep.format_seeds(d['seeds'])}: "
+                f"about {sweep.format_duration(d['seconds'])} at the measured rate, "
+                f"{sweep.format_duration(d['left_s'])} left")  # fmt: skip
     if ev.kind == "stopping":
+        if d["count"] == 1 and d.get("deadline"):
+            return "time is up: workers checkpoint and release their runs (Ctrl-C to kill them now)"
         if d["count"] == 1:
             return "stopping: workers checkpoint and release their runs (again to kill them now)"
         return "killing workers; their runs are reclaimed when their lease expires"
@@ -71,6 +78,16 @@ def work(
         DEFAULT_LEASE_S, "--lease", help="seconds without a heartbeat before another worker may take a run"
     ),
     keep_checkpoints: bool = typer.Option(False, "--keep-checkpoints", help="keep checkpoints of done runs"),
+    for_: str | None = typer.Option(
+        None,
+        "--for",
+        help="work this long, e.g. 2h30m, 90m, 45s: claim no cohort that the rates measured on this "
+        "database say cannot finish in the time left (one with no rate yet is claimed); at the end, "
+        "checkpoint and release the runs as Ctrl-C does, and exit 0",
+    ),
+    until: str | None = typer.Option(
+        None, "--until", help="as --for, up to a time: HH:MM (the next one), HH:MM:SS or an ISO date-time"
+    ),
 ) -> None:
     """Claim and train queued runs until none is left. Ctrl-C checkpoints and requeues what is running.
 
@@ -78,15 +95,19 @@ def work(
 
     \b
         lqrrepro work -j 8
+        lqrrepro work -j 2 --for 2h30m    # stops by then; the next work resumes from the checkpoints
         lqrrepro --db postgresql+psycopg://lab@db/lqrrepro work -j 16 --checkpoint-dir /shared/ckpt
     """
+    deadline = budget_deadline(for_, until, time.time())
+    budget = f"--for {for_}" if for_ is not None else f"--until {until}"
     opts = WorkOptions(
         url=db_url(ctx), jobs=jobs, cohort_size=cohort, device=device, checkpoint_dir=checkpoint_dir,
-        forever=forever, lease_s=lease, keep_checkpoints=keep_checkpoints,
+        forever=forever, lease_s=lease, keep_checkpoints=keep_checkpoints, deadline=deadline,
     )  # fmt: skip
     pool = Pool(opts)
     console = Console(stderr=True)
-    state: dict[str, object] = {"counts": pool.counts(), "stopped": False}
+    state: dict[str, object] = {"counts": pool.counts(), "stopped": False, "time_up": False, "over": False}
+    shown: set[str] = set()
 
     def render() -> Group:
         counts: dict[str, int] = state["counts"]  # type: ignore[assignment]
@@ -114,7 +135,13 @@ def work(
 
     def on_event(ev: PoolEvent) -> None:
         if ev.kind == "stopping":
-            state["stopped"] = True
+            state["time_up" if ev.data.get("deadline") else "stopped"] = True
+        if ev.kind == "over_budget":
+            state["over"] = True
+            key = f"{ev.data['variant']} {ev.data['env']} {ev.data['seeds']}"
+            if key in shown:  # every worker skips it: say it once
+                return
+            shown.add(key)
         line = _event_line(ev)
         if line is not None:
             console.print(line, markup=False, highlight=False, soft_wrap=True)  # whole lines in logs
@@ -130,11 +157,25 @@ def work(
     else:
         pool.run(on_event, on_tick)
     counts: dict[str, int] = state["counts"]  # type: ignore[assignment]  # the run's last tick, after all exited
-    typer.echo(
+    line = (
         f"{counts['done']} done, {counts['failed']} failed, {counts['queued']} queued, "
         f"{counts['running']} running, {counts['cancelled']} cancelled"
         + ("; failures: lqrrepro status" if counts["failed"] else "")
     )
+    if deadline is not None and counts["queued"]:
+        try:
+            with Store.open(opts.url, create=False) as store:
+                partly = store.partly_done()
+        except StoreError:
+            partly = 0
+        if state["time_up"]:
+            line = f"Time is up ({budget}): {line}"
+        elif state["over"]:
+            left = sweep.format_duration(max(deadline - time.time(), 0))
+            line = f"Stopped with {left} of {budget} left: {line}; the queued runs would not finish in it"
+        if partly:
+            line += f"; {partly} of the queued runs are partly done (the next work resumes them)"
+    typer.echo(line)
     if state["stopped"]:
         raise typer.Exit(130)
     if all(v.state == "died" for v in pool.views):

@@ -15,6 +15,8 @@ from lqrrepro.store.errors import (
 from lqrrepro.store.models import SCHEMA_VERSION, RunState
 from lqrrepro.store.store import (
     Claim,
+    ClaimableCohort,
+    ClaimableRun,
     ClaimedRun,
     FailedRun,
     Provenance,
@@ -32,6 +34,8 @@ __all__ = [
     "SCHEMA_VERSION",
     "BadDatabaseUrl",
     "Claim",
+    "ClaimableCohort",
+    "ClaimableRun",
     "ClaimedRun",
     "DatabaseUnavailable",
     "FailedRun",

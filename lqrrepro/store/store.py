@@ -21,7 +21,7 @@ import json
 import math
 import re
 import secrets
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Collection, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -113,6 +113,26 @@ class Claim:
     variant: str
     env: str
     runs: tuple[ClaimedRun, ...]
+
+
+@dataclass(frozen=True)
+class ClaimableRun:
+    run_key: str
+    seed: int
+    learning_steps: int
+    "learning steps stored at its last test episode (0 before the first): how far a resume starts"
+
+
+@dataclass(frozen=True)
+class ClaimableCohort:
+    """What a claim of this cohort would take now (:meth:`Store.claimable_cohorts`)."""
+
+    cohort_key: str
+    recipe_content: str
+    variant: str
+    env: str
+    runs: tuple[ClaimableRun, ...]
+    "in claim order, at most the cohort size asked for"
 
 
 @dataclass(frozen=True)
@@ -405,13 +425,21 @@ class Store:
         cohort_size: int,
         lease_s: float,
         provenance: Provenance,
+        cohort_keys: Collection[str] | None = None,
     ) -> Claim | None:
-        """Atomically claim up to ``cohort_size`` runs of one cohort; None if nothing is claimable."""
+        """Atomically claim up to ``cohort_size`` runs of one cohort; None if nothing is claimable.
+
+        ``cohort_keys``: claim only a cohort of these keys (``work --for`` passes the cohorts that fit
+        its time left); None: the first claimable cohort."""
+        if cohort_keys is not None and not cohort_keys:
+            return None
         token = secrets.token_hex(16)
         pg = self.dialect == "postgresql"
         with self.session() as s:
             self._fail_exhausted(s)
             pick = select(RunModel.cohort_key).where(self._claimable()).order_by(RunModel.run_id).limit(1)
+            if cohort_keys is not None:
+                pick = pick.where(RunModel.cohort_key.in_(sorted(cohort_keys)))
             if pg:
                 pick = pick.with_for_update(skip_locked=True)
             targets = (
@@ -492,6 +520,32 @@ class Store:
                     ClaimedRun(r.run_id, r.run_key, r.seed, r.attempts, r.run_id in lost) for r in rows
                 ),
             )
+
+    def claimable_cohorts(self, cohort_size: int) -> list[ClaimableCohort]:
+        """Every cohort claimable now, in the order claims take them, each with the (at most
+        ``cohort_size``) runs a claim would take; for pricing a claim before making it (``work --for``)."""
+        with self.session(write=False) as s:
+            rows = s.execute(
+                select(RunModel.cohort_key, RunModel.recipe_content, RunModel.variant, RunModel.env)
+                .add_columns(RunModel.run_key, RunModel.seed, RunModel.learning_steps)
+                .where(self._claimable())
+                .order_by(RunModel.run_id)
+            ).all()
+        by_key: dict[str, list[Any]] = {}
+        for r in rows:
+            group = by_key.setdefault(r.cohort_key, [])
+            if len(group) < cohort_size:
+                group.append(r)
+        return [
+            ClaimableCohort(
+                cohort_key=g[0].cohort_key,
+                recipe_content=g[0].recipe_content,
+                variant=g[0].variant,
+                env=g[0].env,
+                runs=tuple(ClaimableRun(r.run_key, r.seed, int(r.learning_steps or 0)) for r in g),
+            )
+            for g in by_key.values()
+        ]
 
     @staticmethod
     def _close_attempts(s: Session, ids: Sequence[int], outcome: str, now: Any) -> set[int]:
@@ -791,6 +845,14 @@ class Store:
             )
             self._close_attempts(s, ids, "cancelled", now)
         return len(ids)
+
+    def partly_done(self) -> int:
+        """Queued runs that learned some steps before they were released (a resume continues them)."""
+        with self.session(write=False) as s:
+            n = s.execute(
+                select(func.count()).where(RunModel.state == RunState.queued, RunModel.learning_steps > 0)
+            ).scalar_one()
+        return int(n)
 
     # ----------------------------------------------------------------------------------------
     # Reads for frames and tests.

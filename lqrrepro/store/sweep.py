@@ -427,6 +427,12 @@ class WallEstimate:
     "cost keys with no rate: their runs are not in the estimate"
 
 
+def cohort_seconds(rate: Rate, seeds: int, steps: int) -> float:
+    """Wall seconds one worker takes to train a cohort of ``seeds`` runs of ``steps`` learning steps each
+    (for a resumed cohort: the steps its furthest-behind run has left) at ``rate``."""
+    return seeds * steps / rate.seed_steps_per_s
+
+
 def wall_estimate(
     runs: Sequence[tuple[Recipe, str, str, int]],
     rates: Mapping[CostKey, Rate],
@@ -455,7 +461,7 @@ def wall_estimate(
         while left > 0:
             size = min(cohort_size, left)
             left -= size
-            cohorts.append(CohortEstimate(variant, env, size, size * steps / rate.seed_steps_per_s, rate))
+            cohorts.append(CohortEstimate(variant, env, size, cohort_seconds(rate, size, steps), rate))
     free = [0.0] * max(1, jobs)
     for c in cohorts:
         heapq.heapreplace(free, free[0] + c.seconds)  # the first worker to become free takes it
@@ -472,6 +478,68 @@ def format_duration(seconds: float) -> str:
     if s >= 60:
         return f"{s // 60} min {s % 60:02d} s"
     return f"{s} s"
+
+
+DURATION_FORMS = "a number and a unit, e.g. 2h30m, 90m, 45s, 1.5h or 1d (units d, h, m, s)"
+_DURATION_PART = re.compile(r"(\d+(?:\.\d*)?|\.\d+)([dhms])")
+_DURATION_UNITS = {"d": 86400.0, "h": 3600.0, "m": 60.0, "s": 1.0}
+
+
+def parse_duration(text: str, option: str = "--for") -> float:
+    """Seconds in ``text``: parts of a number and a unit, largest unit first (``2h30m``, ``90m``,
+    ``45s``, ``1.5h``, ``1d12h``). Anything else, or no time at all, is an :class:`LqrreproError` that
+    names ``option`` and the value. :func:`format_duration` writes the other way."""
+    value = text.strip().lower()
+    parts = _DURATION_PART.findall(value)  # [(number, unit)]
+    units = "".join(u for _, u in parts)
+    ordered = units == "".join(u for u in "dhms" if u in units)  # each unit once, the largest first
+    if parts and ordered and "".join(n + u for n, u in parts) == value:
+        seconds = math.fsum(float(n) * _DURATION_UNITS[u] for n, u in parts)
+        if seconds > 0:
+            return seconds
+        raise LqrreproError(f"{option} {text}: the time must be more than 0; use {DURATION_FORMS}")
+    if value.startswith("-"):
+        raise LqrreproError(f"{option} {text}: the time must be more than 0; use {DURATION_FORMS}")
+    if re.fullmatch(r"\d+(\.\d*)?", value):
+        if float(value) == 0:
+            raise LqrreproError(f"{option} {text}: the time must be more than 0; use {DURATION_FORMS}")
+        raise LqrreproError(f"{option} {text}: give a unit, e.g. {text}s or {text}m; use {DURATION_FORMS}")
+    raise LqrreproError(f"{option} {text}: not a duration; use {DURATION_FORMS}")
+
+
+UNTIL_FORMS = (
+    "HH:MM or HH:MM:SS (the next such local time, e.g. 06:45), or an ISO date-time (2026-12-24T06:45)"
+)
+
+
+def parse_until(text: str, now: float, option: str = "--until") -> float:
+    """The Unix time ``text`` names, after ``now`` (a Unix time): ``HH:MM`` or ``HH:MM:SS`` is the next
+    such local time (today, or tomorrow if it has passed); an ISO date-time is local time unless it
+    carries an offset and must lie after ``now``. Otherwise an :class:`LqrreproError` naming the value."""
+    import datetime as dt
+
+    value = text.strip()
+    clock = re.fullmatch(r"(\d{1,2}):(\d{2})(?::(\d{2}))?", value)
+    if clock:
+        hour, minute, second = int(clock.group(1)), int(clock.group(2)), int(clock.group(3) or 0)
+        if hour > 23 or minute > 59 or second > 59:
+            raise LqrreproError(f"{option} {text}: not a time of day; use {UNTIL_FORMS}")
+        today = dt.datetime.fromtimestamp(now)
+        for day in (today, today + dt.timedelta(days=1)):
+            at = day.replace(hour=hour, minute=minute, second=second, microsecond=0)
+            if at.timestamp() > now:
+                break
+        return at.timestamp()
+    try:
+        at = dt.datetime.fromisoformat(value)
+    except ValueError:
+        raise LqrreproError(f"{option} {text}: not a time; use {UNTIL_FORMS}") from None
+    if at.timestamp() <= now:
+        raise LqrreproError(
+            f"{option} {text}: that time has passed (it is {dt.datetime.fromtimestamp(now):%Y-%m-%d %H:%M} "
+            f"here); use {UNTIL_FORMS}"
+        )
+    return at.timestamp()
 
 
 CALIBRATION_SOURCE = "calibration here, {seconds:g} s of training (no tests, database, checkpoints)"

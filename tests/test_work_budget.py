@@ -1,0 +1,163 @@
+"""``work --for`` / ``--until``: a time budget. Real ``lqrrepro work`` processes on a real SQLite file.
+
+* the durations and times it reads, and the one-line errors for the others;
+* which claimable cohorts fit the time left, priced by the rates ``queue --dry-run`` reads;
+* at the deadline the pool checkpoints and releases its runs and exits 0; the next ``work`` resumes them;
+* a cohort whose estimate exceeds the time left is not claimed (a measured rate makes it long).
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import json
+import os
+import signal
+import time
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from lqrrepro.cli import app
+from lqrrepro.errors import LqrreproError
+from lqrrepro.recipe import Recipe, load_recipe
+from lqrrepro.store import ClaimableCohort, ClaimableRun, Store, sweep
+from lqrrepro.store.frames import runs_frame, test_episodes_frame
+from lqrrepro.work import budget_fit
+from tests.test_work_crash import queue, start_work, wait
+
+
+@pytest.mark.parametrize(
+    ("text", "seconds"),
+    [("2h30m", 9000.0), ("90m", 5400.0), ("45s", 45.0), ("1.5h", 5400.0), ("1d12h", 129600.0),
+     ("2H", 7200.0)],
+)  # fmt: skip
+def test_durations(text: str, seconds: float) -> None:
+    assert sweep.parse_duration(text) == seconds
+
+
+def test_until_is_the_next_such_time_or_a_future_date_time() -> None:
+    now = dt.datetime(2026, 12, 22, 7, 0).timestamp()
+    assert sweep.parse_until("06:45", now) == dt.datetime(2026, 12, 23, 6, 45).timestamp()  # tomorrow
+    assert sweep.parse_until("07:00:30", now) == now + 30
+    assert sweep.parse_until("2026-12-24T06:45", now) == dt.datetime(2026, 12, 24, 6, 45).timestamp()
+    with pytest.raises(LqrreproError, match="--until 2026-12-21T06:45: that time has passed"):
+        sweep.parse_until("2026-12-21T06:45", now)
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--for", "0"], "--for 0: the time must be more than 0; use a number and a unit, e.g. 2h30m"),
+        (["--for", "abc"], "--for abc: not a duration; use a number and a unit, e.g. 2h30m, 90m, 45s"),
+        (["--for", "-5m"], "--for -5m: the time must be more than 0"),
+        (["--for", "30"], "--for 30: give a unit, e.g. 30s or 30m"),
+        (["--for", "30m2h"], "--for 30m2h: not a duration"),
+        (["--for", "1h", "--until", "06:45"], "--for 1h --until 06:45: give one of them"),
+        (["--until", "25:00"], "--until 25:00: not a time of day; use HH:MM or HH:MM:SS"),
+        (["--until", "soon"], "--until soon: not a time; use HH:MM"),
+        (["--until", "2001-01-01T00:00"], "--until 2001-01-01T00:00: that time has passed"),
+    ],
+)
+def test_bad_budgets_are_one_line_errors_before_anything_starts(
+    tmp_path: Path, args: list[str], message: str
+) -> None:
+    db = tmp_path / "b.db"
+    queue(f"sqlite:///{db}", "--variant", "DQN", "--env", "pendulum")
+    before = db.read_bytes()
+    res = CliRunner().invoke(app, ["--db", f"sqlite:///{db}", "work", *args])
+    assert res.exit_code == 2, res.output
+    assert res.output.startswith("Error: ") and res.output.count("\n") == 1, res.output
+    assert message in res.output and "Traceback" not in res.output
+    assert db.read_bytes() == before, "nothing claimed or written"
+
+
+def _cohort(recipe: Recipe, key: str, *runs: tuple[str, int]) -> ClaimableCohort:
+    content = json.dumps(recipe.to_dict())
+    return ClaimableCohort(key, content, "DQN", "pendulum",
+                           tuple(ClaimableRun(k, i, steps) for i, (k, steps) in enumerate(runs)))  # fmt: skip
+
+
+def test_budget_fit_prices_cohorts_by_the_measured_rate_and_their_progress(tmp_path: Path) -> None:
+    recipe = load_recipe("smoke", ["pendulum.protocol.learning_episodes=10"])  # 1000 steps per run
+    rates = {sweep.cost_key(recipe, "DQN", "pendulum"): sweep.Rate(100.0, 2, "test")}
+    fresh = _cohort(recipe, "fresh", ("a", 0), ("b", 0))  # 2 seeds x 1000 steps / 100 per s = 20 s
+    resumed = _cohort(recipe, "resumed", ("c", 900), ("d", 950))  # the furthest behind has 100 left: 2 s
+    no_ckpt = _cohort(recipe, "no-ckpt", ("e", 900))  # progress without a checkpoint restarts: 10 s
+    unpriced = _cohort(load_recipe("smoke", ["network.hidden=[32]"]), "unpriced", ("f", 0))  # no rate
+    for key in "cd":
+        (tmp_path / f"{key}.pt").write_bytes(b"")
+    cohorts = [fresh, resumed, no_ckpt, unpriced]
+    fit, over = budget_fit(cohorts, rates, 15.0, tmp_path)
+    assert fit == ["resumed", "no-ckpt", "unpriced"]
+    assert [(o.cohort.cohort_key, o.seconds, o.left_s) for o in over] == [("fresh", 20.0, 15.0)]
+    fit, over = budget_fit(cohorts, rates, 5.0, tmp_path)
+    assert fit == ["resumed", "unpriced"] and [o.seconds for o in over] == [20.0, 10.0]
+    assert budget_fit(cohorts, rates, 20.0, tmp_path)[0] == ["fresh", "resumed", "no-ckpt", "unpriced"]
+
+
+def test_work_for_stops_within_its_budget_then_the_next_work_resumes(tmp_path: Path) -> None:
+    url = f"sqlite:///{tmp_path / 'budget.db'}"
+    ckpt = tmp_path / "ckpt"
+    queue(url, "--variant", "DQN", "--env", "pendulum", "--set", "pendulum.protocol.learning_episodes=5")
+    budget = 8.0
+    t0 = time.monotonic()
+    proc = start_work(url, tmp_path, "first", "--for", f"{budget:g}s")
+    try:
+        code = wait(proc, 60)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    took = time.monotonic() - t0
+    log = (tmp_path / "first.log").read_text()
+    assert code == 0, log
+    # the budget, plus the interpreter's start before it and the checkpoints' write and exit after it
+    assert budget <= took < budget + 12, f"took {took:.1f} s on a budget of {budget:g} s\n{log}"
+    assert "time is up: workers checkpoint and release their runs" in log
+    assert "released [1, 2] back to the queue" in log, log
+    last = log.strip().splitlines()[-1]
+    assert last.startswith("Time is up (--for 8s): 0 done, 0 failed, 2 queued, 0 running, 0 cancelled"), log
+    runs = runs_frame(url)
+    assert set(runs["state"]) == {"queued"} and set(runs["attempts"]) == {0}, "released, no attempt spent"
+    assert len(list(ckpt.glob("*.pt"))) == 2
+    steps_before = dict(zip(runs["run_id"], runs["learning_steps"].fillna(0), strict=True))
+    if any(steps_before.values()):
+        assert "2 of the queued runs are partly done (the next work resumes them)" in last
+
+    again = start_work(url, tmp_path, "second")
+    assert wait(again, 120) == 0, (tmp_path / "second.log").read_text()
+    assert set(runs_frame(url)["state"]) == {"done"}
+    eps = test_episodes_frame(url)
+    assert [list(g["test_index"]) for _, g in eps.groupby("run_id")] == [list(range(5))] * 2
+    with Store.open(url) as store:
+        attempts = store.attempts()
+    assert [(a["outcome"], a["resumed"]) for a in attempts] == [("released", False)] * 2 + [
+        ("done", True)
+    ] * 2, "the second work continued from the checkpoints"
+
+
+def test_a_cohort_that_would_not_finish_in_the_time_left_is_not_claimed(tmp_path: Path) -> None:
+    url = f"sqlite:///{tmp_path / 'over.db'}"
+    ckpt = str(tmp_path / "ckpt")
+    runner = CliRunner()
+    short = ("--set", "pendulum.protocol.learning_episodes=1")
+    queue(url, "--variant", "DQN", "--env", "pendulum", "--seeds", "0-1", *short)
+    res = runner.invoke(app, ["--db", url, "work", "--checkpoint-dir", ckpt])  # measures DQN's rate here
+    assert res.exit_code == 0, res.output
+    # seeds 2-3 at 3000 times the length: hours at that rate; seeds 4-5 as long as the measured cohort
+    queue(url, "--variant", "DQN", "--env", "pendulum", "--seeds", "2-3",
+          "--set", "pendulum.protocol.learning_episodes=3000")  # fmt: skip
+    queue(url, "--variant", "DQN", "--env", "pendulum", "--seeds", "4-5", *short)
+    t0 = time.monotonic()
+    res = runner.invoke(app, ["--db", url, "work", "--checkpoint-dir", ckpt, "--for", "2m", "-j", "2"])
+    took = time.monotonic() - t0
+    assert res.exit_code == 0, res.output
+    assert res.output.count("not claiming DQN pendulum seeds 2-3: about ") == 1, res.output
+    assert "Stopped with " in res.output and "of --for 2m left: 4 done, 0 failed, 2 queued" in res.output
+    assert took < 90, "it exits when nothing left fits, without waiting for the deadline"
+    runs = runs_frame(url).set_index("seed")
+    assert list(runs.loc[[2, 3], "state"]) == ["queued"] * 2 and list(runs.loc[[2, 3], "attempts"]) == [0, 0]
+    assert list(runs.loc[[4, 5], "state"]) == ["done"] * 2, "the cohort that fits is claimed past it"
+    with Store.open(url) as store:
+        claimed = {a["run_id"] for a in store.attempts()}
+    assert not claimed & set(runs.loc[[2, 3], "run_id"]), "never claimed"
