@@ -49,6 +49,7 @@ from typing import Any
 
 from lqrrepro import __version__
 from lqrrepro.errors import LqrreproError
+from lqrrepro.paths import make_dir
 from lqrrepro.recipe import Recipe, RecipeError, run_length
 from lqrrepro.store import Claim, ClaimableCohort, Provenance, Store, sweep
 from lqrrepro.store.errors import DatabaseUnavailable, StoreError
@@ -594,6 +595,11 @@ class Pool:
         self.opts = opts
         # Refuse a bad database before any worker starts; only --forever may wait on an empty one.
         self.store = Store.open(opts.url, create=opts.forever)
+        try:
+            make_dir(opts.checkpoint_dir, f"--checkpoint-dir {opts.checkpoint_dir}")  # else every worker dies
+        except LqrreproError:
+            self.store.close()
+            raise
         self.views = [WorkerView(i) for i in range(opts.jobs)]
         self.started = time.monotonic()
         self._counts: dict[str, int] | None = None

@@ -111,3 +111,56 @@ def test_a_recipe_error_the_types_cannot_catch_is_one_line_and_exit_2(override, 
     assert result.exit_code == 2
     lines = result.output.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("Error: ") and message in lines[0]
+
+
+def _one_line_error(args: list[str], message: str) -> None:
+    from typer.testing import CliRunner
+
+    from lqrrepro.cli import app
+
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 2, result.output
+    lines = result.output.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("Error: ") and message in lines[0], result.output
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--episodes", "-3"], "--episodes -3: the run length must be a positive integer"),
+        (["--episodes", "0"], "--episodes 0: the run length must be a positive integer"),
+        (["--steps", "-1"], "--steps -1: the run length must be a positive integer"),
+        (["--out", "/dev/null/x.jsonl"], "--out /dev/null/x.jsonl: /dev/null is a file, not a directory"),
+        (["--out", "."], "--out .: is a directory; give a file for the records"),
+        (["--checkpoint-dir", "/dev/null/c"], "--checkpoint-dir /dev/null/c: cannot make the directory"),
+    ],
+)
+def test_run_refuses_a_bad_length_or_path_before_it_starts(args, message):
+    # one line and exit 2, no progress bar: nothing trained
+    _one_line_error(["run", "DQN", "pendulum", "--seeds", "0", *args], message)
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["export", "/dev/null/x"], "export /dev/null/x: cannot make the directory /dev/null/x (Not a"),
+        (["export", "{db}"], "export {db}: {db} is a file, not a directory"),
+        (["work", "--checkpoint-dir", "/dev/null/c"], "--checkpoint-dir /dev/null/c: cannot make the"),
+        (["figures", "--recipe", "smoke", "--out", "/dev/null/f"], "--out /dev/null/f: cannot make the"),
+        (["import", "/dev/null/x"], "/dev/null/x is not a directory"),
+    ],
+)  # fmt: skip
+def test_a_path_that_cannot_be_a_directory_is_one_line_and_exit_2(tmp_path, args, message):
+    from typer.testing import CliRunner
+
+    from lqrrepro.cli import app
+    from lqrrepro.store.frames import runs_frame
+
+    db = tmp_path / "p.db"
+    url = f"sqlite:///{db}"
+    queued = CliRunner().invoke(app, ["--db", url, "queue", "--recipe", "smoke", "--variant", "DQN"])
+    assert queued.exit_code == 0, queued.output
+    args = [a.format(db=db) for a in args]
+    _one_line_error(["--db", url, *args], message.format(db=db))
+    runs = runs_frame(url)
+    assert set(runs["state"]) == {"queued"} and set(runs["attempts"]) == {0}, "nothing claimed or lost"

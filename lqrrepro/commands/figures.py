@@ -8,6 +8,7 @@ from typing import TYPE_CHECKING
 import typer
 
 from lqrrepro.commands._context import db_url
+from lqrrepro.paths import make_dir
 from lqrrepro.recipe import FlyerConfig, Recipe, load_recipe
 
 if TYPE_CHECKING:
@@ -64,7 +65,7 @@ def save_figure(fig: Figure, directory: Path, stem: str) -> list[Path]:
     """Write ``stem.pdf`` and ``stem.png`` (200 dpi) into ``directory``; return both paths."""
     from lqrrepro.analysis.figures import style
 
-    directory.mkdir(parents=True, exist_ok=True)
+    make_dir(directory, f"--out {directory}")
     paths = [directory / f"{stem}.pdf", directory / f"{stem}.png"]
     with style():
         fig.savefig(paths[0])
@@ -106,6 +107,7 @@ def figures(
 
     url = db_url(ctx)
     r = load_recipe(recipe)
+    make_dir(out, f"--out {out}")  # before the analysis, not after it
     spec = table_spec(r)
     curves = learning_curves(recipe_test_episodes(url, r, spec.variants, spec.envs, spec.seeds))
     fig = figure_learning_curves(curves, spec.thresholds, spec.envs, spec.variants)

@@ -13,6 +13,7 @@ import typer
 from lqrrepro.errors import LqrreproError
 from lqrrepro.learn.sink import JsonlSink, ListSink, Sink, TestRecord, read_jsonl_records
 from lqrrepro.learn.variants import VARIANTS, parse_variant
+from lqrrepro.paths import make_dir
 from lqrrepro.recipe import TASK_NAMES, load_recipe
 from lqrrepro.store.sweep import parse_seeds
 
@@ -74,6 +75,9 @@ def run(
         raise LqrreproError(f"unknown environment {env!r}; valid: {', '.join(TASK_NAMES)}")
     if episodes is not None and steps is not None:
         raise LqrreproError("give --episodes or --steps, not both")
+    for flag, value in (("--episodes", episodes), ("--steps", steps)):
+        if value is not None and value < 1:
+            raise LqrreproError(f"{flag} {value}: the run length must be a positive integer, e.g. {flag} 100")
     if device not in ("cpu", "cuda"):
         raise LqrreproError(f"unknown --device {device!r}; valid: cpu, cuda")
     if device == "cuda" and not torch.cuda.is_available():
@@ -85,6 +89,14 @@ def run(
         extra += [f"{env}.protocol.learning_steps={steps}", f"{env}.protocol.learning_episodes=0"]
     rec = load_recipe(recipe, extra)
     seed_list = list(parse_seeds(seeds))
+    if out is not None:
+        if out.is_dir():
+            raise LqrreproError(
+                f"--out {out}: is a directory; give a file for the records, e.g. {out / 'runs.jsonl'}"
+            )
+        make_dir(out.parent, f"--out {out}")
+    if checkpoint_dir is not None:
+        make_dir(checkpoint_dir, f"--checkpoint-dir {checkpoint_dir}")
     torch.set_num_threads(1)
 
     base: Sink = JsonlSink(out, extra={"variant": v.name, "env": env}) if out is not None else ListSink()

@@ -9,6 +9,7 @@ import typer
 from sqlalchemy import make_url
 
 from lqrrepro.commands._context import db_url
+from lqrrepro.paths import make_dir
 from lqrrepro.slurm import DEFAULT_GRACE_S, SlurmError, SlurmJob, batch_script, submit
 
 submit_app = typer.Typer(no_args_is_help=True, help="Work the queue on a cluster's batch scheduler.")
@@ -80,7 +81,7 @@ def slurm(
         where = store.url
     if claimable == 0 and running == 0:
         raise SlurmError(f"nothing is queued in {where}: queue runs first (lqrrepro queue ...)")
-    job.log_dir.mkdir(parents=True, exist_ok=True)
+    make_dir(job.log_dir, f"--log-dir {job.log_dir}")
     copy = job.log_dir / f"{job_name}-{time.strftime('%Y%m%d-%H%M%S')}.sbatch"
     copy.write_text(script)
     job_id = submit(script)

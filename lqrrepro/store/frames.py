@@ -15,6 +15,7 @@ from typing import Any
 import pandas as pd
 from sqlalchemy import ColumnElement, and_, select
 
+from lqrrepro.paths import make_dir
 from lqrrepro.recipe import Recipe
 from lqrrepro.records import RECORD_FIELDS, column_name
 from lqrrepro.store.models import DiagnosticModel, RunModel, RunState, TestEpisodeModel, TraceModel
@@ -256,7 +257,7 @@ def export_csv(url: str, directory: Path) -> tuple[Path, Path, int, int]:
     """Write ``runs.csv`` and ``test_episodes.csv`` into ``directory``; (paths..., row counts)."""
     runs = runs_frame(url)
     episodes = test_episodes_frame(url)
-    directory.mkdir(parents=True, exist_ok=True)
+    make_dir(directory, f"export {directory}")
     runs_path, episodes_path = directory / "runs.csv", directory / "test_episodes.csv"
     runs.to_csv(runs_path, index=False)
     episodes.to_csv(episodes_path, index=False)

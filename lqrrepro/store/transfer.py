@@ -52,6 +52,7 @@ from typing import Any
 from sqlalchemy import Boolean, Column, Enum, Float, Integer, delete, insert, select, update
 
 from lqrrepro import __version__
+from lqrrepro.paths import make_dir
 from lqrrepro.store.errors import StoreError
 from lqrrepro.store.frames import EPISODE_FRAME_COLUMNS, RUN_FRAME_COLUMNS
 from lqrrepro.store.models import (
@@ -195,9 +196,9 @@ def _write_jsonl(path: Path, rows: Iterable[dict[str, Any]]) -> int:
 
 def export_dir(url: str, directory: Path) -> ExportReport:
     """Write the whole database into ``directory`` (see the module docstring); manifest.json last."""
-    directory.mkdir(parents=True, exist_ok=True)
     counts: dict[str, int] = {}
     with Store.open(url, create=False) as store, store.session(write=False) as s:
+        make_dir(directory, f"export {directory}")  # after the database opened: no directory for nothing
         if store.dialect == "postgresql":  # one snapshot for every file
             s.connection(execution_options={"isolation_level": "REPEATABLE READ"})
         exported_at = float(s.execute(select(store._now())).scalar_one())

@@ -1,0 +1,22 @@
+"""Directories the user names (``export DIR``, ``--out``, ``--checkpoint-dir``): made, or one-line errors."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from lqrrepro.errors import LqrreproError
+
+
+def make_dir(path: Path, given: str) -> Path:
+    """Create directory ``path`` with its parents (nothing if it exists) and return it; if it cannot be
+    made (a file is in the way, no permission), a one-line :class:`LqrreproError` that starts with
+    ``given``, how the user named it (e.g. ``"export /dev/null/x"``, ``"--out figures"``)."""
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except FileExistsError:
+        raise LqrreproError(f"{given}: {path} is a file, not a directory") from None
+    except OSError as e:
+        raise LqrreproError(
+            f"{given}: cannot make the directory {path} ({e.strerror or e}); give a directory you can write"
+        ) from None
+    return path
