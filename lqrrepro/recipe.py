@@ -220,6 +220,11 @@ def run_length(task: TaskConfig) -> RunLength:
 def _check_task(task: TaskConfig, source: str, prefix: str) -> None:
     """What a task section's types cannot say: one run length, one discretisation count per action."""
     p, where = task.protocol, f"{prefix}protocol"
+    for name in ("learning_episodes", "learning_steps"):
+        if getattr(p, name) < 0:
+            raise RecipeError(
+                f"{source}: {where}.{name} must be >= 0 (0: use the other), found {getattr(p, name)}"
+            )
     if p.learning_episodes > 0 and p.learning_steps > 0:
         raise RecipeError(
             f"{source}: {where} sets both learning_episodes ({p.learning_episodes}) and learning_steps "

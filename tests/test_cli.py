@@ -96,6 +96,7 @@ def test_the_cohort_loop_and_the_embeddings_do_not_import_each_other():
             "pendulum.protocol.discrete_steps=[3,3]",
             "pendulum.protocol.discrete_steps must have 1 entry (one per action dimension), found [3, 3]",
         ),
+        ("pendulum.protocol.learning_episodes=-3", "pendulum.protocol.learning_episodes must be >= 0"),
         (
             "pendulum.protocol.learning_steps=100",
             "pendulum.protocol sets both learning_episodes (910) and learning_steps (100); set one of them",
