@@ -96,44 +96,54 @@ def test_budget_fit_prices_cohorts_by_the_measured_rate_and_their_progress(tmp_p
     assert budget_fit(cohorts, rates, 20.0, tmp_path)[0] == ["fresh", "resumed", "no-ckpt", "unpriced"]
 
 
-def test_work_for_stops_within_its_budget_then_the_next_work_resumes(tmp_path: Path) -> None:
-    url = f"sqlite:///{tmp_path / 'budget.db'}"
-    ckpt = tmp_path / "ckpt"
-    queue(url, "--variant", "DQN", "--env", "pendulum", "--set", "pendulum.protocol.learning_episodes=5")
-    budget = 8.0
+def _work_for(url: str, tmp_path: Path, name: str, budget: float) -> tuple[str, float]:
+    """``work --for BUDGET`` in a process of its own: (its log, its seconds); it must exit 0."""
     t0 = time.monotonic()
-    proc = start_work(url, tmp_path, "first", "--for", f"{budget:g}s")
+    proc = start_work(url, tmp_path, name, "--for", f"{budget:g}s")
     try:
         code = wait(proc, 60)
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
-    took = time.monotonic() - t0
-    log = (tmp_path / "first.log").read_text()
+    log = (tmp_path / f"{name}.log").read_text()
     assert code == 0, log
+    return log, time.monotonic() - t0
+
+
+@pytest.mark.slow  # two budgets of 15 s: a loaded machine takes seconds to start a worker
+def test_work_for_stops_within_its_budget_then_the_next_work_resumes(tmp_path: Path) -> None:
+    url = f"sqlite:///{tmp_path / 'budget.db'}"
+    ckpt = tmp_path / "ckpt"
+    # runs far longer than the budget; no rate on this database yet, so the cohort is claimed
+    queue(url, "--variant", "DQN", "--env", "pendulum", "--set", "pendulum.protocol.learning_episodes=500")
+    budget = 15.0
+    log, took = _work_for(url, tmp_path, "first", budget)
     # the budget, plus the interpreter's start before it and the checkpoints' write and exit after it
-    assert budget <= took < budget + 12, f"took {took:.1f} s on a budget of {budget:g} s\n{log}"
+    assert budget <= took < budget + 20, f"took {took:.1f} s on a budget of {budget:g} s\n{log}"
     assert "time is up: workers checkpoint and release their runs" in log
     assert "released [1, 2] back to the queue" in log, log
     last = log.strip().splitlines()[-1]
-    assert last.startswith("Time is up (--for 8s): 0 done, 0 failed, 2 queued, 0 running, 0 cancelled"), log
+    assert last.startswith("Time is up (--for 15s): 0 done, 0 failed, 2 queued, 0 running, 0 cancelled"), log
     runs = runs_frame(url)
     assert set(runs["state"]) == {"queued"} and set(runs["attempts"]) == {0}, "released, no attempt spent"
     assert len(list(ckpt.glob("*.pt"))) == 2
-    steps_before = dict(zip(runs["run_id"], runs["learning_steps"].fillna(0), strict=True))
-    if any(steps_before.values()):
+    first = runs.set_index("run_id")["learning_steps"].fillna(0)
+    if (first > 0).all():
         assert "2 of the queued runs are partly done (the next work resumes them)" in last
 
-    again = start_work(url, tmp_path, "second")
-    assert wait(again, 120) == 0, (tmp_path / "second.log").read_text()
-    assert set(runs_frame(url)["state"]) == {"done"}
-    eps = test_episodes_frame(url)
-    assert [list(g["test_index"]) for _, g in eps.groupby("run_id")] == [list(range(5))] * 2
+    log, _ = _work_for(url, tmp_path, "second", budget)
+    assert "(resuming [1, 2] from checkpoints)" in log and "released [1, 2] back to the queue" in log, log
     with Store.open(url) as store:
         attempts = store.attempts()
     assert [(a["outcome"], a["resumed"]) for a in attempts] == [("released", False)] * 2 + [
-        ("done", True)
+        ("released", True)
     ] * 2, "the second work continued from the checkpoints"
+    runs = runs_frame(url)
+    second = runs.set_index("run_id")["learning_steps"].fillna(0)
+    assert (second > first).all() and set(runs["state"]) == {"queued"}, (first, second)
+    eps = test_episodes_frame(url)
+    for _, g in eps.groupby("run_id"):  # continued: no test episode twice, none missing, none started over
+        assert list(g["test_index"]) == list(range(len(g))) and g["learning_steps"].is_monotonic_increasing
 
 
 def test_a_cohort_that_would_not_finish_in_the_time_left_is_not_claimed(tmp_path: Path) -> None:
