@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import json
 from collections.abc import Mapping, Sequence
-from pathlib import Path
 from typing import Any
 
 import pandas as pd
@@ -67,27 +66,6 @@ SENSITIVITY_COLUMNS = (
     "rise_p",
     "end_p",
 )
-
-
-def read_export(
-    directory: Path, recipe_name: str, variants: Sequence[str], envs: Sequence[str]
-) -> tuple[pd.DataFrame, pd.DataFrame]:
-    """The finished runs and their test episodes from ``lqrrepro export`` CSVs (no database needed)."""
-    paths = [directory / "runs.csv", directory / "test_episodes.csv"]
-    for p in paths:
-        if not p.is_file():
-            raise AnalysisError(
-                f"--from-export {directory}: no {p.name} there (write it with lqrrepro export)"
-            )
-    runs, episodes = (pd.read_csv(p, dtype={"grid_point": "string"}) for p in paths)
-
-    def pick(frame: pd.DataFrame) -> pd.DataFrame:
-        keep = (frame["recipe"] == recipe_name) & (frame["state"] == "done")
-        return frame[keep & frame["variant"].isin(variants) & frame["env"].isin(envs)]
-
-    runs = pick(runs).astype({"grid_point": object})
-    runs["grid_point"] = runs["grid_point"].where(runs["grid_point"].notna(), None)
-    return runs, pick(episodes)
 
 
 def grid_membership(runs: pd.DataFrame, recipe: Recipe) -> pd.DataFrame:

@@ -3,6 +3,7 @@ one-line check of a choice among named values."""
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Annotated
 
 import typer
@@ -27,6 +28,15 @@ ThresholdOption = Annotated[
         "--threshold", help="rise threshold ENV=VALUE, e.g. flyer=-7 (repeatable); default: recipe's"
     ),
 ]
+
+FromExportOption = Annotated[
+    Path | None,
+    typer.Option(
+        "--from-export",
+        help="read the runs from a directory that `lqrrepro export` wrote instead of --db",
+    ),
+]
+"shared by table, compare, figures and sensitivity: the same numbers as the database it was exported from"
 
 
 def check_choice(name: str, value: str, valid: tuple[str, ...]) -> None:

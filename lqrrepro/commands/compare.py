@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import typer
 
-from lqrrepro.commands._context import db_url
-from lqrrepro.commands._filters import RiseAtOption, ThresholdOption, check_choice
+from lqrrepro.commands._context import results
+from lqrrepro.commands._filters import FromExportOption, RiseAtOption, ThresholdOption, check_choice
 from lqrrepro.recipe import load_recipe
 
 
@@ -18,6 +18,7 @@ def compare(
     ),
     rise_at: RiseAtOption = None,
     threshold: ThresholdOption = [],  # noqa: B006
+    from_export: FromExportOption = None,
 ) -> None:
     """Compare our Table 1 with the published one; decide each of the paper's claims on both.
 
@@ -31,17 +32,18 @@ def compare(
     lqrrepro compare --format latex > paper/comparison.tex
     lqrrepro compare --recipe demo --allow-partial
     lqrrepro compare --rise-at first
+    lqrrepro compare --from-export results/paper-seeds0-4 --recipe results/paper-seeds0-4/recipe.json \\
+        --allow-partial
     """
     from lqrrepro.analysis.compare import compare as compare_tables
     from lqrrepro.analysis.compare import read_published, render_comparison
     from lqrrepro.analysis.stats import published_cells
     from lqrrepro.analysis.table import parse_thresholds, table_cells, table_spec
-    from lqrrepro.store.frames import recipe_test_episodes
 
     check_choice("format", fmt, ("latex", "markdown"))
     r = load_recipe(recipe)
     spec = table_spec(r, rise_at=rise_at, thresholds=parse_thresholds(threshold))
-    episodes = recipe_test_episodes(db_url(ctx), r, spec.variants, spec.envs, spec.seeds)
+    episodes = results(ctx, from_export).recipe_test_episodes(r, spec.variants, spec.envs, spec.seeds)
     ours = table_cells(episodes, spec, allow_partial=allow_partial)
     result = compare_tables(ours, published_cells(read_published()))
     typer.echo(render_comparison(result, fmt), nl=False)

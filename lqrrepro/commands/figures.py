@@ -7,13 +7,15 @@ from typing import TYPE_CHECKING
 
 import typer
 
-from lqrrepro.commands._context import db_url
+from lqrrepro.commands._context import results
+from lqrrepro.commands._filters import FromExportOption
 from lqrrepro.recipe import FlyerConfig, Recipe, load_recipe
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
 
     from lqrrepro.analysis.figures import FlyerGeometry
+    from lqrrepro.store.frames import Results
 
 STATE_FIGURES = {
     "flyer_state_dqn": ("DQN", "DQN-LQR-IA"),
@@ -36,17 +38,16 @@ def flyer_geometry(recipe: Recipe) -> FlyerGeometry:
     )  # fmt: skip
 
 
-def _flight_paths(url: str, recipe: Recipe, run_ids: set[int], variants: list[str], seed: int,
+def _flight_paths(source: Results, recipe: Recipe, run_ids: set[int], variants: list[str], seed: int,
                   out: Path) -> list[Path]:  # fmt: skip
     """flyer_path.pdf/.png from the last test episode of every finished flyer run of ``variants``."""
     from lqrrepro.analysis.figures import figure_flight_paths, last_test_paths
-    from lqrrepro.store.frames import runs_frame, traces
 
     if not variants:
         return []
-    runs = runs_frame(url, recipe=recipe.name, variants=variants, envs=("flyer",), states=("done",))
+    runs = source.runs_frame(recipe=recipe.name, variants=variants, envs=("flyer",), states=("done",))
     runs = runs[runs["run_id"].isin(run_ids)]
-    parts = [traces(url, run_id=int(r.run_id), test_index=int(r.test_index)) for r in runs.itertuples()]
+    parts = [source.traces(run_id=int(r.run_id), test_index=int(r.test_index)) for r in runs.itertuples()]
     paths = {}
     for v in variants:
         by_seed = {s: xy for part in parts for s, xy in last_test_paths(part, v).items()}
@@ -77,6 +78,7 @@ def figures(
     recipe: str = typer.Option("paper", "--recipe", help="recipe name or .toml path"),
     out: Path = typer.Option(Path("figures"), "--out", help="directory for the PDF and PNG files"),  # noqa: B008
     seed: int = typer.Option(0, "--seed", help="seed whose last test episode the state figures show"),
+    from_export: FromExportOption = None,
 ) -> None:
     """Write the learning curves (Figure 3), the 2d-flyer state evolution (Figures 1, 2) and the flyer's
     flight paths as PDF and PNG.
@@ -92,6 +94,7 @@ def figures(
     \b
     lqrrepro figures --out paper/figures
     lqrrepro figures --recipe demo --out demo/figures --seed 1
+    lqrrepro figures --from-export results/paper-seeds0-4 --recipe results/paper-seeds0-4/recipe.json
     """
     from lqrrepro.analysis.figures import (
         FLIGHT_PAIRS,
@@ -102,20 +105,19 @@ def figures(
         trace_arrays,
     )
     from lqrrepro.analysis.table import table_spec
-    from lqrrepro.store.frames import recipe_runs, recipe_test_episodes, traces
 
-    url = db_url(ctx)
     r = load_recipe(recipe)
+    source = results(ctx, from_export)
     spec = table_spec(r)
-    curves = learning_curves(recipe_test_episodes(url, r, spec.variants, spec.envs, spec.seeds))
+    curves = learning_curves(source.recipe_test_episodes(r, spec.variants, spec.envs, spec.seeds))
     fig = figure_learning_curves(curves, spec.thresholds, spec.envs, spec.variants)
     written = save_figure(fig, out, "learning_curves")
     if "flyer" in spec.envs:
-        run_ids = set(recipe_runs(url, r, spec.variants, spec.envs, spec.seeds)["run_id"])
+        run_ids = set(source.recipe_runs(r, spec.variants, spec.envs, spec.seeds)["run_id"])
         for stem, pair in STATE_FIGURES.items():
             if not set(pair) <= set(spec.variants):
                 continue
-            tr = traces(url, recipe=r.name, variants=pair, envs=("flyer",), seeds=(seed,))
+            tr = source.traces(recipe=r.name, variants=pair, envs=("flyer",), seeds=(seed,))
             tr = tr[tr["run_id"].isin(run_ids)]
             if not set(pair) <= set(tr["variant"]):
                 both = " and ".join(pair)
@@ -125,7 +127,7 @@ def figures(
                 continue
             arrays = {v: trace_arrays(last_test_trace(tr, v, "flyer", seed)) for v in pair}
             written += save_figure(figure_state_evolution(arrays, r.task("flyer").control_step), out, stem)
-        written += _flight_paths(url, r, run_ids, [v for p in FLIGHT_PAIRS for v in p if v in spec.variants],
-                                 seed, out)  # fmt: skip
+        flown = [v for p in FLIGHT_PAIRS for v in p if v in spec.variants]
+        written += _flight_paths(source, r, run_ids, flown, seed, out)
     for p in written:
         typer.echo(str(p))

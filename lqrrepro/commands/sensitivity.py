@@ -2,12 +2,10 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import typer
 
-from lqrrepro.commands._context import db_url
-from lqrrepro.commands._filters import RiseAtOption, ThresholdOption, check_choice
+from lqrrepro.commands._context import results
+from lqrrepro.commands._filters import FromExportOption, RiseAtOption, ThresholdOption, check_choice
 from lqrrepro.recipe import load_recipe
 
 
@@ -25,11 +23,7 @@ def sensitivity(
     end_tests: int | None = typer.Option(
         None, "--end-tests", help="end performance over each run's last N tests (default: the last 10 %)"
     ),
-    from_export: Path | None = typer.Option(  # noqa: B008
-        None,
-        "--from-export",
-        help="read runs.csv and test_episodes.csv written by `lqrrepro export` instead of --db",
-    ),
+    from_export: FromExportOption = None,
 ) -> None:
     """One row per (variant, task, value of --key): rise and end performance with the published cell.
 
@@ -50,13 +44,11 @@ def sensitivity(
         SENSITIVITY_FORMATS,
         check_keys,
         grid_membership,
-        read_export,
         render_sensitivity,
         sensitivity_table,
     )
     from lqrrepro.analysis.stats import AnalysisError, published_cells
     from lqrrepro.analysis.table import parse_thresholds
-    from lqrrepro.store.frames import runs_frame, test_episodes_frame
     from lqrrepro.store.sweep import canonical_envs, canonical_variants
 
     check_choice("format", fmt, SENSITIVITY_FORMATS)
@@ -67,12 +59,9 @@ def sensitivity(
     thresholds = parse_thresholds(threshold)
     variants = canonical_variants(r, variant) if variant else tuple(r.sweep.variants)
     envs = canonical_envs(r, env) if env else tuple(r.sweep.envs)
-    if from_export is None:
-        url = db_url(ctx)
-        found = runs_frame(url, recipe=r.name, variants=variants, envs=envs, states=("done",))
-        episodes = test_episodes_frame(url, recipe=r.name, variants=variants, envs=envs, states=("done",))
-    else:
-        found, episodes = read_export(from_export, r.name, variants, envs)
+    source = results(ctx, from_export)
+    found = source.runs_frame(recipe=r.name, variants=variants, envs=envs, states=("done",))
+    episodes = source.test_episodes_frame(recipe=r.name, variants=variants, envs=envs, states=("done",))
     runs = grid_membership(found, r)
     table = sensitivity_table(
         runs, episodes, r, keys, published_cells(read_published()), rise_at=rise_at, thresholds=thresholds,

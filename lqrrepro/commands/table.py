@@ -7,8 +7,8 @@ from typing import TYPE_CHECKING
 import typer
 
 from lqrrepro.analysis import FORMATS
-from lqrrepro.commands._context import db_url
-from lqrrepro.commands._filters import RiseAtOption, ThresholdOption, check_choice
+from lqrrepro.commands._context import results
+from lqrrepro.commands._filters import FromExportOption, RiseAtOption, ThresholdOption, check_choice
 from lqrrepro.recipe import load_recipe
 
 if TYPE_CHECKING:
@@ -25,6 +25,7 @@ def table(
     ),
     rise_at: RiseAtOption = None,
     threshold: ThresholdOption = [],  # noqa: B006
+    from_export: FromExportOption = None,
 ) -> None:
     """Print Table 1 (rise time and end performance, mean +- 95 % CI over seeds) to stdout.
 
@@ -37,15 +38,16 @@ def table(
     lqrrepro table > paper/results.tex
     lqrrepro table --recipe demo --format markdown --allow-partial
     lqrrepro table --rise-at first --threshold flyer=-7
+    lqrrepro table --from-export results/paper-seeds0-4 --recipe results/paper-seeds0-4/recipe.json \\
+        --allow-partial
     """
     from lqrrepro.analysis.table import parse_thresholds, render_table, table_cells, table_spec
-    from lqrrepro.store.frames import recipe_test_episodes
 
     check_choice("format", fmt, FORMATS)
     check_choice("bold rule", bold, ("ci", "welch"))
     rule: BoldRule = "ci" if bold == "ci" else "welch"
     r = load_recipe(recipe)
     spec = table_spec(r, rise_at=rise_at, thresholds=parse_thresholds(threshold))
-    episodes = recipe_test_episodes(db_url(ctx), r, spec.variants, spec.envs, spec.seeds)
+    episodes = results(ctx, from_export).recipe_test_episodes(r, spec.variants, spec.envs, spec.seeds)
     cells = table_cells(episodes, spec, allow_partial=allow_partial, bold=rule)
     typer.echo(render_table(cells, spec, fmt, rule), nl=False)

@@ -31,3 +31,7 @@ class NetworkFilesystem(StoreError):
 
 class UnknownSelection(StoreError):
     """A filter names a variant or task that is not in the recipe."""
+
+
+class BadExport(StoreError):
+    """A directory that cannot be imported or read (not an export, newer format, missing file, bad value)."""

@@ -1,8 +1,14 @@
-"""Results as pandas frames: the one way analysis reads the database.
+"""Results as pandas frames: the one way analysis reads the database, or an ``lqrrepro export`` of one.
 
 ``test_episodes_frame`` has one row per test episode with the columns analysis needs
 (``run_id, variant, env, seed, test_index, learning_time, return``) plus the other record fields and
 the run's ``recipe`` and ``state``. Pass ``states=("done",)`` to keep finished runs only.
+
+:func:`open_results` gives the commands one object with these readers (:class:`DatabaseResults` or
+:class:`ExportResults`), so ``table``, ``compare``, ``figures`` and ``sensitivity`` read a database
+(``--db``) or an export directory (``--from-export``) through the same calls. An export's frames are
+those of the database it was exported from: :func:`read_export` parses its CSVs exactly (every float
+round-trips) and orders them as the database does; ``run_id`` is the source database's.
 """
 
 from __future__ import annotations
@@ -10,13 +16,14 @@ from __future__ import annotations
 import json
 from collections.abc import Iterable
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import pandas as pd
 from sqlalchemy import ColumnElement, and_, select
 
 from lqrrepro.recipe import Recipe
 from lqrrepro.records import RECORD_FIELDS, column_name
+from lqrrepro.store.errors import BadExport
 from lqrrepro.store.models import DiagnosticModel, RunModel, RunState, TestEpisodeModel, TraceModel
 from lqrrepro.store.store import RunFilter, Store
 
@@ -207,9 +214,19 @@ def traces(
             stmt = stmt.where(TraceModel.test_index == test_index)
         with store.session(write=False) as s:
             rows = s.execute(stmt.order_by(TraceModel.run_id, TraceModel.test_index)).all()
+    return traces_long([(r.run_id, r.variant, r.env, r.seed, r.test_index, r.data) for r in rows])
+
+
+TRACE_KEY_COLUMNS = ("run_id", "variant", "env", "seed", "test_index", "step")
+"the first columns of :func:`traces`; the trace's own entries follow"
+
+
+def traces_long(rows: Iterable[tuple[int, str, str, int, int, str]]) -> pd.DataFrame:
+    """Stored traces ``(run_id, variant, env, seed, test_index, data JSON)`` in the long form of
+    :func:`traces`: one row per step, a vector entry ``obs`` as ``obs_0, obs_1, ...``."""
     parts = []
-    for r in rows:
-        data = json.loads(r.data)
+    for run_id, variant, env, seed, test_index, text in rows:
+        data = json.loads(text)
         n = max((len(v) for v in data.values() if isinstance(v, list)), default=0)
         cols: dict[str, Any] = {}
         for key, values in data.items():
@@ -224,13 +241,13 @@ def traces(
         frame = pd.DataFrame(cols)
         frame.insert(0, "step", range(n))
         for pos, (name, value) in enumerate(
-            [("run_id", r.run_id), ("variant", r.variant), ("env", r.env), ("seed", r.seed)]
+            [("run_id", run_id), ("variant", variant), ("env", env), ("seed", seed)]
         ):
             frame.insert(pos, name, value)
-        frame.insert(4, "test_index", r.test_index)
+        frame.insert(4, "test_index", test_index)
         parts.append(frame)
     if not parts:
-        return pd.DataFrame(columns=["run_id", "variant", "env", "seed", "test_index", "step"])
+        return pd.DataFrame(columns=list(TRACE_KEY_COLUMNS))
     return pd.concat(parts, ignore_index=True)
 
 
@@ -261,3 +278,178 @@ def export_csv(url: str, directory: Path) -> tuple[Path, Path, int, int]:
     runs.to_csv(runs_path, index=False)
     episodes.to_csv(episodes_path, index=False)
     return runs_path, episodes_path, len(runs), len(episodes)
+
+
+# ------------------------------------------------------------------------------------------------
+# The same frames from an export directory (``lqrrepro export``: runs.csv, test_episodes.csv,
+# traces.jsonl), with no database.
+
+_EXPORT_FILES = ("runs.csv", "test_episodes.csv")
+_EXACT: dict[str, Any] = {} if int(pd.__version__.split(".")[0]) >= 3 else {"float_precision": "round_trip"}
+"read_csv's exact float parser: the default from pandas 3 on (where the argument is deprecated)"
+_FLOATS = {"return": float, "jerk": float, "wall_time": float}
+
+
+def read_export(directory: Path) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """``(runs, test episodes)`` of an ``lqrrepro export`` directory: the frames :func:`runs_frame` and
+    :func:`test_episodes_frame` give for the whole database it was exported from, plus ``run_key`` on
+    every episode.
+
+    Floats are parsed exactly (pandas' round-trip parser: the export writes each as its shortest
+    round-trip repr), so the statistics equal those of a database the export was imported into. Older
+    exports (runs.csv and test_episodes.csv only, without ``run_key`` on the episodes) read too.
+    Raises :class:`BadExport` (one line) for a missing directory or one without those files.
+    """
+    if not directory.is_dir():
+        raise BadExport(f"--from-export {directory}: not a directory (give one that lqrrepro export wrote)")
+    for name in _EXPORT_FILES:
+        if not (directory / name).is_file():
+            raise BadExport(
+                f"--from-export {directory}: no {name} there, so not an lqrrepro export (write one with "
+                "lqrrepro export DIR)"
+            )
+    try:
+        read = {"keep_default_na": False, "na_values": [""], **_EXACT}  # only an empty field is NULL
+        text = {"grid_point": "string", "last_error": "string"}
+        runs = pd.read_csv(directory / "runs.csv", dtype=text, **read)
+        episodes = pd.read_csv(directory / "test_episodes.csv", **read)
+    except (pd.errors.ParserError, UnicodeDecodeError, ValueError) as e:
+        raise BadExport(f"--from-export {directory}: unreadable CSV ({str(e).splitlines()[0]})") from None
+    for frame, name, columns in ((runs, "runs.csv", RUN_FRAME_COLUMNS),
+                                 (episodes, "test_episodes.csv", EPISODE_FRAME_COLUMNS)):  # fmt: skip
+        missing = [c for c in columns if c not in frame.columns]
+        if missing:
+            raise BadExport(
+                f"--from-export {directory}: {name} lacks column(s) {', '.join(missing)}, so it is not an "
+                "lqrrepro export"
+            )
+    for column in ("grid_point", "last_error"):
+        runs[column] = runs[column].astype(object).where(runs[column].notna(), None)
+    runs = runs.sort_values("run_id", kind="stable").reset_index(drop=True)
+    if "run_key" not in episodes.columns:  # an export of frames.export_csv: the key from the run
+        episodes = episodes.merge(runs[["run_id", "run_key"]], on="run_id", how="left")
+    episodes = episodes[[*EPISODE_FRAME_COLUMNS, "run_key"]]
+    episodes = episodes.sort_values(["run_id", "test_index"], kind="stable").reset_index(drop=True)
+    return runs, episodes.astype(_FLOATS) if len(episodes) else episodes
+
+
+def _select(
+    frame: pd.DataFrame,
+    recipe: str | None = None,
+    variants: Iterable[str] | None = None,
+    envs: Iterable[str] | None = None,
+    seeds: Iterable[int] | None = None,
+    states: Iterable[str] | None = None,
+) -> pd.DataFrame:
+    """The rows of a runs or episodes frame that :func:`_where` selects (empty filters select all)."""
+    keep = pd.Series(True, index=frame.index)
+    if recipe:
+        keep &= frame["recipe"] == recipe
+    for column, values in (("variant", variants), ("env", envs), ("seed", seeds)):
+        chosen = list(values or ())
+        if chosen:
+            keep &= frame[column].isin(chosen)
+    if states is not None:
+        keep &= frame["state"].isin(list(states))
+    return frame[keep].reset_index(drop=True)
+
+
+class Results(Protocol):
+    """What analysis reads: the frame functions of this module, over a database or an export."""
+
+    def runs_frame(self, *, recipe: str | None = None, variants: Iterable[str] | None = None,
+                   envs: Iterable[str] | None = None, seeds: Iterable[int] | None = None,
+                   states: Iterable[str] | None = None) -> pd.DataFrame: ...  # fmt: skip
+
+    def test_episodes_frame(self, *, recipe: str | None = None, variants: Iterable[str] | None = None,
+                            envs: Iterable[str] | None = None, seeds: Iterable[int] | None = None,
+                            states: Iterable[str] | None = None) -> pd.DataFrame: ...  # fmt: skip
+
+    def recipe_runs(self, recipe: Recipe, variants: Iterable[str], envs: Iterable[str], seeds: int
+                    ) -> pd.DataFrame: ...  # fmt: skip
+
+    def recipe_test_episodes(self, recipe: Recipe, variants: Iterable[str], envs: Iterable[str], seeds: int
+                             ) -> pd.DataFrame: ...  # fmt: skip
+
+    def traces(self, *, run_id: int | None = None, test_index: int | None = None, recipe: str | None = None,
+               variants: Iterable[str] | None = None, envs: Iterable[str] | None = None,
+               seeds: Iterable[int] | None = None) -> pd.DataFrame: ...  # fmt: skip
+
+
+class DatabaseResults:
+    """:class:`Results` of the database at ``url`` (the module's functions)."""
+
+    def __init__(self, url: str) -> None:
+        self.url = url
+
+    def runs_frame(self, **where: Any) -> pd.DataFrame:
+        return runs_frame(self.url, **where)
+
+    def test_episodes_frame(self, **where: Any) -> pd.DataFrame:
+        return test_episodes_frame(self.url, **where)
+
+    def recipe_runs(self, recipe: Recipe, variants: Iterable[str], envs: Iterable[str], seeds: int
+                    ) -> pd.DataFrame:  # fmt: skip
+        return recipe_runs(self.url, recipe, variants, envs, seeds)
+
+    def recipe_test_episodes(self, recipe: Recipe, variants: Iterable[str], envs: Iterable[str], seeds: int
+                             ) -> pd.DataFrame:  # fmt: skip
+        return recipe_test_episodes(self.url, recipe, variants, envs, seeds)
+
+    def traces(self, **where: Any) -> pd.DataFrame:
+        return traces(self.url, **where)
+
+
+class ExportResults:
+    """:class:`Results` of an export directory (:func:`read_export`; traces from ``traces.jsonl``)."""
+
+    def __init__(self, directory: Path) -> None:
+        self.directory = directory
+        self.runs, self.episodes = read_export(directory)
+
+    def runs_frame(self, **where: Any) -> pd.DataFrame:
+        return _select(self.runs, **where)[list(RUN_FRAME_COLUMNS)]
+
+    def test_episodes_frame(self, **where: Any) -> pd.DataFrame:
+        return _select(self.episodes, **where)[list(EPISODE_FRAME_COLUMNS)]
+
+    def _by_keys(self, frame: pd.DataFrame, recipe: Recipe, variants: Iterable[str], envs: Iterable[str],
+                 seeds: int) -> pd.DataFrame:  # fmt: skip
+        keys = recipe_run_keys(recipe, list(variants), list(envs), seeds)
+        return frame[frame["run_key"].isin(keys) & (frame["state"] == "done")].reset_index(drop=True)
+
+    def recipe_runs(self, recipe: Recipe, variants: Iterable[str], envs: Iterable[str], seeds: int
+                    ) -> pd.DataFrame:  # fmt: skip
+        return self._by_keys(self.runs, recipe, variants, envs, seeds)[list(RUN_FRAME_COLUMNS)]
+
+    def recipe_test_episodes(self, recipe: Recipe, variants: Iterable[str], envs: Iterable[str], seeds: int
+                             ) -> pd.DataFrame:  # fmt: skip
+        return self._by_keys(self.episodes, recipe, variants, envs, seeds)[list(EPISODE_FRAME_COLUMNS)]
+
+    def traces(self, *, run_id: int | None = None, test_index: int | None = None, **where: Any
+               ) -> pd.DataFrame:  # fmt: skip
+        """The stored traces of the selected runs (none when the export has no ``traces.jsonl``)."""
+        path = self.directory / "traces.jsonl"
+        runs = _select(self.runs, **where)
+        if run_id is not None:
+            runs = runs[runs["run_id"] == run_id]
+        by_key = {r.run_key: r for r in runs.itertuples(index=False)}
+        rows = []
+        if path.is_file() and by_key:
+            with path.open() as f:
+                for i, line in enumerate(f, start=1):
+                    try:
+                        t = json.loads(line)
+                    except json.JSONDecodeError as e:
+                        raise BadExport(f"{path}:{i}: not JSON ({e.msg})") from None
+                    r = by_key.get(t["run_key"])
+                    if r is not None and (test_index is None or int(t["test_index"]) == test_index):
+                        rows.append((int(r.run_id), r.variant, r.env, int(r.seed), int(t["test_index"]),
+                                     t["data"]))  # fmt: skip
+        rows.sort(key=lambda row: (row[0], row[4]))
+        return traces_long(rows)
+
+
+def open_results(url: str, export: Path | None = None) -> Results:
+    """The results a command reads: the export directory when given (``--from-export``), else the database."""
+    return DatabaseResults(url) if export is None else ExportResults(export)

@@ -52,7 +52,7 @@ from typing import Any
 from sqlalchemy import Boolean, Column, Enum, Float, Integer, delete, insert, select, update
 
 from lqrrepro import __version__
-from lqrrepro.store.errors import StoreError
+from lqrrepro.store.errors import BadExport, StoreError
 from lqrrepro.store.frames import EPISODE_FRAME_COLUMNS, RUN_FRAME_COLUMNS
 from lqrrepro.store.models import (
     SCHEMA_VERSION,
@@ -76,10 +76,6 @@ _RUN_SKIP = {"run_id", "recipe_content", "lease_token", "lease_expires"}
 _RENAMED = {"recipe": "recipe_name"}
 "runs.csv column -> runs table column"
 _CHUNK = 500
-
-
-class BadExport(StoreError):
-    """A directory that cannot be imported (not an export, newer format, missing file, bad value)."""
 
 
 class ImportConflict(StoreError):

@@ -1,0 +1,151 @@
+"""``table``, ``compare``, ``figures`` and ``sensitivity`` read an export as they read the database.
+
+A real sweep (the smoke recipe, DQN, DQN-LQR and DDPG on the pendulum, 2 seeds, one worker) is worked
+into a SQLite file, exported with ``lqrrepro export`` and imported into a fresh SQLite file with
+``lqrrepro import``; every command must print the same bytes from ``--from-export DIR`` as from the
+imported database, and the figures must be the same PNG files.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from lqrrepro.cli import app
+
+
+def _cli(*args: str) -> str:
+    result = CliRunner().invoke(app, list(args))
+    assert result.exit_code == 0, result.output
+    return result.stdout
+
+
+class Sweep:
+    """A worked smoke sweep of ``variants`` on ``env``: source database, export, imported database."""
+
+    def __init__(self, root: Path, variants: tuple[str, ...], env: str) -> None:
+        self.source = f"sqlite:///{root / 'source.db'}"
+        self.imported = f"sqlite:///{root / 'imported.db'}"
+        self.export = root / "export"
+        queue = ["--db", self.source, "queue", "--recipe", "smoke", "--env", env]
+        for v in variants:
+            queue += ["--variant", v]
+        _cli(*queue)
+        _cli("--db", self.source, "work", "-j", "1", "--checkpoint-dir", str(root / "ckpt"))
+        _cli(*queue, "--seeds", "2")  # a queued run: in the export, never in a table
+        _cli("--db", self.source, "export", str(self.export))
+        _cli("--db", self.imported, "import", str(self.export))
+
+    def both(self, *args: str) -> tuple[str, str]:
+        """``args`` on the imported database and from the export."""
+        return _cli("--db", self.imported, *args), _cli(*args, "--from-export", str(self.export))
+
+
+@pytest.fixture(scope="module")
+def sweep(tmp_path_factory: pytest.TempPathFactory) -> Sweep:
+    return Sweep(tmp_path_factory.mktemp("sweep"), ("DQN", "DQN-LQR", "DDPG"), "pendulum")
+
+
+SMOKE = ("--recipe", "smoke", "--allow-partial")
+
+
+@pytest.mark.parametrize("fmt", ["latex", "markdown", "csv"])
+def test_table_from_the_export_prints_what_table_prints_on_the_imported_database(
+    sweep: Sweep, fmt: str
+) -> None:
+    imported, exported = sweep.both("table", *SMOKE, "--format", fmt)
+    assert exported == imported
+    assert "DQN-LQR" in exported and "DDPG" in exported
+    # the source database too: the import is faithful, and the queued seed 2 counts nowhere
+    assert _cli("--db", sweep.source, "table", *SMOKE, "--format", fmt) == exported
+
+
+def test_table_from_the_export_with_analysis_overrides(sweep: Sweep) -> None:
+    args = ("table", *SMOKE, "--format", "csv", "--rise-at", "first", "--threshold", "pendulum=-1e9")
+    imported, exported = sweep.both(*args)
+    assert exported == imported
+    assert exported != sweep.both("table", *SMOKE, "--format", "csv")[1]  # the overrides did something
+
+
+@pytest.mark.parametrize("fmt", ["markdown", "latex"])
+def test_compare_from_the_export_prints_what_compare_prints_on_the_imported_database(
+    sweep: Sweep, fmt: str
+) -> None:
+    imported, exported = sweep.both("compare", *SMOKE, "--format", fmt)
+    assert exported == imported
+    assert "DQN-LQR" in exported
+
+
+def test_figures_from_the_export_are_the_files_of_the_imported_database(sweep: Sweep, tmp_path: Path) -> None:
+    a, b = tmp_path / "db", tmp_path / "export"
+    listed_a, listed_b = sweep.both("figures", "--recipe", "smoke", "--out", "OUT")
+    _cli("--db", sweep.imported, "figures", "--recipe", "smoke", "--out", str(a))
+    _cli("figures", "--recipe", "smoke", "--out", str(b), "--from-export", str(sweep.export))
+    pngs = sorted(p.name for p in a.glob("*.png"))
+    assert pngs == sorted(p.name for p in b.glob("*.png")) == ["learning_curves.png"]
+    for name in pngs:
+        assert (a / name).read_bytes() == (b / name).read_bytes(), name
+    assert listed_a == listed_b
+
+
+def test_sensitivity_from_the_export_prints_what_it_prints_on_the_imported_database(sweep: Sweep) -> None:
+    imported, exported = sweep.both("sensitivity", "--recipe", "smoke", "--key", "ddpg.actor_learning_rate")
+    assert exported == imported
+    assert "DDPG" in exported
+
+
+def test_the_runs_of_another_recipe_in_the_export_count_for_none_of_its_cells(sweep: Sweep) -> None:
+    import csv
+    import io
+
+    def seeds_per_cell(recipe: str) -> dict[tuple[str, str], int]:
+        out = _cli("table", "--recipe", recipe, "--allow-partial", "--format", "csv", "--from-export",
+                   str(sweep.export))  # fmt: skip
+        return {(r["variant"], r["env"]): int(r["n"]) for r in csv.DictReader(io.StringIO(out))}
+
+    assert seeds_per_cell("smoke")[("DQN", "pendulum")] == 2
+    assert set(seeds_per_cell("demo").values()) == {0}  # other run keys: no smoke run is the demo's
+
+
+@pytest.mark.parametrize("command", ["table", "compare", "figures", "sensitivity"])
+def test_from_export_of_a_missing_directory_is_a_one_line_error(command: str, tmp_path: Path) -> None:
+    extra = ["--key", "ddpg.actor_learning_rate"] if command == "sensitivity" else []
+    missing = tmp_path / "nowhere"
+    result = CliRunner().invoke(app, [command, "--recipe", "smoke", *extra, "--from-export", str(missing)])
+    assert result.exit_code == 2, result.output
+    assert result.stderr == (
+        f"Error: --from-export {missing}: not a directory (give one that lqrrepro export wrote)\n"
+    )
+
+
+def test_from_export_of_a_directory_that_is_not_an_export_is_a_one_line_error(tmp_path: Path) -> None:
+    (tmp_path / "notes.txt").write_text("hello\n")
+    result = CliRunner().invoke(app, ["table", "--recipe", "smoke", "--from-export", str(tmp_path)])
+    assert result.exit_code == 2, result.output
+    assert result.stderr == (
+        f"Error: --from-export {tmp_path}: no runs.csv there, so not an lqrrepro export (write one with "
+        "lqrrepro export DIR)\n"
+    )
+    (tmp_path / "runs.csv").write_text("a,b\n1,2\n")
+    (tmp_path / "test_episodes.csv").write_text("a,b\n1,2\n")
+    result = CliRunner().invoke(app, ["table", "--recipe", "smoke", "--from-export", str(tmp_path)])
+    assert result.exit_code == 2, result.output
+    assert result.stderr.startswith(f"Error: --from-export {tmp_path}: runs.csv lacks column(s) run_id, ")
+    assert result.stderr.count("\n") == 1
+
+
+@pytest.mark.slow
+def test_flyer_state_and_path_figures_from_the_export_equal_the_imported_databases(tmp_path: Path) -> None:
+    """The figures that read traces (traces.jsonl in the export): Figures 1 and the flight paths."""
+    (tmp_path / "flyer").mkdir()
+    sweep = Sweep(tmp_path / "flyer", ("DQN", "DQN-LQR-IA"), "flyer")
+    a, b = tmp_path / "db", tmp_path / "export"
+    _cli("--db", sweep.imported, "figures", "--recipe", "smoke", "--out", str(a), "--seed", "1")
+    _cli("figures", "--recipe", "smoke", "--out", str(b), "--seed", "1", "--from-export", str(sweep.export))
+    pngs = sorted(p.name for p in a.glob("*.png"))
+    assert pngs == ["flyer_path.png", "flyer_state_dqn.png", "learning_curves.png"]
+    assert pngs == sorted(p.name for p in b.glob("*.png"))
+    for name in pngs:
+        assert (a / name).read_bytes() == (b / name).read_bytes(), name
