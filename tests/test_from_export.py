@@ -80,14 +80,13 @@ def test_compare_from_the_export_prints_what_compare_prints_on_the_imported_data
 
 def test_figures_from_the_export_are_the_files_of_the_imported_database(sweep: Sweep, tmp_path: Path) -> None:
     a, b = tmp_path / "db", tmp_path / "export"
-    listed_a, listed_b = sweep.both("figures", "--recipe", "smoke", "--out", "OUT")
-    _cli("--db", sweep.imported, "figures", "--recipe", "smoke", "--out", str(a))
-    _cli("figures", "--recipe", "smoke", "--out", str(b), "--from-export", str(sweep.export))
+    listed_a = _cli("--db", sweep.imported, "figures", "--recipe", "smoke", "--out", str(a))
+    listed_b = _cli("figures", "--recipe", "smoke", "--out", str(b), "--from-export", str(sweep.export))
+    assert listed_a.replace(str(a), "OUT") == listed_b.replace(str(b), "OUT") != ""
     pngs = sorted(p.name for p in a.glob("*.png"))
     assert pngs == sorted(p.name for p in b.glob("*.png")) == ["learning_curves.png"]
     for name in pngs:
         assert (a / name).read_bytes() == (b / name).read_bytes(), name
-    assert listed_a == listed_b
 
 
 def test_sensitivity_from_the_export_prints_what_it_prints_on_the_imported_database(sweep: Sweep) -> None:

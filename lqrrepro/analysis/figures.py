@@ -211,6 +211,51 @@ def figure_learning_curves(
     return fig
 
 
+def figure_rise_vs_threshold(
+    curves: pd.DataFrame,
+    published: pd.DataFrame,
+    env: str,
+    marks: Mapping[str, float],
+) -> Figure:
+    """Each cell's mean rise time against the rise threshold (``thresholds.rise_curves``), one panel per
+    family; the published rise of each variant as a short horizontal tick in its colour at the right
+    edge, and a vertical line at each of ``marks`` (label -> threshold: the recipe's, the inferred)."""
+    c = curves[curves["env"] == env]
+    variants = _ordered(list(c["variant"].unique()), PAPER_VARIANTS)
+    families = list(dict.fromkeys(family(v) for v in variants))
+    if not families:
+        raise AnalysisError(f"no rise curves for {env} to plot")
+    pub = published[(published["env"] == env) & (published["metric"] == "rise")].set_index("variant")
+    styles = (("0.2", "--"), ("0.2", ":"), ("0.5", "-."))
+    with style():
+        fig = Figure(figsize=(TEXT_WIDTH_IN, 2.6), layout="constrained")
+        axes = fig.subplots(1, len(families), squeeze=False, sharey=True)[0]
+        shown = [float(x) for x in c["mean"] if x == x and x > 0]
+        shown += [float(pub.loc[v, "mean"]) for v in variants if v in pub.index]
+        for ax, fam in zip(axes, families, strict=True):
+            for v in variants:
+                if family(v) != fam:
+                    continue
+                g = c[c["variant"] == v]
+                color = variant_color(v)
+                ax.plot(g["threshold"], g["mean"], color=color, label=v, drawstyle="steps-post")
+                if v in pub.index:
+                    ax.plot([1.0], [float(pub.loc[v, "mean"])], marker="_", markersize=12, color=color,
+                            transform=ax.get_yaxis_transform(), clip_on=False)  # fmt: skip
+            for (label, t), (color, ls) in zip(marks.items(), styles, strict=False):
+                if t == t:
+                    ax.axvline(t, color=color, linestyle=ls, linewidth=0.8, label=f"{label} {t:.4g}")
+            ax.set_yscale("log")
+            if shown:
+                ax.set_ylim(min(shown) / 1.3, max(shown) * 1.3)
+            ax.set_title(f"{ENV_TITLES.get(env, env)}, {fam}")
+            ax.set_xlabel("rise threshold (test return)")
+            ax.grid(True, linewidth=0.3, alpha=0.5)
+            ax.legend(loc="upper left", ncol=2, frameon=False)
+        axes[0].set_ylabel("mean rise time (s); ticks at the right: paper")
+    return fig
+
+
 # --------------------------------------------------------------------------------------------
 # Figures 1 and 2.
 # --------------------------------------------------------------------------------------------

@@ -1,0 +1,101 @@
+"""docs/reproduction.md's generated block from one export directory alone (no database, no rerun).
+
+    python bench/reproduction_page.py results/paper-seeds0-4 --figures docs/figures/reproduction \\
+        --link figures/reproduction
+
+prints the block (``lqrrepro.analysis.reproduction.render_page``) on stdout and writes its figures (per
+task: ``learning_curves_<task>.png`` and ``rise_threshold_<task>.png``) into --figures, linked from the
+page as --link/<name>. The recipe is the export's ``recipe.json`` (``--recipe`` to override); the
+campaign's seeds are ``--seeds`` (default 0-4). ``make reproduction-page`` runs it through
+``bench/fill_page.py``. A bad argument is one line on stderr and exit code 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("export", type=Path, help="a directory written by lqrrepro export")
+    ap.add_argument("--recipe", default=None, help="recipe name or path (default: EXPORT/recipe.json)")
+    ap.add_argument("--seeds", default="0-4", help="the campaign's seeds, e.g. 0-4")
+    ap.add_argument("--figures", type=Path, default=None, help="directory for the PNGs (default: none)")
+    ap.add_argument("--link", default=None, help="the figures' directory as the page links it")
+    ap.add_argument("--resamples", type=int, default=1000, help="bootstrap resamples of the threshold fit")
+    args = ap.parse_args(argv)
+
+    from lqrrepro.errors import LqrreproError
+
+    try:
+        text = page(args.export, args.recipe, args.seeds, args.figures, args.link, args.resamples)
+    except LqrreproError as e:
+        print(f"Error: {e}", file=sys.stderr)
+        return 2
+    sys.stdout.write(text)
+    return 0
+
+
+def page(export: Path, recipe: str | None, seeds: str, figures: Path | None, link: str | None,
+         resamples: int) -> str:  # fmt: skip
+    """Read the export, compute the page, write its figures, return its Markdown."""
+    from lqrrepro.analysis.compare import read_published
+    from lqrrepro.analysis.figures import (
+        figure_learning_curves,
+        figure_rise_vs_threshold,
+        learning_curves,
+        style,
+    )
+    from lqrrepro.analysis.reproduction import render_page, reproduction, seeds_text
+    from lqrrepro.analysis.stats import published_cells
+    from lqrrepro.analysis.table import table_spec
+    from lqrrepro.recipe import RecipeError, load_recipe
+    from lqrrepro.store.frames import ExportResults
+    from lqrrepro.store.sweep import parse_seeds
+
+    source = ExportResults(export)  # checks the directory first: a one-line error if it is no export
+    if recipe is None:
+        if not (export / "recipe.json").is_file():
+            raise RecipeError(f"{export} has no recipe.json; name the recipe with --recipe")
+        recipe = str(export / "recipe.json")
+    r = load_recipe(recipe)
+    spec = table_spec(r)
+    campaign = parse_seeds(seeds)
+    episodes = source.recipe_test_episodes(r, spec.variants, spec.envs, max(campaign) + 1)
+    published = published_cells(read_published())
+    rep = reproduction(episodes, spec, published, campaign, resamples=resamples)
+
+    curve_links: dict[str, str] = {}
+    threshold_links: dict[str, str] = {}
+    if figures is not None:
+        figures.mkdir(parents=True, exist_ok=True)
+        base = link if link is not None else str(figures)
+        eps = episodes[episodes["seed"].isin(list(campaign))]
+        curves = learning_curves(eps) if len(eps) else None
+        for env in spec.envs:
+            if curves is not None and (curves["env"] == env).any():
+                fig = figure_learning_curves(
+                    curves[curves["env"] == env], spec.thresholds, [env], spec.variants
+                )
+                curve_links[env] = _save(fig, figures, base, f"learning_curves_{env}.png", style)
+            if env in rep.study:
+                fit, rise = rep.study[env]
+                marks = {"recipe's": fit.recipe_threshold, "inferred": fit.best}
+                fig = figure_rise_vs_threshold(rise, published, env, marks)
+                threshold_links[env] = _save(fig, figures, base, f"rise_threshold_{env}.png", style)
+    commits = (export / "commit.txt").read_text().split() if (export / "commit.txt").is_file() else []
+    ran = f", runs by commit {', '.join(c[:10] for c in commits)}" if commits else ""
+    src = f"`{export}/` (recipe {r.name}, seeds {seeds_text(campaign)}{ran})"
+    return render_page(rep, source=src, curve_figures=curve_links, threshold_figures=threshold_links)
+
+
+def _save(fig, directory: Path, link: str, name: str, style) -> str:  # noqa: ANN001
+    with style():
+        fig.savefig(directory / name, dpi=150, metadata={"Software": None})
+    return f"{link}/{name}"
+
+
+if __name__ == "__main__":
+    sys.exit(main())
