@@ -134,3 +134,15 @@ bf16-tables: setup
 # docs/bf16.md's generated block, from those tables.
 bf16-page: setup
 	$(BIN)/python bench/fill_page.py docs/bf16.md bf16-tables -- $(MAKE) -s bf16-tables
+
+# ---- Table 1 reproduced (issue 21): docs/reproduction.md -----------------------------------------
+# Its generated block (progress, Table 1 beside the published cells, claims, Kendall tau, Figure 3, the
+# threshold study) and its figures (docs/figures/reproduction/), from the committed campaign export
+# alone: no database, no rerun. REPRO_DIR=... REPRO_SEEDS=... read another export.
+REPRO_DIR ?= results/paper-seeds0-4
+REPRO_SEEDS ?= 0-4
+
+.PHONY: reproduction-page
+reproduction-page: setup
+	$(BIN)/python bench/fill_page.py docs/reproduction.md reproduction -- $(BIN)/python bench/reproduction_page.py \
+	  $(REPRO_DIR) --seeds $(REPRO_SEEDS) --figures docs/figures/reproduction --link figures/reproduction

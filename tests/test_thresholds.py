@@ -1,0 +1,163 @@
+"""The threshold study (lqrrepro/analysis/thresholds.py) and the reproduction page on test episodes
+whose rises are known in closed form.
+
+Every run's test returns climb linearly, ``-2000 + slope * k`` at test k (learning time 30 k s; less a
+little, under 0.3, per seed), so at a threshold T its first test above T is
+``k0 = floor((T + 2000) / slope) + 1`` and its rise (the third of three consecutive tests above) is
+``30 (k0 + 2)`` s.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from lqrrepro.analysis.compare import compare_cells, evaluate_claims, read_published
+from lqrrepro.analysis.reproduction import NOT_RUN, render_page, reproduction
+from lqrrepro.analysis.stats import published_cells
+from lqrrepro.analysis.table import table_cells, table_spec
+from lqrrepro.analysis.thresholds import fit_threshold, rise_curves, run_rises, threshold_grid
+from lqrrepro.recipe import load_recipe
+
+TESTS = 60
+SLOPES = {"DQN": 20.0, "DQN-LQR": 25.0, "DQN-LQR-IA": 40.0, "DDPG": 30.0, "DDPG-LQR": 50.0}
+TRUE = -900.0
+
+
+def rise_at(slope: float, threshold: float) -> float:
+    return 30.0 * (math.floor((threshold + 2000.0) / slope) + 1 + 2)
+
+
+def episodes(slopes: dict[str, float] = SLOPES, seeds: int = 3, env: str = "pendulum") -> pd.DataFrame:
+    rows = []
+    run_id = 0
+    for v, slope in slopes.items():
+        for s in range(seeds):
+            run_id += 1
+            below = 0.1 + 0.05 * s  # seeds differ a little, never enough to move a rise by a test
+            for k in range(TESTS):
+                rows.append({"run_id": run_id, "variant": v, "env": env, "seed": s, "test_index": k,
+                             "learning_time": 30.0 * k, "return": -2000.0 + slope * k - below,
+                             "steps": 100})  # fmt: skip
+    return pd.DataFrame(rows)
+
+
+def published_at(threshold: float, ci_fraction: float = 0.1) -> pd.DataFrame:
+    """The paper's cells, with the five variants' pendulum rises replaced by ours at ``threshold``."""
+    pub = published_cells(read_published())
+    for v, slope in SLOPES.items():
+        sel = (pub["variant"] == v) & (pub["env"] == "pendulum") & (pub["metric"] == "rise")
+        r = rise_at(slope, threshold)
+        pub.loc[sel, ["mean", "ci"]] = [r, ci_fraction * r]
+    return pub
+
+
+@pytest.fixture(scope="module")
+def spec():
+    return table_spec(load_recipe("paper"))
+
+
+def test_the_curve_at_the_recipes_threshold_is_table_1s_rise_cell(spec) -> None:
+    eps = episodes()
+    grid = threshold_grid(eps, spec, "pendulum")
+    curves = rise_curves(run_rises(eps, spec, "pendulum", grid))
+    at = curves[curves["threshold"] == -1000.0].set_index("variant")
+    cells = table_cells(eps, spec, allow_partial=True)
+    rise = cells[(cells["metric"] == "rise") & (cells["env"] == "pendulum") & (cells["n"] > 0)]
+    for r in rise.itertuples():
+        assert (at.loc[r.variant, "mean"], at.loc[r.variant, "n"]) == (r.mean, r.n)
+        assert at.loc[r.variant, "mean"] == rise_at(SLOPES[r.variant], -1000.0)
+
+
+def test_the_grid_spans_the_data_and_holds_the_recipes_threshold(spec) -> None:
+    eps = episodes()
+    grid = threshold_grid(eps, spec, "pendulum")
+    assert -1000.0 in grid and np.all(np.diff(grid) > 0)
+    assert grid[0] <= eps["return"].min()
+    curves = rise_curves(run_rises(eps, spec, "pendulum", grid))
+    top = curves[curves["threshold"] == grid[-1]]
+    assert (top["n_censored"] < top["n"]).any()  # at the top some run still rises ...
+    above = rise_curves(run_rises(eps, spec, "pendulum", [grid[-1] + 1.0]))
+    assert (above["n_censored"] == above["n"]).all()  # ... and above it none does
+
+
+def test_the_fit_finds_the_threshold_the_published_dqn_rises_were_made_at(spec) -> None:
+    eps = episodes()
+    rises = run_rises(eps, spec, "pendulum", np.arange(-1500.0, -299.0, 10.0))
+    fit = fit_threshold(rises, published_at(TRUE, ci_fraction=0.03), -1000.0, resamples=50)
+    assert fit.fitted == ("DQN", "DQN-LQR", "DQN-LQR-IA")
+    assert fit.plateau[0] <= TRUE <= fit.plateau[1]
+    assert fit.near[0] <= fit.plateau[0] and fit.plateau[1] <= fit.near[1]
+    assert fit.bootstrap[0] <= fit.best <= fit.bootstrap[1]
+    assert fit.fit_inferred.rms_log == pytest.approx(0.0, abs=1e-12)
+    assert fit.fit_recipe.rms_log > 0.05
+    # the DDPG rises were made at the same threshold: the held-out check improves (not to 0: the inferred
+    # threshold is the middle of the DQN plateau, which need not be the DDPG cells' own)
+    assert fit.held_out_inferred.rms_log < 0.05 < fit.held_out_recipe.rms_log
+    assert fit.held_out_inferred.consistent == fit.held_out_inferred.judged == 2
+    assert fit.held_out_recipe.consistent < 2
+
+
+def test_a_fit_to_dqn_alone_does_not_pass_a_ddpg_check_it_was_not_made_for(spec) -> None:
+    pub = published_at(TRUE)
+    for v, t in (("DDPG", -1400.0), ("DDPG-LQR", -1400.0)):  # DDPG's published rises from another threshold
+        sel = (pub["variant"] == v) & (pub["env"] == "pendulum") & (pub["metric"] == "rise")
+        pub.loc[sel, ["mean", "ci"]] = [rise_at(SLOPES[v], t), 1.0]
+    rises = run_rises(episodes(), spec, "pendulum", np.arange(-1500.0, -299.0, 10.0))
+    fit = fit_threshold(rises, pub, -1400.0, resamples=20)
+    assert fit.plateau[0] <= TRUE <= fit.plateau[1]
+    assert fit.held_out_recipe.consistent == 2 > fit.held_out_inferred.consistent
+
+
+def test_fewer_than_two_dqn_cells_infer_nothing(spec) -> None:
+    eps = episodes({"DQN": 20.0, "DDPG": 30.0})
+    fit = fit_threshold(run_rises(eps, spec, "pendulum", [-1000.0, -900.0]), published_at(TRUE), -1000.0)
+    assert math.isnan(fit.best) and math.isnan(fit.bootstrap[0])
+    assert fit.held_out_inferred.threshold == -1000.0  # checked at the recipe's threshold then
+
+
+def test_the_flyers_grid_and_rises_ignore_episodes_that_left_the_area(spec) -> None:
+    eps = episodes({"DQN": 0.5, "DQN-LQR": 0.25}, env="flyer")
+    eps["return"] = -40.0 + eps["return"] / 100.0  # -60 .. -40 + slope * k / 100
+    eps["steps"] = 400
+    crash = eps["test_index"] % 2 == 1
+    eps.loc[crash, ["return", "steps"]] = [-3.0, 20]  # a cheap crash above every threshold
+    grid = threshold_grid(eps, spec, "flyer")
+    assert grid.max() < -3.0  # the crashes never count, so no threshold up to them
+    curves = rise_curves(run_rises(eps, spec, "flyer", grid))
+    assert (curves["n_censored"] == curves["n"]).all()  # no three full-length tests in a row
+
+
+def test_the_page_says_what_is_in_and_what_is_not_yet_run(spec) -> None:
+    eps = episodes(seeds=2)
+    pub = published_cells(read_published())
+    rep = reproduction(eps, spec, pub, range(5), resamples=20)
+    page = render_page(rep, source="`test/`", curve_figures={"pendulum": "f/lc.png"})
+    assert "**10 of the 180 runs are in**" in page
+    assert "| pendulum swing-up | 10 of 60 | 0 | 5 | 7 |" in page
+    assert "| cart-pole swing-up | 0 of 60 | 0 | 0 | 12 |" in page
+    # every cell with no run says so, in both metrics: 7 pendulum rows, 12 + 12 others
+    assert page.count(f"| 0 | {NOT_RUN} |") == 7 + 12 + 12
+    # consistent as compare decides it, cell by cell
+    decided = compare_cells(rep.cells, pub).set_index(["variant", "env", "metric"])["consistent"]
+    for v in SLOPES:
+        row = next(line for line in page.splitlines() if line.startswith(f"| {v} | 2 |"))
+        words = re.findall(r"\| (yes|no|n/a) ", row + " ")
+        expect = ["yes" if bool(decided[(v, "pendulum", m)]) else "no" for m in ("rise", "end")]
+        assert words == expect, row
+    for claim in evaluate_claims(rep.cells):
+        assert f"| ({claim.claim.key}) | {claim.claim.statement} | **{claim.verdict}**" in page
+    assert "![pendulum swing-up: learning curves](f/lc.png)" in page
+    assert "| pendulum swing-up | -1000 |" in page  # the threshold study's row for the task
+
+
+def test_a_page_with_no_run_in_says_so(spec) -> None:
+    empty = episodes().iloc[0:0]
+    rep = reproduction(empty, spec, published_cells(read_published()), range(5))
+    page = render_page(rep, source="`none/`")
+    assert "**0 of the 180 runs are in**" in page
+    assert page.count(NOT_RUN) >= 72
