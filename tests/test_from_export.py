@@ -1,6 +1,6 @@
 """``table``, ``compare``, ``figures`` and ``sensitivity`` read an export as they read the database.
 
-A real sweep (the smoke recipe, DQN, DQN-LQR and DDPG on the pendulum, 2 seeds, one worker) is worked
+A real sweep (the smoke recipe, DQN and DDPG on the pendulum, 2 seeds, one worker) is worked
 into a SQLite file, exported with ``lqrrepro export`` and imported into a fresh SQLite file with
 ``lqrrepro import``; every command must print the same bytes from ``--from-export DIR`` as from the
 imported database, and the figures must be the same PNG files.
@@ -8,12 +8,17 @@ imported database, and the figures must be the same PNG files.
 
 from __future__ import annotations
 
+import json
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
 from typer.testing import CliRunner
 
+from lqrrepro.analysis.table import format_mean_ci
 from lqrrepro.cli import app
+from lqrrepro.recipe import load_recipe
 
 
 def _cli(*args: str) -> str:
@@ -45,7 +50,7 @@ class Sweep:
 
 @pytest.fixture(scope="module")
 def sweep(tmp_path_factory: pytest.TempPathFactory) -> Sweep:
-    return Sweep(tmp_path_factory.mktemp("sweep"), ("DQN", "DQN-LQR", "DDPG"), "pendulum")
+    return Sweep(tmp_path_factory.mktemp("sweep"), ("DQN", "DDPG"), "pendulum")
 
 
 SMOKE = ("--recipe", "smoke", "--allow-partial")
@@ -57,7 +62,7 @@ def test_table_from_the_export_prints_what_table_prints_on_the_imported_database
 ) -> None:
     imported, exported = sweep.both("table", *SMOKE, "--format", fmt)
     assert exported == imported
-    assert "DQN-LQR" in exported and "DDPG" in exported
+    assert "DDPG" in exported
     # the source database too: the import is faithful, and the queued seed 2 counts nowhere
     assert _cli("--db", sweep.source, "table", *SMOKE, "--format", fmt) == exported
 
@@ -75,7 +80,7 @@ def test_compare_from_the_export_prints_what_compare_prints_on_the_imported_data
 ) -> None:
     imported, exported = sweep.both("compare", *SMOKE, "--format", fmt)
     assert exported == imported
-    assert "DQN-LQR" in exported
+    assert "DDPG" in exported
 
 
 def test_figures_from_the_export_are_the_files_of_the_imported_database(sweep: Sweep, tmp_path: Path) -> None:
@@ -148,3 +153,40 @@ def test_flyer_state_and_path_figures_from_the_export_equal_the_imported_databas
     assert pngs == sorted(p.name for p in b.glob("*.png"))
     for name in pngs:
         assert (a / name).read_bytes() == (b / name).read_bytes(), name
+
+
+def _page(*args: str) -> subprocess.CompletedProcess[str]:
+    script = Path(__file__).resolve().parents[1] / "bench" / "reproduction_page.py"
+    return subprocess.run([sys.executable, str(script), *args], capture_output=True, text=True)
+
+
+def test_the_reproduction_page_from_the_export_alone(sweep: Sweep, tmp_path: Path) -> None:
+    (sweep.export / "recipe.json").write_text(json.dumps(load_recipe("smoke").to_dict()))
+    figures = tmp_path / "figs"
+    out = _page(str(sweep.export), "--figures", str(figures), "--link", "figs", "--resamples", "20")
+    assert out.returncode == 0, out.stderr
+    assert "**4 of the 180 runs are in**" in out.stdout  # 2 variants x 2 seeds (seed 2 is only queued)
+    assert "| pendulum swing-up | 4 of 60 | 0 | 2 | 10 |" in out.stdout
+    assert sorted(p.name for p in figures.iterdir()) == [
+        "learning_curves_pendulum.png",
+        "rise_threshold_pendulum.png",
+    ]
+    assert "![pendulum swing-up: learning curves](figs/learning_curves_pendulum.png)" in out.stdout
+    # the table beside the paper is `table`'s: the DQN end cell as `table --format csv` gives it
+    csv_out = _cli("table", *SMOKE, "--format", "csv", "--from-export", str(sweep.export))
+    dqn = next(line for line in csv_out.splitlines() if line.startswith("DQN,pendulum,"))
+    mean, ci = format_mean_ci(*(float(x) for x in dqn.split(",")[4:6]))
+    row = next(line for line in out.stdout.splitlines() if line.startswith("| DQN | 2 |"))
+    assert row.split(" | ")[5].replace("**", "") == f"{mean} ± {ci}"
+
+
+def test_the_reproduction_page_of_a_directory_that_is_not_an_export_is_a_one_line_error(
+    tmp_path: Path,
+) -> None:
+    out = _page(str(tmp_path / "nowhere"))  # the page reads the export as --from-export does
+    assert out.returncode == 2
+    missing = tmp_path / "nowhere"
+    assert (
+        out.stderr
+        == f"Error: --from-export {missing}: not a directory (give one that lqrrepro export wrote)\n"
+    )

@@ -285,7 +285,7 @@ def render_page(
     """The generated block of docs/reproduction.md. ``source`` names the data (export and commits);
     the figure maps give, per task, the link of its learning-curve and rise-vs-threshold PNGs."""
     curve_figures = curve_figures or {}
-    out = [f"Generated from {source} alone (no database, no rerun).", "", "### Progress", ""]
+    out = [f"Generated from {source} alone (no database, no rerun).", "", "## Progress", ""]
     out += render_progress(rep) + ["", "## Table 1, side by side with the paper", ""]
     out += render_side_by_side(rep) + ["", "## The paper's claims", ""]
     out += render_claims(rep) + ["", "## Rank agreement", ""]

@@ -104,8 +104,8 @@ def threshold_grid(
     highs = [h for h in highs if np.isfinite(h)]
     if lows and highs:
         lo, hi = min(lows), max(highs)
-        if hi > lo:
-            grid += list(np.linspace(lo - 1e-9 * abs(lo), hi, points))
+        if hi > lo:  # a return must be strictly above: one step below each end
+            grid += list(np.linspace(np.nextafter(lo, -np.inf), np.nextafter(hi, -np.inf), points))
     return np.unique(np.asarray(grid, dtype=float))
 
 
