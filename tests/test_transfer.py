@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from sqlalchemy import select, update
+from sqlalchemy import func, select, update
 from typer.testing import CliRunner
 
 from lqrrepro.cli import app
@@ -261,3 +261,38 @@ def test_bad_value_in_runs_csv_names_file_line_and_column(tmp_path: Path) -> Non
     b = f"sqlite:///{tmp_path / 'b.db'}"
     r = cli(b, "import", str(d))
     assert r.exit_code == 2 and f"{d / 'runs.csv'}:4: 'three' is not a valid seed" in r.stderr, r.stderr
+
+
+def test_export_traces_last_keeps_each_runs_last_trace_only(tmp_path: Path) -> None:
+    """``export --traces last``: the trace of each run's last stored test (what figures draw), nothing
+    else of the traces; everything else as a full export; the manifest says which; import reads it."""
+    url = f"sqlite:///{tmp_path / 'a.db'}"
+    fill(url)
+    with Store.open(url) as store, store.session() as s:  # a second, earlier trace for every traced run
+        first: dict[int, int] = {}
+        for row in s.execute(select(TraceModel.__table__)).mappings().all():
+            first[row["run_id"]] = min(first.get(row["run_id"], row["test_index"]), row["test_index"])
+        for run_id, index in first.items():
+            s.add(TraceModel(run_id=run_id, test_index=index - 1, data=json.dumps({"obs": [], "action": []})))
+    full, small = tmp_path / "full", tmp_path / "small"
+    assert cli(url, "export", str(full)).exit_code == 0
+    r = cli(url, "export", "--traces", "last", str(small))
+    assert r.exit_code == 0, r.output
+    every = [json.loads(line) for line in (full / "traces.jsonl").read_text().splitlines()]
+    kept = [json.loads(line) for line in (small / "traces.jsonl").read_text().splitlines()]
+    last = {}
+    for t in every:
+        last[t["run_key"]] = max(last.get(t["run_key"], -1), t["test_index"])
+    assert len(kept) < len(every)
+    assert sorted((t["run_key"], t["test_index"]) for t in kept) == sorted(last.items())
+    assert all(json.loads(t["data"])["obs"] for t in kept)  # the real (last) ones, not the placeholders
+    for name in ("runs.csv", "test_episodes.csv", "attempts.csv"):
+        assert (full / name).read_text() == (small / name).read_text(), name
+    assert json.loads((small / "manifest.json").read_text())["traces"] == "last"
+    other = f"sqlite:///{tmp_path / 'b.db'}"
+    assert cli(other, "import", str(small)).exit_code == 0
+    with Store.open(other) as store, store.session(write=False) as s:
+        assert s.execute(select(func.count()).select_from(TraceModel)).scalar() == len(kept)
+    bad = cli(url, "export", "--traces", "some", str(tmp_path / "x"))
+    assert bad.exit_code == 2 and "--traces 'some'" in bad.stderr and "valid: all, last" in bad.stderr
+    assert not (tmp_path / "x").exists()

@@ -12,6 +12,9 @@ from lqrrepro.commands._context import db_url
 def export(
     ctx: typer.Context,
     directory: Path = typer.Argument(..., help="directory to write the export into"),  # noqa: B008
+    traces: str = typer.Option(
+        "all", "--traces", help="all: every stored trace; last: each run's last one (what figures draw)"
+    ),
 ) -> None:
     """Write runs.csv (one row per run), test_episodes.csv (one row per test episode), attempts.csv
     (provenance), recipes.jsonl, traces.jsonl, diagnostics.jsonl and manifest.json.
@@ -24,10 +27,11 @@ def export(
     \b
         lqrrepro export results/
         lqrrepro --db sqlite:///laptop.db export laptop-runs/   # elsewhere: lqrrepro import laptop-runs/
+        lqrrepro export --traces last results/paper-seeds0-4/   # small: only the traces figures draw
     """
     from lqrrepro.store.transfer import export_dir
 
-    report = export_dir(db_url(ctx), directory)
+    report = export_dir(db_url(ctx), directory, traces=traces)
     c = report.counts
     typer.echo(
         f"Wrote {directory / 'runs.csv'} ({c['runs.csv']} runs) and {directory / 'test_episodes.csv'} "

@@ -49,7 +49,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from sqlalchemy import Boolean, Column, Enum, Float, Integer, delete, insert, select, update
+from sqlalchemy import Boolean, Column, Enum, Float, Integer, delete, func, insert, select, update
 
 from lqrrepro import __version__
 from lqrrepro.paths import make_dir
@@ -190,8 +190,17 @@ def _write_jsonl(path: Path, rows: Iterable[dict[str, Any]]) -> int:
     return n
 
 
-def export_dir(url: str, directory: Path) -> ExportReport:
-    """Write the whole database into ``directory`` (see the module docstring); manifest.json last."""
+EXPORT_TRACES = ("all", "last")
+"``export_dir(traces=)``: every stored trace, or only each run's last one (what ``figures`` draws)"
+
+
+def export_dir(url: str, directory: Path, *, traces: str = "all") -> ExportReport:
+    """Write the whole database into ``directory`` (see the module docstring); manifest.json last.
+
+    ``traces="last"`` keeps only each run's last stored trace, the one the figures draw (a campaign's
+    export stays small: a full-length flyer run stores dozens)."""
+    if traces not in EXPORT_TRACES:
+        raise StoreError(f"--traces {traces!r}: valid: {', '.join(EXPORT_TRACES)}")
     counts: dict[str, int] = {}
     with Store.open(url, create=False) as store, store.session(write=False) as s:
         make_dir(directory, f"export {directory}")  # after the database opened: no directory for nothing
@@ -238,10 +247,16 @@ def export_dir(url: str, directory: Path) -> ExportReport:
              for row in s.execute(select(a).order_by(a.c.attempt_id)).mappings()),
         )  # fmt: skip
         tr = TraceModel.__table__
+        chosen = select(tr)
+        if traces == "last":
+            last = (
+                select(tr.c.run_id, func.max(tr.c.test_index).label("last")).group_by(tr.c.run_id).subquery()
+            )
+            chosen = chosen.join(last, (tr.c.run_id == last.c.run_id) & (tr.c.test_index == last.c.last))
         counts["traces.jsonl"] = _write_jsonl(
             directory / "traces.jsonl",
             ({"run_key": key_of[row.run_id], "test_index": row.test_index, "data": row.data}
-             for row in s.execute(select(tr).order_by(tr.c.run_id, tr.c.test_index))),
+             for row in s.execute(chosen.order_by(tr.c.run_id, tr.c.test_index))),
         )  # fmt: skip
         d = DiagnosticModel.__table__
         counts["diagnostics.jsonl"] = _write_jsonl(
@@ -264,6 +279,7 @@ def export_dir(url: str, directory: Path) -> ExportReport:
         "lqrrepro_version": prov.lqrrepro_version,
         "git_commit": prov.git_commit,
         "git_dirty": prov.git_dirty,
+        "traces": traces,
         "files": counts,
     }
     (directory / "manifest.json").write_text(json.dumps(manifest, indent=2) + "\n")
