@@ -146,3 +146,36 @@ REPRO_SEEDS ?= 0-4
 reproduction-page: setup
 	$(BIN)/python bench/fill_page.py docs/reproduction.md reproduction -- $(BIN)/python bench/reproduction_page.py \
 	  $(REPRO_DIR) --seeds $(REPRO_SEEDS) --figures docs/figures/reproduction --link figures/reproduction
+
+# ---- the Table 1 campaign (issue 21): seeds 0-4 of all 36 cells, in parts ------------------------
+# One part: import the committed export into a local database (idempotent), queue seeds 0-2 of every
+# cell and then seeds 3-4 (idempotent; queue order is claim order: the cart-pole first, then the flyer,
+# then the pendulum), work niced within HOURS (work --for: no cohort is claimed that the measured rates
+# say cannot finish; at the end the running ones checkpoint), and export again with each run's last
+# trace, the resolved recipe and the commits that ran the runs. The database and the checkpoints live in
+# CAMPAIGN_DIR, outside the checkout, so a stopped part resumes there. In the background:
+#     nohup make campaign HOURS=2.5 > campaign.log 2>&1 &
+HOURS ?= 2.5
+CAMPAIGN_DIR ?= $(HOME)/.cache/lqrrepro/campaign
+CAMPAIGN_DB ?= sqlite:///$(CAMPAIGN_DIR)/campaign.db
+CAMPAIGN_EXPORT := results/paper-seeds0-4
+CAMPAIGN_COHORT ?= 3
+CAMPAIGN_L = $(BIN)/lqrrepro --db $(CAMPAIGN_DB)
+
+.PHONY: campaign campaign-export
+campaign: setup
+	mkdir -p $(CAMPAIGN_DIR)
+	if [ -f $(CAMPAIGN_EXPORT)/manifest.json ]; then $(CAMPAIGN_L) import $(CAMPAIGN_EXPORT); fi
+	for seeds in 0-2 3-4; do for env in cartpole flyer pendulum; do \
+	  $(CAMPAIGN_L) queue --all --env $$env --seeds $$seeds || exit 1; done; done
+	nice -n 19 $(CAMPAIGN_L) work -j $(JOBS) --cohort $(CAMPAIGN_COHORT) --for $(HOURS)h \
+	  --checkpoint-dir $(CAMPAIGN_DIR)/checkpoints
+	$(MAKE) campaign-export
+
+campaign-export: setup
+	$(CAMPAIGN_L) export --traces last $(CAMPAIGN_EXPORT)
+	$(BIN)/python -c 'import json; from lqrrepro.recipe import load_recipe; \
+	  print(json.dumps(load_recipe("paper").to_dict(), indent=1))' > $(CAMPAIGN_EXPORT)/recipe.json
+	$(BIN)/python -c 'import pandas as pd; a = pd.read_csv("$(CAMPAIGN_EXPORT)/attempts.csv"); \
+	  a = a[a.outcome != "imported"].dropna(subset=["git_commit"]); \
+	  print("\n".join(a.groupby("git_commit", sort=False).size().index))' > $(CAMPAIGN_EXPORT)/commit.txt
