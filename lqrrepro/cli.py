@@ -29,12 +29,13 @@ from lqrrepro.commands.status import status
 from lqrrepro.commands.submit import submit_app
 from lqrrepro.commands.table import table
 from lqrrepro.commands.variants import variants
+from lqrrepro.commands.verify import verify
 from lqrrepro.commands.work import work
 from lqrrepro.errors import LqrreproError
 
 COMMANDS = (
-    queue, work, status, retry, cancel, export, import_runs, run, rollout, variants, table, compare,
-    sensitivity, figures,
+    queue, work, status, retry, cancel, export, import_runs, verify, run, rollout, variants, table,
+    compare, sensitivity, figures,
 )  # fmt: skip
 "the order of a sweep, which ``--help`` keeps: queue it, work it, watch it, then look at the results"
 
