@@ -85,16 +85,16 @@ class Machine:
         return self.cpu_model is not None or self.cpu_isa is not None or self.kernels is not None
 
     def short(self) -> str:
-        """``AMD EPYC 7B13 avx2``, or ``not recorded``."""
+        """``AMD EPYC 7B13 avx2``, or ``a CPU not recorded``."""
         if not self.recorded:
-            return "not recorded"
+            return "a CPU not recorded"
         return " ".join(p for p in (self.cpu_model, self.cpu_isa) if p)
 
     def describe(self) -> str:
         """``AMD EPYC 7B13 (avx2; kernels avx2 mkl=AVX2 aten=AVX2 numpy=X86_V3; torch 2.13.0)``."""
         torch = f"torch {self.torch_version}" if self.torch_version else None
         if not self.recorded:
-            return "CPU not recorded" + (f" ({torch})" if torch else "")
+            return "a CPU not recorded" + (f" ({torch})" if torch else "")
         extra = [p for p in (self.cpu_isa, self.kernels and f"kernels {self.kernels}", torch) if p]
         return f"{self.cpu_model or 'unknown CPU'}" + (f" ({'; '.join(extra)})" if extra else "")
 
@@ -195,9 +195,10 @@ class VerifyReport:
 
     def summary(self) -> str:
         """``3 of 3 runs bit-identical (exported on AMD EPYC avx2, verified on AMD EPYC avx2)``."""
-        where = "; ".join(m.short() for m in self.exported_on) or "not recorded"
-        return (f"{self.identical} of {len(self.runs)} runs bit-identical in their first {self.tests} "
-                f"test returns (exported on {where}, verified on {self.verified_on.short()})")  # fmt: skip
+        where = "; ".join(m.short() for m in self.exported_on) or Machine().short()
+        first = "first test return" if self.tests == 1 else f"first {self.tests} test returns"
+        return (f"{self.identical} of {len(self.runs)} runs bit-identical in their {first} "
+                f"(exported on {where}, verified on {self.verified_on.short()})")  # fmt: skip
 
     def as_dict(self) -> dict[str, Any]:
         """The report as plain JSON-able values (NaN as None)."""

@@ -198,7 +198,7 @@ def test_an_export_without_cpu_columns_says_not_recorded(untrained_export: Path)
     runs = export_runs(untrained_export)
     assert {r.variant for r in runs} == {"DQN"}  # the queued DDPG runs are not candidates
     assert all(ms == (Machine(None, None, None, "2.13.0"),) for r in runs for ms in r.machines)
-    assert runs[0].machines[0][0].short() == "not recorded"
+    assert runs[0].machines[0][0].short() == "a CPU not recorded"
 
 
 # ------------------------------------------------------------------------------------------------

@@ -42,7 +42,8 @@ def verify(
     check_choice("format", fmt, FORMATS)
 
     def on_sample(sample: list[ExportRun], candidates: int) -> None:
-        typer.echo(f"Re-running the first {tests} test episodes of {len(sample)} of {candidates} done runs "
+        first = "the first test episode" if tests == 1 else f"the first {tests} test episodes"
+        typer.echo(f"Re-running {first} of {len(sample)} of {candidates} done runs "
                    f"of {directory} (sample {sample_seed})", err=True)  # fmt: skip
 
     if quiet:
