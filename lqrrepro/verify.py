@@ -139,9 +139,9 @@ class ComparedTest:
     rel_diff: float
     "abs_diff / max(|exported|, |verified|); 0 for identical values"
     digits: int
-    "leading significant digits of the two reprs that agree (all of the exported repr's when identical)"
-    exported_digits: int
-    "significant digits of the exported value's repr"
+    "leading significant digits of the two reprs that agree (all of them when identical)"
+    of_digits: int
+    "significant digits of the longer of the two reprs (0 for NaN or infinity)"
 
 
 @dataclass(frozen=True)
@@ -238,7 +238,7 @@ class VerifyReport:
                             "abs_diff": num(t.abs_diff),
                             "rel_diff": num(t.rel_diff),
                             "digits": t.digits,
-                            "exported_digits": t.exported_digits,
+                            "of_digits": t.of_digits,
                         }
                         for t in v.tests
                     ],
@@ -391,7 +391,7 @@ def compare_returns(test_index: int, exported: float, verified: float) -> Compar
     """One test return of the export against its re-run."""
     identical = _bits(exported) == _bits(verified)
     finite = math.isfinite(exported) and math.isfinite(verified)
-    sig = len(_decimal_digits(exported)[1]) if math.isfinite(exported) else 0
+    sig = max((len(_decimal_digits(x)[1]) for x in (exported, verified) if math.isfinite(x)), default=0)
     if identical:
         return ComparedTest(test_index, exported, verified, True, 0.0, 0.0, sig, sig)
     diff = abs(exported - verified) if finite else math.nan
@@ -550,7 +550,7 @@ def format_report(report: VerifyReport) -> list[str]:
                 if not t.identical:
                     lines.append(
                         f"  test {t.test_index}: exported {t.exported!r}, verified {t.verified!r} "
-                        f"({t.digits} of {t.exported_digits} digits agree)"
+                        f"({t.digits} of {t.of_digits} digits agree)"
                     )
         lines.append(f"  exported on {'; '.join(m.describe() for m in v.exported_on)}")
         if not v.key_matches:

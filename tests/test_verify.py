@@ -66,7 +66,7 @@ def test_every_run_of_a_fresh_export_is_bit_identical_in_every_test_including_th
     for r in report["runs"]:
         assert r["identical"] and r["key_matches"], r
         assert [t["verified"] for t in r["tests"]] == list(by_key[r["run_key"]].returns)
-        assert all(t["digits"] == t["exported_digits"] > 0 for t in r["tests"])
+        assert all(t["digits"] == t["of_digits"] > 0 for t in r["tests"])
         assert [m["cpu_isa"] for m in r["exported_on"]] == [report["verified_on"]["cpu_isa"]]  # same machine
     assert report["identical"] == 4
     assert report["summary"].startswith("4 of 4 runs bit-identical")
@@ -231,7 +231,7 @@ def test_matching_digits_counts_the_leading_digits_of_the_reprs_that_agree() -> 
     assert matching_digits(1.0, -1.0) == 0 and matching_digits(0.2, 0.19999999999999998) == 0
     assert matching_digits(1e-5, 2e-5) == 0 and matching_digits(math.nan, math.nan) == 0
     same = compare_returns(0, -795.5354194412329, -795.5354194412329)
-    assert same.identical and same.digits == same.exported_digits == 16 and same.abs_diff == 0.0
+    assert same.identical and same.digits == same.of_digits == 16 and same.abs_diff == 0.0
     assert compare_returns(0, math.nan, math.nan).identical  # an export stores a NaN return as empty
     assert not compare_returns(0, 0.0, -0.0).identical  # bits, not ==
     differ = compare_returns(1, 2.5, 2.5000000000000004)
