@@ -173,6 +173,8 @@ class OverBudget:
     "its estimate"
     left_s: float
     "the time that was left"
+    seeds_that_fit: int = 0
+    "how many of its runs a smaller cohort could train in the time left (0: none, or it is resumed)"
 
 
 def budget_fit(
@@ -209,8 +211,12 @@ def budget_fit(
         seconds = sweep.cohort_seconds(rate, len(c.runs), max(steps, 0))
         if seconds <= seconds_left:
             fit.append(c.cohort_key)
-        else:
-            over.append(OverBudget(c, seconds, seconds_left))
+            continue
+        # How many of its runs would fit as a smaller cohort (a run's numbers do not depend on its
+        # cohort). The rate per seed-step is taken as the whole cohort's: optimistic for fewer seeds,
+        # which batch less; the stop at the deadline checkpoints whatever does not finish.
+        fits = [k for k in range(1, len(c.runs)) if sweep.cohort_seconds(rate, k, steps) <= seconds_left]
+        over.append(OverBudget(c, seconds, seconds_left, max(fits, default=0)))
     return fit, over
 
 
@@ -370,19 +376,23 @@ class _Worker:
         try:
             while not self.stopping():
                 keys: list[str] | None = None
+                size = self.opts.cohort_size
                 if self.opts.deadline is not None:
                     keys, over = self.db(self.budget)
                     self.report_over(over)
-                    if over and not keys:  # runs are claimable, none would finish in the time left
+                    split = [o for o in over if o.seeds_that_fit > 0]
+                    if over and not keys and split:  # none fits whole: fewer seeds of the first that can
+                        keys, size = [split[0].cohort.cohort_key], split[0].seeds_that_fit
+                    elif over and not keys:  # runs are claimable, none would finish in the time left
                         if not self.opts.forever:
                             break
                         self._sleep(self.opts.poll_s)
                         continue
                 claim = self.db(
-                    lambda keys=keys: self.store.claim(
+                    lambda keys=keys, size=size: self.store.claim(
                         worker=self.name,
                         host=self.host,
-                        cohort_size=self.opts.cohort_size,
+                        cohort_size=size,
                         lease_s=self.opts.lease_s,
                         provenance=self.prov,
                         cohort_keys=keys,
@@ -414,7 +424,7 @@ class _Worker:
                 self.reported_over.add(o.cohort.cohort_key)
                 c = o.cohort
                 self.emit("over_budget", variant=c.variant, env=c.env, seeds=[r.seed for r in c.runs],
-                          seconds=o.seconds, left_s=o.left_s)  # fmt: skip
+                          seconds=o.seconds, left_s=o.left_s, seeds_that_fit=o.seeds_that_fit)  # fmt: skip
 
     def db(self, call: Callable[[], Any]) -> Any:
         """``call`` (a store method) through the worker's bounded retry."""

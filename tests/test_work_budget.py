@@ -171,3 +171,18 @@ def test_a_cohort_that_would_not_finish_in_the_time_left_is_not_claimed(tmp_path
     with Store.open(url) as store:
         claimed = {a["run_id"] for a in store.attempts()}
     assert not claimed & set(runs.loc[[2, 3], "run_id"]), "never claimed"
+
+
+def test_budget_fit_says_how_many_runs_of_a_cohort_over_budget_would_fit(tmp_path: Path) -> None:
+    """A cohort too long as a whole may still be worked as a smaller one (``work`` claims that many of
+    its runs when nothing fits whole): as many runs as the rate says finish in the time left."""
+    recipe = load_recipe("smoke", ["pendulum.protocol.learning_episodes=10"])  # 1000 steps per run
+    rates = {sweep.cost_key(recipe, "DQN", "pendulum"): sweep.Rate(100.0, 3, "test")}
+    three = _cohort(recipe, "three", ("a", 0), ("b", 0), ("c", 0))  # 30 s whole, 10 s a seed
+    fit, over = budget_fit([three], rates, 25.0, tmp_path)
+    assert fit == [] and [(o.cohort.cohort_key, o.seconds, o.seeds_that_fit) for o in over] == [
+        ("three", 30.0, 2)
+    ]
+    assert budget_fit([three], rates, 12.0, tmp_path)[1][0].seeds_that_fit == 1
+    assert budget_fit([three], rates, 9.0, tmp_path)[1][0].seeds_that_fit == 0  # not even one seed
+    assert budget_fit([three], rates, 30.0, tmp_path)[0] == ["three"]

@@ -53,7 +53,9 @@ def _event_line(ev: PoolEvent) -> str | None:
     if ev.kind == "over_budget":
         return (f"{w}: not claiming {d['variant']} {d['env']} seeds {sweep.format_seeds(d['seeds'])}: "
                 f"about {sweep.format_duration(d['seconds'])} at the measured rate, "
-                f"{sweep.format_duration(d['left_s'])} left")  # fmt: skip
+                f"{sweep.format_duration(d['left_s'])} left"
+                + (f" (a cohort of {d['seeds_that_fit']} would fit: claimed if nothing fits whole)"
+                   if d.get("seeds_that_fit") else ""))  # fmt: skip
     if ev.kind == "stopping":
         if d["count"] == 1 and d.get("deadline"):
             return "time is up: workers checkpoint and release their runs (Ctrl-C to kill them now)"
