@@ -1,4 +1,5 @@
-"""Directories the user names (``export DIR``, ``--out``, ``--checkpoint-dir``): made, or one-line errors."""
+"""Paths the user names (``export DIR``, ``--out``, ``--checkpoint-dir``): made, or one-line errors; and
+where a run's checkpoint lives in a checkpoint directory."""
 
 from __future__ import annotations
 
@@ -20,3 +21,8 @@ def make_dir(path: Path, given: str) -> Path:
             f"{given}: cannot make the directory {path} ({e.strerror or e}); give a directory you can write"
         ) from None
     return path
+
+
+def checkpoint_path(directory: str | Path, run_key: str) -> Path:
+    """Where a run's checkpoint lives: one file per run, named by its run key, so any cohort resumes it."""
+    return Path(directory) / f"{run_key}.pt"

@@ -49,7 +49,7 @@ from typing import Any
 
 from lqrrepro import __version__
 from lqrrepro.errors import LqrreproError
-from lqrrepro.paths import make_dir
+from lqrrepro.paths import checkpoint_path, make_dir
 from lqrrepro.recipe import Recipe, RecipeError, run_length
 from lqrrepro.store import Claim, ClaimableCohort, Provenance, Store, sweep
 from lqrrepro.store.errors import DatabaseUnavailable, StoreError
@@ -206,7 +206,8 @@ def budget_fit(
             fit.append(c.cohort_key)
             continue
         steps = max(
-            whole - (r.learning_steps if (checkpoint_dir / f"{r.run_key}.pt").exists() else 0) for r in c.runs
+            whole - (r.learning_steps if checkpoint_path(checkpoint_dir, r.run_key).exists() else 0)
+            for r in c.runs
         )
         seconds = sweep.cohort_seconds(rate, len(c.runs), max(steps, 0))
         if seconds <= seconds_left:
@@ -441,7 +442,7 @@ class _Worker:
         ids = [r.run_id for r in claim.runs]
         seeds = [r.seed for r in claim.runs]
         ckpt = self.opts.checkpoint_dir
-        found = {r.run_id: (ckpt / f"{r.run_key}.pt").exists() for r in claim.runs}
+        found = {r.run_id: checkpoint_path(ckpt, r.run_key).exists() for r in claim.runs}
         self.db(lambda: self.store.mark_resumed(claim.token, found))
         self.emit(
             "claimed",
@@ -544,7 +545,7 @@ class _Worker:
         if not self.opts.keep_checkpoints:
             keys = {r.run_id: r.run_key for r in claim.runs}
             for run_id in done.accepted:
-                (ckpt / f"{keys[run_id]}.pt").unlink(missing_ok=True)
+                checkpoint_path(ckpt, keys[run_id]).unlink(missing_ok=True)
         self.emit(
             "finished",
             done=sorted(done.accepted),

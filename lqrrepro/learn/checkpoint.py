@@ -20,6 +20,7 @@ from torch import Tensor
 from lqrrepro.envs import Task
 from lqrrepro.learn.algorithm import CohortState, learner_tensors
 from lqrrepro.learn.replay import Replay
+from lqrrepro.paths import checkpoint_path
 
 CHECKPOINT_FORMAT = 1
 
@@ -154,7 +155,7 @@ class CohortCheckpoints:
 
     def path(self, s: int) -> Path:
         assert self.directory is not None
-        return self.directory / f"{self.run_keys[s]}.pt"
+        return checkpoint_path(self.directory, self.run_keys[s])
 
     def resume(
         self, state: CohortState, task: Task, capacity: int, device: str,
