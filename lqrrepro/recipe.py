@@ -25,7 +25,10 @@ from lqrrepro.errors import LqrreproError
 
 RECIPES_DIR = Path(__file__).resolve().parent.parent / "recipes"
 PACKAGED_RECIPES_DIR = Path(__file__).resolve().parent / "data" / "recipes"
-TASK_NAMES = ("pendulum", "cartpole", "flyer")
+PAPER_TASKS = ("pendulum", "cartpole", "flyer")
+"the paper's tasks, in the order of its Table 1 columns (every task, these too, is a registered plug-in)"
+TASK_HELP = f"task: {', '.join(PAPER_TASKS)}, or another registered one (docs/tasks.md)"
+"the command-line help of a task argument (the registry is not read to print help)"
 
 
 class RecipeError(LqrreproError):
@@ -195,7 +198,24 @@ class FlyerConfig:
     every range mapped to [0, 1] and the angle read as sin/cos of (theta + pi). GRL has no flyer DQN config"""
 
 
-TaskConfig = PendulumConfig | CartPoleConfig | FlyerConfig
+@typing.runtime_checkable
+class TaskConfig(typing.Protocol):
+    """What lqrrepro reads from every task section; a task's own config dataclass adds its constants.
+
+    The registry (``lqrrepro.envs.registry.SECTION_FIELDS``) checks a plug-in's config class has these.
+    """
+
+    control_step: float
+    "seconds per control step"
+    integration_steps: int
+    "RK4 sub-steps per control step"
+    steps_per_episode: int
+    "episode length in control steps"
+    action_max: tuple[float, ...]
+    "|u_j| <= action_max[j]"
+    lqr: LqrConfig
+    capture: CaptureConfig
+    protocol: ProtocolConfig
 
 
 class RunLength(NamedTuple):
@@ -336,9 +356,10 @@ class SweepConfig:
 class Recipe:
     name: str
     sweep: SweepConfig
-    pendulum: PendulumConfig
-    cartpole: CartPoleConfig
-    flyer: FlyerConfig
+    task_sections: tuple[tuple[str, TaskConfig], ...] = ()
+    """(task name, its section) for every task section of the recipe, in the tasks' order; in the file and
+    in :meth:`to_dict` each is a top-level table named after its task (``[pendulum]``), and
+    ``recipe.pendulum`` reads it"""
     network: NetworkConfig = field(default_factory=NetworkConfig)
     replay: ReplayConfig = field(default_factory=ReplayConfig)
     adam: AdamConfig = field(default_factory=AdamConfig)
@@ -350,15 +371,39 @@ class Recipe:
     source: str = ""
     "the file the recipe was read from (not part of the content hash)"
 
+    def __getattr__(self, name: str) -> TaskConfig:
+        # Only reached when normal lookup fails: a task section by its name (recipe.flyer).
+        for env, section in self.__dict__.get("task_sections", ()):
+            if env == name:
+                return section
+        raise AttributeError(f"{type(self).__name__} has no attribute or task section {name!r}")
+
+    @property
+    def tasks(self) -> dict[str, TaskConfig]:
+        """The recipe's task sections by task name, in the tasks' order."""
+        return dict(self.task_sections)
+
     def task(self, env: str) -> TaskConfig:
-        """The config section of task ``env`` (one of TASK_NAMES)."""
-        if env not in TASK_NAMES:
-            raise RecipeError(f"unknown task {env!r}; valid: {', '.join(TASK_NAMES)}")
-        return getattr(self, env)
+        """The config section of task ``env`` (one the recipe has a section for)."""
+        sections = self.tasks
+        if env not in sections:
+            from lqrrepro.envs.registry import task_names
+
+            hint = f" (a registered task; recipe {self.name} has no [{env}] section)" if env in task_names() else ""
+            raise RecipeError(f"unknown task {env!r}; valid: {', '.join(sections)}{hint}")
+        return sections[env]
 
     def to_dict(self) -> dict[str, Any]:
-        d = dataclasses.asdict(self)
-        d.pop("source")
+        """The recipe as plain data: the shared sections and each task's section under its name."""
+        d: dict[str, Any] = {}
+        for f in dataclasses.fields(self):
+            if f.name == "source":
+                continue
+            if f.name == "task_sections":
+                d.update((env, dataclasses.asdict(section)) for env, section in self.task_sections)
+            else:
+                value = getattr(self, f.name)
+                d[f.name] = dataclasses.asdict(value) if dataclasses.is_dataclass(value) else value
         return d
 
     def run_content(self, variant: str, env: str) -> dict[str, Any]:
@@ -369,7 +414,7 @@ class Recipe:
         (:data:`LATER_FIELDS`), so a database's runs keep their keys across lqrrepro versions.
         """
         d = self.to_dict()
-        content = {k: v for k, v in d.items() if k not in (*TASK_NAMES, "sweep", "name")}
+        content = {k: v for k, v in d.items() if k not in (*self.tasks, "sweep", "name")}
         # How often a run checkpoints does not change its result (resume is bit-identical).
         content["protocol"] = {k: v for k, v in d["protocol"].items() if k != "checkpoint_interval_s"}
         content["task"] = d[env]
@@ -398,14 +443,14 @@ class Recipe:
     @classmethod
     def from_dict(cls, raw: dict[str, Any], source: str = "<dict>") -> Recipe:
         """Build and validate a recipe from a plain dict (``to_dict``'s output, or stored JSON)."""
-        return dataclasses.replace(_build(cls, raw, source, ""), source=source)
+        return dataclasses.replace(_build_recipe(raw, source), source=source)
 
     def replace(self, overrides: dict[str, Any]) -> Recipe:
         """A copy with dotted-path overrides applied and validated."""
         raw = self.to_dict()
         for path, value in overrides.items():
             _set_path(raw, path, value, self.source or "<recipe>")
-        recipe = _build(Recipe, raw, self.source or "<recipe>", "")
+        recipe = _build_recipe(raw, self.source or "<recipe>")
         return dataclasses.replace(recipe, source=self.source)
 
 
@@ -481,7 +526,7 @@ def load_recipe(name_or_path: str | Path = "paper", overrides: list[str] | None 
     for item in overrides or []:
         key, value = parse_override(item)
         _set_path(raw, key, value, str(path))
-    recipe = _build(Recipe, raw, str(path), "")
+    recipe = _build_recipe(raw, str(path))
     return dataclasses.replace(recipe, source=str(path))
 
 
@@ -563,10 +608,45 @@ def _build(cls: type, raw: Any, source: str, prefix: str) -> Any:
                 continue
             raise RecipeError(f"{source}: missing key {key!r}")
         values[name] = _coerce(hints[name], raw[name], source, key)
-    built = cls(**values)
-    if isinstance(built, PendulumConfig | CartPoleConfig | FlyerConfig):
-        _check_task(built, source, prefix)
-    return built
+    return cls(**values)
+
+
+RESERVED_SECTIONS: frozenset[str] = frozenset(
+    {"extends", "tasks"} | {f.name for f in dataclasses.fields(Recipe)}
+)
+"top-level recipe names that are not task sections (a task may not be called so)"
+
+
+def _build_recipe(raw: Any, source: str) -> Recipe:
+    """A :class:`Recipe` from raw tables: the shared sections by field, a task's by its config class.
+
+    Each top-level table named after a registered task is built with that task's ``config_class``; every
+    env of ``sweep.envs`` must have one.
+    """
+    from lqrrepro.envs.registry import task_classes
+
+    if not isinstance(raw, dict):
+        raise RecipeError(f"{source}: top level must be a table, found {type(raw).__name__}")
+    classes = task_classes()
+    shared = {k: v for k, v in raw.items() if k not in classes}
+    shared_fields = {f.name for f in dataclasses.fields(Recipe)} - {"source", "task_sections"}
+    for key in shared:
+        if key not in shared_fields:
+            valid = ", ".join(sorted(shared_fields | set(classes)))
+            raise RecipeError(f"{source}: unknown key {key!r}; valid keys here: {valid}")
+    sections = []
+    for env, cls in classes.items():
+        if env in raw:
+            section = _build(cls.config_class, raw[env], source, f"{env}.")
+            _check_task(section, source, f"{env}.")
+            sections.append((env, section))
+    recipe = _build(Recipe, shared, source, "")
+    recipe = dataclasses.replace(recipe, task_sections=tuple(sections))
+    for env in recipe.sweep.envs:
+        if env not in recipe.tasks:
+            known = "" if env in classes else f" (no task {env!r} is registered; registered: {', '.join(classes)})"
+            raise RecipeError(f"{source}: sweep.envs names {env!r}, which has no section{known}")
+    return recipe
 
 
 def _coerce(tp: Any, value: Any, source: str, key: str) -> Any:

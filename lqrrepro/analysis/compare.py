@@ -84,20 +84,21 @@ def read_published() -> pd.DataFrame:
 
 
 def compare_cells(ours: pd.DataFrame, paper: pd.DataFrame) -> pd.DataFrame:
-    """Every cell present in both frames: ours, paper, difference, combined half-width, consistent.
+    """Every cell of ours: ours, paper, difference, combined half-width, consistent.
 
     Columns: variant, env, metric, mean, ci, n, paper_mean, paper_ci, diff, bound, consistent (True,
-    False, or NA when our half-width is undefined). Rows in the paper's order.
+    False, or NA when our half-width is undefined or the paper has no such cell: a plug-in task's cells
+    are shown, not compared). Rows in the paper's order.
     """
     keys = ["variant", "env", "metric"]
     o = ours[[*keys, "mean", "ci", "n"]]
     p = paper[[*keys, "mean", "ci"]].rename(columns={"mean": "paper_mean", "ci": "paper_ci"})
-    m = o.merge(p, on=keys, how="inner")
+    m = o.merge(p, on=keys, how="left")
     m = m[m["mean"].notna()].copy()
     m["diff"] = m["mean"] - m["paper_mean"]
     m["bound"] = (m["ci"] ** 2 + m["paper_ci"] ** 2) ** 0.5
     consistent = m["diff"].abs() <= m["bound"]
-    m["consistent"] = consistent.astype("boolean").where(m["ci"].notna(), pd.NA)
+    m["consistent"] = consistent.astype("boolean").where(m["ci"].notna() & m["paper_mean"].notna(), pd.NA)
     return _paper_order(m).reset_index(drop=True)
 
 
@@ -521,7 +522,7 @@ def render_latex(c: Comparison) -> str:
     ]
     cells = c.cells
     first = True
-    for env in PAPER_ENVS:
+    for env in dict.fromkeys(cells["env"]):  # the paper's tasks first (_paper_order), a plug-in's after
         g = cells[cells["env"] == env]
         if g.empty:
             continue

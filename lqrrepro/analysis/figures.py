@@ -28,8 +28,9 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch, Rectangle
 
-from lqrrepro.analysis.stats import PAPER_ENVS, PAPER_VARIANTS, AnalysisError, family, t_quantile
+from lqrrepro.analysis.stats import PAPER_VARIANTS, AnalysisError, family, t_quantile
 from lqrrepro.analysis.table import ENV_TITLES
+from lqrrepro.envs.registry import order_envs
 
 MOVING_AVERAGE = 10
 "test episodes in the moving-average window of the learning curves (the paper's Figure 3)"
@@ -173,7 +174,7 @@ def figure_learning_curves(
     horizontal line at the task's rise threshold (labelled ``threshold``). x: learning time (s), y: test
     return (10-episode moving average).
     """
-    envs = [e for e in (envs or PAPER_ENVS) if e in set(curves["env"])] or list(dict.fromkeys(curves["env"]))
+    envs = [e for e in (envs or order_envs(curves["env"])) if e in set(curves["env"])]
     variants = _ordered(variants or list(curves["variant"].unique()), PAPER_VARIANTS)
     families = list(dict.fromkeys(family(v) for v in variants if v in set(curves["variant"])))
     if not envs or not families:

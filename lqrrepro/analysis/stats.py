@@ -48,7 +48,7 @@ from scipy import stats as sps
 
 from lqrrepro.errors import LqrreproError
 from lqrrepro.learn.variants import VARIANTS
-from lqrrepro.recipe import TASK_NAMES
+from lqrrepro.recipe import PAPER_TASKS
 
 if TYPE_CHECKING:
     from lqrrepro.recipe import Recipe
@@ -56,8 +56,8 @@ if TYPE_CHECKING:
 PAPER_VARIANTS: tuple[str, ...] = tuple(VARIANTS)
 "the twelve variants in the order of the paper's Table 1 (the variant registry's order)"
 
-PAPER_ENVS: tuple[str, ...] = TASK_NAMES
-"the tasks in the order of the paper's Table 1 columns (the recipe's task sections)"
+PAPER_ENVS: tuple[str, ...] = PAPER_TASKS
+"the paper's tasks in the order of its Table 1 columns (a registered plug-in task comes after them)"
 
 METRICS: tuple[str, ...] = ("rise", "end")
 "rise: rise time in learning seconds (lower is better); end: end performance (higher is better)"

@@ -14,7 +14,7 @@ A cell with fewer seeds than the recipe asks for is refused unless ``allow_parti
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 
 import pandas as pd
@@ -24,7 +24,6 @@ from lqrrepro.analysis.stats import (
     CONSECUTIVE,
     END_FRACTION,
     METRIC_TITLES,
-    PAPER_ENVS,
     PAPER_VARIANTS,
     AnalysisError,
     BoldRule,
@@ -35,10 +34,27 @@ from lqrrepro.analysis.stats import (
     rise_rule,
     run_summaries,
 )
-from lqrrepro.envs import TASK_CLASSES
+from lqrrepro.envs.registry import order_envs, task_classes, task_names
 from lqrrepro.recipe import Recipe, run_length
 
-ENV_TITLES: dict[str, str] = {name: task.title for name, task in TASK_CLASSES.items()}
+
+class _EnvTitles(Mapping[str, str]):
+    """Task name -> ``Task.title`` of every registered task, read from the registry when first asked."""
+
+    def _titles(self) -> dict[str, str]:
+        return {name: cls.title for name, cls in task_classes().items()}
+
+    def __getitem__(self, env: str) -> str:
+        return self._titles()[env]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._titles())
+
+    def __len__(self) -> int:
+        return len(self._titles())
+
+
+ENV_TITLES: Mapping[str, str] = _EnvTitles()
 "what the table and the figures call each task (``Task.title``)"
 
 
@@ -80,9 +96,9 @@ def parse_thresholds(items: list[str] | tuple[str, ...]) -> dict[str, float]:
     for item in items:
         env, sep, text = item.partition("=")
         env = env.strip().lower()
-        if not sep or env not in PAPER_ENVS:
+        if not sep or env not in task_names():
             raise AnalysisError(
-                f"bad --threshold {item!r}: expected ENV=VALUE with ENV one of {', '.join(PAPER_ENVS)}"
+                f"bad --threshold {item!r}: expected ENV=VALUE with ENV one of {', '.join(task_names())}"
             )
         try:
             out[env] = float(text)
@@ -100,7 +116,7 @@ def table_spec(
     """
     order = {v: i for i, v in enumerate(PAPER_VARIANTS)}
     variants = tuple(sorted(recipe.sweep.variants, key=lambda v: (order.get(v, len(order)), v)))
-    envs = tuple(e for e in PAPER_ENVS if e in recipe.sweep.envs)
+    envs = order_envs(recipe.sweep.envs)
     thresholds = thresholds or {}
     for e in thresholds:
         if e not in envs:

@@ -6,12 +6,11 @@ import json
 
 import typer
 
-from lqrrepro.errors import LqrreproError
-from lqrrepro.recipe import TASK_NAMES, load_recipe
+from lqrrepro.recipe import TASK_HELP, load_recipe
 
 
 def rollout(
-    env: str = typer.Argument(..., help=f"task: {', '.join(TASK_NAMES)}"),
+    env: str = typer.Argument(..., help=TASK_HELP),
     controller: str = typer.Option(
         "lqr", "--controller", help="controller: zero or lqr (the known-model LQR)"
     ),
@@ -32,9 +31,7 @@ def rollout(
     lqrrepro rollout pendulum --controller zero
     lqrrepro rollout flyer --controller lqr --set flyer.obstacle=false --json
     """
-    if env not in TASK_NAMES:
-        raise LqrreproError(f"unknown environment {env!r}; valid: {', '.join(TASK_NAMES)}")
-    from lqrrepro.control.rollout import run_test_episode  # raises for an unknown controller
+    from lqrrepro.control.rollout import run_test_episode  # raises for an unknown task or controller
 
     result = run_test_episode(load_recipe(recipe, overrides), env, controller)
     if as_json:

@@ -14,7 +14,7 @@ from lqrrepro.errors import LqrreproError
 from lqrrepro.learn.sink import JsonlSink, ListSink, Sink, TestRecord, read_jsonl_records
 from lqrrepro.learn.variants import VARIANTS, parse_variant
 from lqrrepro.paths import make_dir
-from lqrrepro.recipe import TASK_NAMES, load_recipe
+from lqrrepro.recipe import TASK_HELP, load_recipe
 from lqrrepro.store.sweep import parse_seeds
 
 
@@ -38,7 +38,7 @@ class _TeeSink:
 
 def run(
     variant: str = typer.Argument(..., help=f"variant: {', '.join(VARIANTS)}"),
-    env: str = typer.Argument(..., help=f"task: {', '.join(TASK_NAMES)}"),
+    env: str = typer.Argument(..., help=TASK_HELP),
     seeds: str = typer.Option("0-9", "--seeds", help="seeds, e.g. 0-9, 7 or 0,3,5-6"),
     episodes: int | None = typer.Option(None, "--episodes", help="run length in learning episodes"),
     steps: int | None = typer.Option(None, "--steps", help="run length in learning steps"),
@@ -71,8 +71,9 @@ def run(
     from lqrrepro.learn.cohort import CohortProgress, train_cohort
 
     v = parse_variant(variant)
-    if env not in TASK_NAMES:
-        raise LqrreproError(f"unknown environment {env!r}; valid: {', '.join(TASK_NAMES)}")
+    from lqrrepro.envs.registry import require_env
+
+    require_env(load_recipe(recipe, overrides), env)  # before the run length is set on its section
     if episodes is not None and steps is not None:
         raise LqrreproError("give --episodes or --steps, not both")
     for flag, value in (("--episodes", episodes), ("--steps", steps)):

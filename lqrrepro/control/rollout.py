@@ -16,7 +16,7 @@ import numpy as np
 
 from lqrrepro.control.lqr import LqrController, known_model_lqr, lqr_action
 from lqrrepro.errors import LqrreproError
-from lqrrepro.recipe import TASK_NAMES, Recipe
+from lqrrepro.recipe import Recipe
 
 CONTROLLERS = ("zero", "lqr")
 
@@ -114,11 +114,12 @@ def run_test_episode(recipe: Recipe, env: str, controller: str) -> Rollout:
     LqrreproError
         For an unknown environment or controller.
     """
-    if env not in TASK_NAMES:
-        raise LqrreproError(f"unknown environment {env!r}; valid: {', '.join(TASK_NAMES)}")
+    from lqrrepro.envs import make_task  # the envs import the recipe; keep control importable alone
+    from lqrrepro.envs.registry import require_env
+
+    require_env(recipe, env)
     if controller not in CONTROLLERS:
         raise LqrreproError(f"unknown controller {controller!r}; valid: {', '.join(CONTROLLERS)}")
-    from lqrrepro.envs import make_task  # the envs import the recipe; keep control importable alone
 
     task = make_task(recipe, env)
     lqr = known_model_lqr(task) if controller == "lqr" else None

@@ -1,4 +1,5 @@
-"""The three tasks of the paper, as GRL's paper-time code ran them: pendulum, cart-pole, 2-D flyer.
+"""The tasks: the paper's three (pendulum, cart-pole, 2-D flyer, as GRL's paper-time code ran them) and
+any other a package registers under the entry-point group ``lqrrepro.tasks`` (``envs.registry``).
 
 ``make_task(recipe, "flyer")`` returns a frozen :class:`Task` over numpy with a leading batch axis;
 ``lqrrepro.envs.gym`` wraps the same functions as Gymnasium environments.
@@ -10,38 +11,44 @@ from lqrrepro.envs.base import StepResult, Task, UnknownTask, rk4
 from lqrrepro.envs.cartpole import CartPoleTask
 from lqrrepro.envs.flyer import FlyerTask
 from lqrrepro.envs.pendulum import PendulumTask
-from lqrrepro.recipe import TASK_NAMES, Recipe
+from lqrrepro.envs.registry import TaskPluginError, check_task, task_classes, task_names
+from lqrrepro.recipe import PAPER_TASKS, Recipe
 
-TASK_CLASSES: dict[str, type[Task]] = {cls.name: cls for cls in (PendulumTask, CartPoleTask, FlyerTask)}
-"the tasks by name, in the order of the paper's Table 1 columns (the recipe's sections name them too)"
-assert tuple(TASK_CLASSES) == TASK_NAMES, "a task class for every recipe task section, same order"
-
-TASKS = TASK_NAMES
+TASKS = PAPER_TASKS
+"the paper's three tasks (:func:`task_names` lists every registered one)"
 
 
 def make_task(recipe: Recipe, env: str) -> Task:
-    """The task ``env`` (one of :data:`TASKS`) built from its recipe section.
+    """The task ``env`` (a registered one) built from its recipe section, its shapes checked once.
 
     Raises
     ------
     UnknownTask
-        ``env`` is not one of ``pendulum, cartpole, flyer``.
+        no task ``env`` is registered.
+    RecipeError
+        the recipe has no section for ``env``.
+    TaskPluginError
+        the task's methods return arrays of the wrong shapes (``registry.check_task``).
     """
-    task_class = TASK_CLASSES.get(env)
+    task_class = task_classes().get(env)
     if task_class is None:
-        raise UnknownTask(f"unknown environment {env!r}; known: {', '.join(TASKS)}")
-    return task_class(getattr(recipe, env))
+        raise UnknownTask(f"unknown environment {env!r}; known: {', '.join(task_names())}")
+    config = recipe.task(env)
+    check_task(task_class, config)
+    return task_class(config)
 
 
 __all__ = [
     "TASKS",
-    "TASK_CLASSES",
     "CartPoleTask",
     "FlyerTask",
     "PendulumTask",
     "StepResult",
     "Task",
+    "TaskPluginError",
     "UnknownTask",
     "make_task",
     "rk4",
+    "task_classes",
+    "task_names",
 ]

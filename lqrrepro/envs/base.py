@@ -27,7 +27,7 @@ Derivative = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
 
 class UnknownTask(LqrreproError):
-    """An environment name that is not one of the tasks."""
+    """An environment name that is not one of the registered tasks."""
 
 
 class StepResult(NamedTuple):
@@ -114,17 +114,24 @@ def _check_batch(name: str, array: np.ndarray, width: int) -> np.ndarray:
 
 @dataclass(frozen=True)
 class Task(ABC):
-    """A task: GRL dynamics, reward, starts, observation and network view, over a batch axis S.
+    """A task: dynamics, reward, starts, observation and network view, over a batch axis S.
 
     Subclasses set the class attributes and implement the abstract methods; the shared members
     (sizes, action range, discretisation, LQR matrices, capture box, action normalisation) come from
-    the recipe section ``config``.
+    the recipe section ``config``, an instance of ``config_class``. A subclass registered under the
+    entry-point group ``lqrrepro.tasks`` is a task of every command (docs/tasks.md).
     """
 
     config: TaskConfig
     "the task's recipe section"
 
+    config_class: ClassVar[type]
+    "the dataclass of the task's recipe section ``[name]`` (it has :class:`~lqrrepro.recipe.TaskConfig`'s fields)"
     name: ClassVar[str]
+    gym_id: ClassVar[str]
+    "its Gymnasium id (``lqrrepro/Name-v0``)"
+    default_recipe: ClassVar[str] = "paper"
+    "a recipe (name or path) with this task's section: what Gymnasium builds it from, what errors point to"
     state_dim: ClassVar[int]
     "internal state size (no time)"
     obs_dim: ClassVar[int]
@@ -135,17 +142,25 @@ class Task(ABC):
     "network input size (sin/cos expand the angle)"
     title: ClassVar[str]
     "what tables and figures call the task"
-    angle_index: ClassVar[int]
-    "the obs index of the (one) angle"
+    angle_indices: ClassVar[tuple[int, ...]]
+    "the obs indices of the wrapped angles"
     angle_interval: ClassVar[tuple[float, float]]
-    "the interval the observation's angle wrapping keeps it in (its width is 2 pi)"
+    "the interval the observation's angle wrapping keeps each angle in (its width is 2 pi)"
 
     @property
     def obs_wrapping(self) -> np.ndarray:
-        """(n,) the wrapping width of each obs dimension: 2 pi at the angle, 0 (no wrapping) elsewhere."""
+        """(n,) the wrapping width of each obs dimension: 2 pi at the angles, 0 (no wrapping) elsewhere."""
         width = np.zeros(self.obs_dim)
-        width[self.angle_index] = self.angle_interval[1] - self.angle_interval[0]
+        width[list(self.angle_indices)] = self.angle_interval[1] - self.angle_interval[0]
         return width
+
+    @property
+    def observation_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """((n,), (n,)) the bounds the observation stays within: the angle interval at the angles, and
+        +-inf elsewhere; a task whose dynamics clip a dimension overrides this (Gymnasium's Box)."""
+        low, high = np.full(self.obs_dim, -np.inf), np.full(self.obs_dim, np.inf)
+        low[list(self.angle_indices)], high[list(self.angle_indices)] = self.angle_interval
+        return low, high
 
     # ---- recipe-derived constants -------------------------------------------------------------
 

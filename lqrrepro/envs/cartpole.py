@@ -99,13 +99,16 @@ class CartPoleTask(Task):
 
     config: CartPoleConfig
 
+    config_class: ClassVar[type] = CartPoleConfig
+
     name: ClassVar[str] = "cartpole"
+    gym_id: ClassVar[str] = "lqrrepro/CartPoleSwingup-v0"
     state_dim: ClassVar[int] = 4
     obs_dim: ClassVar[int] = 4
     action_dim: ClassVar[int] = 1
     feature_dim: ClassVar[int] = 5
     title: ClassVar[str] = "cart-pole swing-up"
-    angle_index: ClassVar[int] = 1
+    angle_indices: ClassVar[tuple[int, ...]] = (1,)
     angle_interval: ClassVar[tuple[float, float]] = (0.0, 2 * np.pi)
 
     @property

@@ -110,13 +110,16 @@ class FlyerTask(Task):
 
     config: FlyerConfig
 
+    config_class: ClassVar[type] = FlyerConfig
+
     name: ClassVar[str] = "flyer"
+    gym_id: ClassVar[str] = "lqrrepro/Flyer2D-v0"
     state_dim: ClassVar[int] = 6
     obs_dim: ClassVar[int] = 6
     action_dim: ClassVar[int] = 2
     feature_dim: ClassVar[int] = 7
     title: ClassVar[str] = "2d flyer"
-    angle_index: ClassVar[int] = 2
+    angle_indices: ClassVar[tuple[int, ...]] = (2,)
     angle_interval: ClassVar[tuple[float, float]] = (-np.pi, np.pi)
 
     @property

@@ -1,6 +1,6 @@
 """Gymnasium wrappers over the same task functions (``lqrrepro.envs``), one seed per environment.
 
-Registered ids (on import, via :func:`register_envs`):
+Every registered task gets an id (``Task.gym_id``) on import, via :func:`register_envs`; the paper's:
 
 | id                              | task       | steps per episode |
 |---------------------------------|------------|-------------------|
@@ -8,12 +8,15 @@ Registered ids (on import, via :func:`register_envs`):
 | ``lqrrepro/CartPoleSwingup-v0`` | cart-pole  | 200               |
 | ``lqrrepro/Flyer2D-v0``         | 2-D flyer  | 400               |
 
-Each environment is built from the paper recipe unless a ``recipe`` is passed
-(``gymnasium.make("lqrrepro/Flyer2D-v0", recipe=load_recipe("paper", ["flyer.obstacle=false"]))``). The
-dynamics, rewards and starts are those of the task modules; see their docstrings for the tables.
+and a plug-in's its own (``lqrrepro/Acrobot-v0`` for examples/acrobot). Each environment is built from the
+task's ``default_recipe`` (the paper recipe for the paper's tasks) unless a ``recipe`` is passed
+(``gymnasium.make("lqrrepro/Flyer2D-v0", recipe=load_recipe("paper", ["flyer.obstacle=false"]))``); the
+registration's ``max_episode_steps`` is that recipe's ``steps_per_episode``. The dynamics, rewards and
+starts are those of the task modules; see their docstrings for the tables.
 
-- Observation: the GRL observation, ``Box(float64)``. Angles are bounded by their wrapping range; the other
-  dimensions are unbounded (GRL's ranges are normalisation ranges, not limits).
+- Observation: the GRL observation, ``Box(float64)`` over ``Task.observation_bounds``: angles bounded by
+  their wrapping range, a dimension the dynamics clip by its clip (the acrobot's velocities), the others
+  unbounded (the paper tasks' ranges are GRL's normalisation ranges, not limits: nothing clips them).
 - Action: ``Box(float64)`` over the task's action range, applied as the task applies it (the pendulum clips).
 - ``reset(seed=...)`` seeds ``self.np_random`` (``np.random.default_rng``-equivalent PCG64) and draws the
   learning start from it; ``reset(options={"test": True})`` starts at the deterministic test start.
@@ -33,13 +36,11 @@ from gymnasium import spaces
 
 from lqrrepro.envs import make_task
 from lqrrepro.envs.base import Task
+from lqrrepro.envs.registry import task_classes
 from lqrrepro.recipe import Recipe, load_recipe
 
-ENV_IDS: dict[str, str] = {
-    "lqrrepro/PendulumSwingup-v0": "PendulumSwingupEnv",
-    "lqrrepro/CartPoleSwingup-v0": "CartPoleSwingupEnv",
-    "lqrrepro/Flyer2D-v0": "Flyer2DEnv",
-}
+ENV_IDS: dict[str, str] = {cls.gym_id: name for name, cls in task_classes().items()}
+"Gymnasium id -> task name, for every registered task"
 
 
 class TaskEnv(gymnasium.Env[np.ndarray, np.ndarray]):
@@ -48,11 +49,12 @@ class TaskEnv(gymnasium.Env[np.ndarray, np.ndarray]):
     metadata: dict[str, Any] = {"render_modes": []}
     task_name: str = ""
 
-    def __init__(self, recipe: Recipe | None = None) -> None:
-        self.task: Task = make_task(recipe if recipe is not None else load_recipe("paper"), self.task_name)
-        low = np.full(self.task.obs_dim, -np.inf)
-        high = np.full(self.task.obs_dim, np.inf)
-        low[self.task.angle_index], high[self.task.angle_index] = self.task.angle_interval
+    def __init__(self, recipe: Recipe | None = None, task_name: str | None = None) -> None:
+        name = task_name or self.task_name
+        if recipe is None:
+            recipe = load_recipe(task_classes()[name].default_recipe)
+        self.task: Task = make_task(recipe, name)
+        low, high = self.task.observation_bounds
         self.observation_space = spaces.Box(low, high, dtype=np.float64)
         self.action_space = spaces.Box(
             np.array(self.task.action_low), np.array(self.task.action_high), dtype=np.float64
@@ -119,10 +121,15 @@ class Flyer2DEnv(TaskEnv):
 
 
 def register_envs() -> None:
-    """Register the three ids with Gymnasium (idempotent)."""
-    for env_id, class_name in ENV_IDS.items():
+    """Register every task's id with Gymnasium (idempotent), truncating at its default recipe's episode
+    length (``TaskEnv`` truncates there too; the registration declares it)."""
+    for env_id, name in ENV_IDS.items():
         if env_id not in gymnasium.registry:
-            gymnasium.register(id=env_id, entry_point=f"{__name__}:{class_name}")
+            cls = task_classes()[name]
+            steps = load_recipe(cls.default_recipe).task(name).steps_per_episode
+            gymnasium.register(
+                id=env_id, entry_point=f"{__name__}:TaskEnv", kwargs={"task_name": name}, max_episode_steps=steps
+            )
 
 
 register_envs()

@@ -84,13 +84,16 @@ class PendulumTask(Task):
 
     config: PendulumConfig
 
+    config_class: ClassVar[type] = PendulumConfig
+
     name: ClassVar[str] = "pendulum"
+    gym_id: ClassVar[str] = "lqrrepro/PendulumSwingup-v0"
     state_dim: ClassVar[int] = 2
     obs_dim: ClassVar[int] = 2
     action_dim: ClassVar[int] = 1
     feature_dim: ClassVar[int] = 3
     title: ClassVar[str] = "pendulum swing-up"
-    angle_index: ClassVar[int] = 0
+    angle_indices: ClassVar[tuple[int, ...]] = (0,)
     angle_interval: ClassVar[tuple[float, float]] = (0.0, 2 * np.pi)
 
     @property

@@ -25,7 +25,7 @@ from typing import Any
 
 from lqrrepro.errors import LqrreproError
 from lqrrepro.learn.variants import ALGORITHMS, parse_variant
-from lqrrepro.recipe import TASK_NAMES, Recipe, run_length
+from lqrrepro.recipe import Recipe, run_length
 from lqrrepro.store.errors import UnknownSelection
 from lqrrepro.store.store import RunFilter, RunSpec
 
@@ -120,7 +120,9 @@ def canonical_variants(recipe: Recipe | None, names: Sequence[str]) -> tuple[str
 
 
 def canonical_envs(recipe: Recipe | None, names: Sequence[str]) -> tuple[str, ...]:
-    valid = recipe.sweep.envs if recipe is not None else TASK_NAMES
+    from lqrrepro.envs.registry import task_names
+
+    valid = recipe.sweep.envs if recipe is not None else task_names()
     out = []
     for name in names:
         e = name.strip().lower()
@@ -233,7 +235,7 @@ def grid_key_error(recipe: Recipe, key: str, item: str) -> str | None:
         node = node[part]
     if isinstance(node, dict):
         return f"bad --grid {item!r}: {key} is a table; name one of its keys: {', '.join(sorted(node))}"
-    generic = ".".join(["task", *parts[1:]]) if parts[0] in TASK_NAMES else key
+    generic = ".".join(["task", *parts[1:]]) if parts[0] in recipe.tasks else key
     if generic in ANALYSIS_ONLY_FIELDS or key.endswith(".threshold"):
         return (
             f"bad --grid {item!r}: {key} only changes the analysis, not the runs; pass it to "
