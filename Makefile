@@ -7,11 +7,15 @@ TORCH_PIN := torch==2.13.0
 
 .PHONY: setup test test-all lint bench clean
 
-$(BIN)/lqrrepro: pyproject.toml
+# The worked example of a task plug-in (docs/tasks.md) too: its tests run in the default suite.
+EXAMPLE_TASKS := examples/acrobot
+
+$(BIN)/lqrrepro: pyproject.toml $(addsuffix /pyproject.toml,$(EXAMPLE_TASKS))
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
 	$(BIN)/pip install -q "$(TORCH_PIN)"
 	$(BIN)/pip install -q -e ".[dev,postgres]"
+	$(BIN)/pip install -q --no-deps $(addprefix -e ,$(EXAMPLE_TASKS))
 	touch $(BIN)/lqrrepro
 
 setup: $(BIN)/lqrrepro
@@ -23,8 +27,8 @@ test-all: setup
 	$(BIN)/python -m pytest -q -m ""
 
 lint: setup
-	$(BIN)/ruff check lqrrepro tests bench
-	$(BIN)/ruff format --check lqrrepro tests bench
+	$(BIN)/ruff check lqrrepro tests bench examples
+	$(BIN)/ruff format --check lqrrepro tests bench examples
 
 clean:
 	rm -rf $(VENV) build *.egg-info

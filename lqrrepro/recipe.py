@@ -389,7 +389,11 @@ class Recipe:
         if env not in sections:
             from lqrrepro.envs.registry import task_names
 
-            hint = f" (a registered task; recipe {self.name} has no [{env}] section)" if env in task_names() else ""
+            hint = (
+                f" (a registered task; recipe {self.name} has no [{env}] section)"
+                if env in task_names()
+                else ""
+            )
             raise RecipeError(f"unknown task {env!r}; valid: {', '.join(sections)}{hint}")
         return sections[env]
 
@@ -644,7 +648,11 @@ def _build_recipe(raw: Any, source: str) -> Recipe:
     recipe = dataclasses.replace(recipe, task_sections=tuple(sections))
     for env in recipe.sweep.envs:
         if env not in recipe.tasks:
-            known = "" if env in classes else f" (no task {env!r} is registered; registered: {', '.join(classes)})"
+            known = (
+                ""
+                if env in classes
+                else f" (no task {env!r} is registered; registered: {', '.join(classes)})"
+            )
             raise RecipeError(f"{source}: sweep.envs names {env!r}, which has no section{known}")
     return recipe
 

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-from lqrrepro.envs import make_task
+from lqrrepro.envs import make_task, task_classes, task_names
 from lqrrepro.envs.gym import ENV_IDS, Flyer2DEnv, register_envs
 from lqrrepro.recipe import load_recipe
 
@@ -45,9 +45,27 @@ def test_check_env_passes(env_id):
 
 def test_ids_registered_once():
     register_envs()  # idempotent
-    assert set(ENV_IDS) == set(TASK_OF_ID)
+    assert TASK_OF_ID.items() <= ENV_IDS.items()  # the paper's ids, unchanged
+    assert sorted(ENV_IDS.values()) == sorted(task_names())  # and one per registered task
     for env_id in ENV_IDS:
         assert env_id in gymnasium.registry
+
+
+@pytest.mark.parametrize("env_id", list(ENV_IDS))
+def test_registration_declares_the_episode_length_and_the_bounds(env_id):
+    name = ENV_IDS[env_id]
+    task = make_task(load_recipe(task_classes()[name].default_recipe), name)
+    env = gymnasium.make(env_id)
+    assert env.spec.max_episode_steps == task.steps_per_episode
+    low, high = env.observation_space.low, env.observation_space.high
+    angles = list(task.angle_indices)
+    assert (low[angles] == task.angle_interval[0]).all() and (high[angles] == task.angle_interval[1]).all()
+    # A long random episode stays inside the declared Box (finite bounds are true bounds).
+    env.reset(seed=0)
+    rng = np.random.default_rng(0)
+    for _ in range(task.steps_per_episode):
+        obs, *_ = env.step(rng.uniform(task.action_low, task.action_high))
+        assert env.observation_space.contains(obs)
 
 
 @pytest.mark.parametrize(
@@ -71,7 +89,8 @@ def test_flyer_hovers_400_steps_and_leaves_early_without_thrust():
 @pytest.mark.parametrize("env_id", list(ENV_IDS))
 def test_reset_draws_the_learning_start_from_default_rng(env_id):
     env = gymnasium.make(env_id).unwrapped
-    task = make_task(load_recipe("paper"), TASK_OF_ID[env_id])
+    name = ENV_IDS[env_id]
+    task = make_task(load_recipe(task_classes()[name].default_recipe), name)
     obs, info = env.reset(seed=42)
     expected = task.observe(task.learning_start([np.random.default_rng(42)]))[0]
     np.testing.assert_array_equal(obs, expected)

@@ -97,6 +97,11 @@ def queue(
         calibrate = DEFAULT_CALIBRATE_S if calibrate_s is None else calibrate_s
         _echo_wall_time(ctx, r, points, selection, jobs, cohort, calibrate)
         return
+    from lqrrepro.envs import make_task
+
+    for point in points:  # a plug-in task whose methods return wrong shapes fails here, before the store
+        for e in selection.envs:
+            make_task(r.replace(point) if point else r, e)
     with Store.open(db_url(ctx)) as store:
         result = store.queue(specs)
         where = store.url

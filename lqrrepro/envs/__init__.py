@@ -11,7 +11,7 @@ from lqrrepro.envs.base import StepResult, Task, UnknownTask, rk4
 from lqrrepro.envs.cartpole import CartPoleTask
 from lqrrepro.envs.flyer import FlyerTask
 from lqrrepro.envs.pendulum import PendulumTask
-from lqrrepro.envs.registry import TaskPluginError, check_task, task_classes, task_names
+from lqrrepro.envs.registry import TaskPluginError, check_task, require_env, task_classes, task_names
 from lqrrepro.recipe import PAPER_TASKS, Recipe
 
 TASKS = PAPER_TASKS
@@ -24,16 +24,12 @@ def make_task(recipe: Recipe, env: str) -> Task:
     Raises
     ------
     UnknownTask
-        no task ``env`` is registered.
-    RecipeError
-        the recipe has no section for ``env``.
+        the recipe has no section for ``env`` (no task of that name is registered, or the recipe lacks it).
     TaskPluginError
         the task's methods return arrays of the wrong shapes (``registry.check_task``).
     """
-    task_class = task_classes().get(env)
-    if task_class is None:
-        raise UnknownTask(f"unknown environment {env!r}; known: {', '.join(task_names())}")
-    config = recipe.task(env)
+    require_env(recipe, env)
+    task_class, config = task_classes()[env], recipe.task(env)
     check_task(task_class, config)
     return task_class(config)
 

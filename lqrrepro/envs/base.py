@@ -126,7 +126,7 @@ class Task(ABC):
     "the task's recipe section"
 
     config_class: ClassVar[type]
-    "the dataclass of the task's recipe section ``[name]`` (it has :class:`~lqrrepro.recipe.TaskConfig`'s fields)"
+    "the dataclass of the task's recipe section ``[name]`` (:class:`~lqrrepro.recipe.TaskConfig`'s fields)"
     name: ClassVar[str]
     gym_id: ClassVar[str]
     "its Gymnasium id (``lqrrepro/Name-v0``)"

@@ -128,7 +128,10 @@ def register_envs() -> None:
             cls = task_classes()[name]
             steps = load_recipe(cls.default_recipe).task(name).steps_per_episode
             gymnasium.register(
-                id=env_id, entry_point=f"{__name__}:TaskEnv", kwargs={"task_name": name}, max_episode_steps=steps
+                id=env_id,
+                entry_point=f"{__name__}:TaskEnv",
+                kwargs={"task_name": name},
+                max_episode_steps=steps,
             )
 
 

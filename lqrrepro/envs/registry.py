@@ -98,9 +98,13 @@ def load_entry_point(ep: EntryPoint) -> type[Task]:
     for attribute, kind in CLASS_ATTRIBUTES.items():
         value = getattr(cls, attribute, None)
         if not isinstance(value, kind) or isinstance(value, bool):
-            raise TaskPluginError(f"{origin}: {cls.__name__}.{attribute} must be a {kind.__name__} class attribute")
+            raise TaskPluginError(
+                f"{origin}: {cls.__name__}.{attribute} must be a {kind.__name__} class attribute"
+            )
     if cls.name != ep.name:
-        raise TaskPluginError(f"{origin}: the class's name is {cls.name!r}; the entry point's name must match")
+        raise TaskPluginError(
+            f"{origin}: the class's name is {cls.name!r}; the entry point's name must match"
+        )
     if not all(isinstance(i, int) and 0 <= i < cls.obs_dim for i in cls.angle_indices):
         raise TaskPluginError(f"{origin}: angle_indices must be obs indices in [0, {cls.obs_dim})")
     _check_config_class(origin, cls)
@@ -129,7 +133,9 @@ def task_classes() -> dict[str, type[Task]]:
             )
         other = by_name.get(ep.name)
         if other is not None and other.value != ep.value:
-            raise TaskPluginError(f"{_origin(ep)}: the name {ep.name!r} is already registered by {_origin(other)}")
+            raise TaskPluginError(
+                f"{_origin(ep)}: the name {ep.name!r} is already registered by {_origin(other)}"
+            )
         by_name[ep.name] = ep
     if not by_name:
         raise TaskPluginError(

@@ -15,7 +15,8 @@ and the constants are Sutton & Barto's (Reinforcement Learning: An Introduction,
     d1 = m1 lc1^2 + m2 (l1^2 + lc2^2 + 2 l1 lc2 cos th2) + I1 + I2
     d2 = m2 (lc2^2 + l1 lc2 cos th2) + I2
     phi2 = m2 lc2 g cos(th1 + th2 - pi/2)
-    phi1 = -m2 l1 lc2 th2'^2 sin th2 - 2 m2 l1 lc2 th2' th1' sin th2 + (m1 lc1 + m2 l1) g cos(th1 - pi/2) + phi2
+    phi1 = -m2 l1 lc2 th2'^2 sin th2 - 2 m2 l1 lc2 th2' th1' sin th2
+           + (m1 lc1 + m2 l1) g cos(th1 - pi/2) + phi2
     th2'' = (tau + d2/d1 phi1 - m2 l1 lc2 th1'^2 sin th2 - phi2) / (m2 lc2^2 + I2 - d2^2 / d1)
     th1'' = -(d2 th2'' + phi1) / d1
 
@@ -63,8 +64,8 @@ the task is to stay up).
 A control step of 0.05 s of 5 RK4 sub-steps (theirs: 0.2 s, four RK4 steps in the book, one in
 Gymnasium), and a torque of +-10 N m (theirs: +-1): the LQR's region of attraction at the top shrinks
 with the torque (at +-2 N m it holds under a third of the starts in the recipe's capture box, at +-10 N m
-98 %), and the capture region is where the LQR is meant to be in control. The reward is quadratic (theirs: -1 per step until the tip is a link length
-above the pivot).
+98 %), and the capture region is where the LQR is meant to be in control. The reward is quadratic
+(theirs: -1 per step until the tip is a link length above the pivot).
 """
 
 from __future__ import annotations
@@ -106,12 +107,21 @@ class AcrobotConstants(NamedTuple):
 
 
 SUTTON_BARTO = AcrobotConstants(
-    m1=1.0, m2=1.0, l1=1.0, lc1=0.5, lc2=0.5, I1=1.0, I2=1.0, g=9.8, max_velocity_1=4 * np.pi, max_velocity_2=9 * np.pi
+    m1=1.0,
+    m2=1.0,
+    l1=1.0,
+    lc1=0.5,
+    lc2=0.5,
+    I1=1.0,
+    I2=1.0,
+    g=9.8,
+    max_velocity_1=4 * np.pi,
+    max_velocity_2=9 * np.pi,
 )
 "Sutton & Barto (1998), section 11.3; Gymnasium's Acrobot-v1"
 
 RECIPE = str(Path(__file__).resolve().parent.parent / "acrobot.toml")
-"the example's recipe, examples/acrobot/acrobot.toml of this checkout (it extends the paper's, adds [acrobot])"
+"the example's recipe, examples/acrobot/acrobot.toml of this checkout (the paper's plus [acrobot])"
 
 
 @dataclass(frozen=True)
@@ -193,8 +203,12 @@ class AcrobotTask(Task):
         state, action = np.asarray(state, dtype=np.float64), np.asarray(action, dtype=np.float64)
         applied = np.clip(action, self.action_low, self.action_high)
         next_state = self.integrate(state, applied)
-        next_state[:, 2] = np.clip(next_state[:, 2], -SUTTON_BARTO.max_velocity_1, SUTTON_BARTO.max_velocity_1)
-        next_state[:, 3] = np.clip(next_state[:, 3], -SUTTON_BARTO.max_velocity_2, SUTTON_BARTO.max_velocity_2)
+        next_state[:, 2] = np.clip(
+            next_state[:, 2], -SUTTON_BARTO.max_velocity_1, SUTTON_BARTO.max_velocity_1
+        )
+        next_state[:, 3] = np.clip(
+            next_state[:, 3], -SUTTON_BARTO.max_velocity_2, SUTTON_BARTO.max_velocity_2
+        )
         w = self.config.reward_state_weights
         (wu,) = self.config.reward_action_weights
         reward = (
@@ -217,7 +231,10 @@ class AcrobotTask(Task):
 
     def observe(self, state: np.ndarray) -> np.ndarray:
         """(S, 4) ``[wrap(th1), wrap(th2 + pi), th1', th2']``."""
-        return np.stack([wrap_to_two_pi(state[:, 0]), wrap_to_two_pi(state[:, 1] + np.pi), state[:, 2], state[:, 3]], axis=1)
+        return np.stack(
+            [wrap_to_two_pi(state[:, 0]), wrap_to_two_pi(state[:, 1] + np.pi), state[:, 2], state[:, 3]],
+            axis=1,
+        )
 
     def state_from_obs(self, obs: np.ndarray) -> np.ndarray:
         """(S, 4) ``[a1, a2 - pi, th1', th2']``."""
