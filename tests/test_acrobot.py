@@ -139,7 +139,7 @@ def test_run_dqn_lqr_ia_on_two_seeds(tmp_path):
 
 
 def _sweep(tmp_path: Path, variants: list[str]) -> tuple[str, subprocess.CompletedProcess[str], Path]:
-    """queue, work, table, figures of ``variants`` on the acrobot, one seed, two 10-step episodes."""
+    """queue, work, status, table, figures of ``variants`` on the acrobot, one seed, two 10-step episodes."""
     db = f"sqlite:///{tmp_path / 'acrobot.db'}"
     recipe = tmp_path / "smoke.toml"
     recipe.write_text(
@@ -152,6 +152,8 @@ def _sweep(tmp_path: Path, variants: list[str]) -> tuple[str, subprocess.Complet
     assert queued.returncode == 0, queued.stderr
     worked = cli("work", "-j", "1", db=db)
     assert worked.returncode == 0, worked.stderr
+    status = cli("status", "--runs", "--env", "acrobot", db=db)
+    assert status.returncode == 0 and "acrobot" in status.stdout, status.stderr
     table = cli("table", "--recipe", str(recipe), "--format", "markdown", db=db)
     assert table.returncode == 0, table.stderr
     figures = cli("figures", "--recipe", str(recipe), "--out", str(tmp_path / "figures"), db=db)
