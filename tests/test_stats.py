@@ -15,6 +15,7 @@ from lqrrepro.analysis.stats import (
     RiseRule,
     bold_cells,
     cell_summaries,
+    censored_rise_test,
     censored_rise_values,
     end_count,
     end_performance,
@@ -308,3 +309,23 @@ def test_censored_rise_times_tie_above_every_risen_run() -> None:
     # censored runs rank above risen ones: 5 risen against 5 censored is the most extreme split
     risen = censored_rise_values(np.full(5, 899.0), np.zeros(5, bool), 900.0)
     assert rank_permutation_p(risen, all_censored) == pytest.approx(2 / 252)
+
+
+def test_gehans_test_gives_the_direction_and_the_censored_p() -> None:
+    fast, fast_censored = np.array([100.0, 250.0, 700.0, 140.0]), np.array([False, False, True, False])
+    slow, slow_censored = np.array([300.0, 900.0, 900.0, 420.0, 900.0]), np.array([0, 1, 1, 0, 1], bool)
+    test = censored_rise_test(fast, fast_censored, slow, slow_censored, 700.0)
+    # the same p as the two steps sensitivity used to take (censor both at the shorter run, rank-sum)
+    expected = rank_permutation_p(
+        censored_rise_values(fast, fast_censored, 700.0), censored_rise_values(slow, slow_censored, 700.0)
+    )
+    assert test.p == expected
+    # fast rises earlier: a lower mean rank; swapping the samples flips the sign, not the p
+    assert test.mean_rank_difference < 0
+    swapped = censored_rise_test(slow, slow_censored, fast, fast_censored, 700.0)
+    assert swapped.p == test.p and swapped.mean_rank_difference == -test.mean_rank_difference
+    # every run censored on both sides: no difference, no direction
+    none_rose = censored_rise_test(
+        np.full(3, 200.0), np.ones(3, bool), np.full(3, 200.0), np.ones(3, bool), 200.0
+    )
+    assert none_rose.p == 1.0 and none_rose.mean_rank_difference == 0

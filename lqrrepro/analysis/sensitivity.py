@@ -14,7 +14,7 @@ row of that variant and task (``rise_p``, ``end_p``): is the distribution over s
 of the end performance, consistent with the recipe's? Both are the exact permutation test of the
 Wilcoxon-Mann-Whitney rank sum (``stats.rank_permutation_p``); the rise times enter with their censoring
 (runs that never rose tie above every risen run, both sides censored at the shorter run length:
-Gehan's test, ``stats.censored_rise_values``). A rank test because the per-seed distributions are not
+Gehan's test, ``stats.censored_rise_test``). A rank test because the per-seed distributions are not
 normal (failed seeds make them bimodal) and, at 10 seeds a side, the permutation null is exact where
 t-tests and asymptotic approximations are not; Gehan rather than the log-rank test because every
 censoring happens at one time, the run length, after all observed rises, where Gehan's statistic is the
@@ -37,7 +37,7 @@ from lqrrepro.analysis.stats import (
     PAPER_VARIANTS,
     AnalysisError,
     cell_summaries,
-    censored_rise_values,
+    censored_rise_test,
     rank_permutation_p,
     run_summaries,
 )
@@ -201,10 +201,10 @@ def _against_recipe(
     if base.empty:
         return float("nan"), float("nan")
     censor_at = min(length, base_length)
-    rise_p = rank_permutation_p(
-        censored_rise_values(ours["rise"].to_numpy(), ours["censored"].to_numpy(), censor_at),
-        censored_rise_values(base["rise"].to_numpy(), base["censored"].to_numpy(), censor_at),
-    )
+    rise_p = censored_rise_test(
+        ours["rise"].to_numpy(), ours["censored"].to_numpy(),
+        base["rise"].to_numpy(), base["censored"].to_numpy(), censor_at,
+    ).p  # fmt: skip
     return rise_p, rank_permutation_p(ours["end"].to_numpy(), base["end"].to_numpy())
 
 

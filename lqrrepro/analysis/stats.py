@@ -362,6 +362,35 @@ def censored_rise_values(rise: np.ndarray, censored: np.ndarray, censor_at: floa
     return out
 
 
+class CensoredRiseTest(NamedTuple):
+    """Gehan's test of two samples of rise times (:func:`censored_rise_test`)."""
+
+    p: float
+    "two-sided exact permutation p of the rank sum (NaN with fewer than 2 runs on a side)"
+    mean_rank_difference: float
+    "mean rank of the first sample minus that of the second: negative when the first rises earlier"
+
+
+def censored_rise_test(
+    rise_x: np.ndarray,
+    censored_x: np.ndarray,
+    rise_y: np.ndarray,
+    censored_y: np.ndarray,
+    censor_at: float,
+) -> CensoredRiseTest:
+    """Gehan's test that two samples of rise times, some censored, come from one distribution.
+
+    Each sample is its runs' rise times and censored flags (:func:`run_summaries`); both are censored at
+    ``censor_at`` (the shorter run length, :func:`censored_rise_values`) and compared with
+    :func:`rank_permutation_p`. The mean-rank difference gives the direction, which the p-value does not.
+    """
+    x = censored_rise_values(rise_x, censored_x, censor_at)
+    y = censored_rise_values(rise_y, censored_y, censor_at)
+    ranks = sps.rankdata(np.concatenate([x, y]))  # midranks, as rank_permutation_p's
+    shift = float(ranks[: len(x)].mean() - ranks[len(x) :].mean()) if len(x) and len(y) else math.nan
+    return CensoredRiseTest(rank_permutation_p(x, y), shift)
+
+
 # --------------------------------------------------------------------------------------------
 # Frames.
 # --------------------------------------------------------------------------------------------
