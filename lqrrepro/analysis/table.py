@@ -138,8 +138,9 @@ def build_table(
 ) -> pd.DataFrame:
     """The table's cells: one row per (variant, env, metric) of ``spec``, in the paper's order.
 
-    Columns: variant, env, metric, mean, ci, n, n_censored, bold, partial. A cell with no runs has n = 0
-    and NaN mean. Raises :class:`PartialCellError` naming the first cell with fewer than ``spec.seeds``
+    Columns: variant, env, metric, mean, ci, n, n_censored, run_length (the learning seconds a run of
+    the env was given: the rise time a censored run enters at), bold, partial. A cell with no runs has
+    n = 0 and NaN mean. Raises :class:`PartialCellError` naming the first cell with fewer than ``spec.seeds``
     seeds, unless ``allow_partial``.
     """
     index = pd.MultiIndex.from_product(
@@ -149,6 +150,7 @@ def build_table(
     out = got.reindex(index)[["mean", "ci", "n", "n_censored"]].reset_index()
     out["n"] = out["n"].fillna(0).astype(int)
     out["n_censored"] = out["n_censored"].fillna(0).astype(int)
+    out["run_length"] = out["env"].map(dict(spec.run_lengths)).astype(float)
     out["partial"] = out["n"] < spec.seeds
     if not allow_partial and out["partial"].any():
         short = out[out["partial"]].drop_duplicates(["variant", "env"])
