@@ -20,7 +20,7 @@ from lqrrepro.analysis.compare import compare_cells, evaluate_claims, read_publi
 from lqrrepro.analysis.reproduction import NOT_RUN, render_page, reproduction
 from lqrrepro.analysis.stats import published_cells
 from lqrrepro.analysis.table import table_cells, table_spec
-from lqrrepro.analysis.thresholds import fit_threshold, rise_curves, run_rises, threshold_grid
+from lqrrepro.analysis.thresholds import check, fit_threshold, rise_curves, run_rises, threshold_grid
 from lqrrepro.recipe import load_recipe
 
 TESTS = 60
@@ -83,6 +83,10 @@ def test_the_grid_spans_the_data_and_holds_the_recipes_threshold(spec) -> None:
     assert (top["n_censored"] < top["n"]).any()  # at the top some run still rises ...
     above = rise_curves(run_rises(eps, spec, "pendulum", [grid[-1] + 1.0]))
     assert (above["n_censored"] == above["n"]).all()  # ... and above it none does
+    # where no run rises every cell is a bound at the run length: checked as one, never judged consistent
+    at_top = check(above, published_cells(read_published()), "DQN", grid[-1] + 1.0)
+    assert (at_top.cells["run_length"] == spec.run_lengths["pendulum"]).all()
+    assert at_top.judged == 0 and at_top.cells["verdict"].isin(["slower than published (bound)"]).all()
 
 
 def test_the_fit_finds_the_threshold_the_published_dqn_rises_were_made_at(spec) -> None:

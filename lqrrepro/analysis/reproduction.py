@@ -22,9 +22,9 @@ from dataclasses import dataclass, field
 
 import pandas as pd
 
-from lqrrepro.analysis.compare import Comparison, compare
-from lqrrepro.analysis.stats import METRIC_TITLES, METRICS, family
-from lqrrepro.analysis.table import ENV_TITLES, TableSpec, format_mean_ci, table_cells
+from lqrrepro.analysis.compare import BOUND_UNDECIDED, Comparison, compare
+from lqrrepro.analysis.stats import METRIC_TITLES, METRICS, cell_summaries, family, run_summaries
+from lqrrepro.analysis.table import ENV_TITLES, TableSpec, build_table, format_mean_ci
 from lqrrepro.analysis.thresholds import NEAR, Check, ThresholdFit, cells_at, threshold_study
 
 NOT_RUN = "not yet run"
@@ -60,8 +60,10 @@ def reproduction(
     runs = eps.drop_duplicates("run_id")
     index = pd.MultiIndex.from_product([list(spec.variants), list(spec.envs)], names=["variant", "env"])
     progress = runs.groupby(["variant", "env"]).size().reindex(index, fill_value=0).rename("n").reset_index()
-    cells = table_cells(eps, spec, allow_partial=True)
-    comparison = compare(cells, published)
+    # the runs as well as the cells: compare tests a claim on a censored rise cell on the runs (Gehan)
+    run_rows = run_summaries(eps, spec.rise_rules, spec.run_lengths)
+    cells = build_table(cell_summaries(run_rows), spec, allow_partial=True)
+    comparison = compare(cells, published, runs=run_rows)
     study = threshold_study(eps, spec, published, resamples=resamples) if len(eps) else {}
     return Reproduction(spec, tuple(seeds), progress, cells, published, comparison, study)
 
@@ -93,10 +95,13 @@ def _pm(mean: float, ci: float, bold: bool = False, censored: int = 0) -> str:
     return text + (f" †{censored}" if censored else "")
 
 
-def _word(x: object) -> str:
-    if x is None or x is pd.NA or (isinstance(x, float) and x != x):
-        return "n/a"
-    return "yes" if bool(x) else "no"
+def _verdict(cell: pd.Series) -> str:
+    """compare's verdict of one cell (``yes``, ``no``, ``n/a``, or a censored cell's, as a bound)."""
+    return (
+        f"{cell['verdict']}: {cell['verdict_reason']}"
+        if cell["verdict"] == BOUND_UNDECIDED
+        else str(cell["verdict"])
+    )
 
 
 def _num(x: float, digits: int = 2) -> str:
@@ -167,7 +172,7 @@ def render_side_by_side(rep: Reproduction) -> list[str]:
                     row.append(_pm(float(pr["mean"]), float(pr["ci"]), bool(pr["bold_paper"])))
                 else:
                     row.append("-")
-                row.append(_word(cmp.loc[(v, env, m), "consistent"]) if (v, env, m) in cmp.index else "n/a")
+                row.append(_verdict(cmp.loc[(v, env, m)]) if (v, env, m) in cmp.index else "n/a")
             rows.append(row)
         out += _table(head, rows, "lr" + "rrl" * len(METRICS)) + [""]
     judged = rep.comparison.cells[rep.comparison.cells["consistent"].notna()]
@@ -178,7 +183,8 @@ def render_side_by_side(rep: Reproduction) -> list[str]:
         "no CI and is not judged). Mean ± 95 % CI over the seeds that are in; **bold**: the bold rule "
         "(the best mean of the family and every row inside its CI) over the cells that are in, and the "
         "paper's own bold marks in its columns. †k: k runs never rose (their rise enters at the run "
-        "length, so the mean is a lower bound)."
+        "length, so the mean is a lower bound, compared as one: slower than published (bound), not "
+        "comparable when the runs are shorter than the published rise, else undecided)."
     ]
     return out
 
@@ -191,7 +197,8 @@ def render_claims(rep: Reproduction) -> list[str]:
     ]  # fmt: skip
     return _table(["claim", "statement", "on our data", "on the published table"], rows) + [
         "",
-        "Each claim is a conjunction of Welch tests and CI overlaps at 95 % from mean, CI and n "
+        "Each claim is a conjunction of Welch tests and CI overlaps at 95 % from mean, CI and n, and "
+        "Gehan's rank test on the runs where a rise cell has runs that never rose "
         "(`lqrrepro/analysis/compare.py`); a test with a missing cell is undecided.",
     ]
 
@@ -199,15 +206,18 @@ def render_claims(rep: Reproduction) -> list[str]:
 def render_ranks(rep: Reproduction) -> list[str]:
     r = rep.comparison.ranks
     rows = [
-        [_title(x.env), x.family, METRIC_TITLES[x.metric].name, str(x.n), _num(x.tau), _num(x.p)]
+        [_title(x.env), x.family, METRIC_TITLES[x.metric].name, str(x.n), str(x.n_left_out), _num(x.tau),
+         _num(x.p)]
         for x in r.itertuples(index=False)
-    ]
+    ]  # fmt: skip
     if not rows:
         return [f"No cell is in yet ({NOT_RUN})."]
-    return _table(["task", "family", "metric", "variants", "Kendall's tau-b", "p"], rows, "lllrrr") + [
+    head = ["task", "family", "metric", "variants", "left out (†)", "Kendall's tau-b", "p"]
+    return _table(head, rows, "lllrrrr") + [
         "",
         "Kendall's tau-b between our cell means and the published ones over the variants of the family "
-        "that are in (`lqrrepro compare`); 1 is the paper's order, -1 its reverse; no tau below 2 variants.",
+        "that are in (`lqrrepro compare`); 1 is the paper's order, -1 its reverse; no tau below 2 variants. "
+        "A cell with runs that never rose (†) is left out: its mean is a bound, not a value.",
     ]
 
 
@@ -265,7 +275,7 @@ def render_thresholds(rep: Reproduction, figures: Mapping[str, str]) -> list[str
                 else:
                     a = at.iloc[0]
                     row += [_pm(float(a["mean"]), float(a["ci"]), censored=int(a["n_censored"])),
-                            _word(hit.iloc[0]["consistent"])]  # fmt: skip
+                            _verdict(hit.iloc[0])]  # fmt: skip
             rows.append(row)
         out += _table(["variant", "paper", f"ours at {_thr(fit.recipe_threshold)}", "consistent",
                        f"ours at {_thr(fit.best)}", "consistent"], rows, "lrrlrl")  # fmt: skip

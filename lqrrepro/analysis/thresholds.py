@@ -59,7 +59,7 @@ GRID_POINTS = 201
 RISE_FLOOR_S = 1.0
 "rises are floored at this before the log (a rise at learning time 0 would be -inf)"
 
-CURVE_COLUMNS = ("variant", "env", "threshold", "mean", "ci", "n", "n_censored")
+CURVE_COLUMNS = ("variant", "env", "threshold", "mean", "ci", "n", "n_censored", "run_length")
 
 
 @dataclass(frozen=True)
@@ -75,6 +75,8 @@ class RunRises:
     "(R, G) rise time of each run at each threshold (the run length where censored)"
     censored: np.ndarray
     "(R, G) bool"
+    run_length: float = math.nan
+    "the task's run length (s): where a censored rise lies, so that compare can read a cell as a bound"
 
 
 def _runs(episodes: pd.DataFrame, env: str) -> list[tuple[str, pd.DataFrame]]:
@@ -125,7 +127,7 @@ def run_rises(episodes: pd.DataFrame, spec: TableSpec, env: str, grid: Sequence[
             rt = rise_time(times, returns, float(t), length, rule.consecutive, at=rule.at, steps=steps,
                            full_episode_steps=rule.full_episode_steps)  # fmt: skip
             rise[i, j], censored[i, j] = rt.time, rt.censored
-    return RunRises(env, thresholds, tuple(v for v, _ in runs), rise, censored)
+    return RunRises(env, thresholds, tuple(v for v, _ in runs), rise, censored, float(length))
 
 
 def rise_curves(rises: RunRises) -> pd.DataFrame:
@@ -137,7 +139,8 @@ def rise_curves(rises: RunRises) -> pd.DataFrame:
         for j, t in enumerate(rises.grid):
             m = mean_ci(rises.rise[sel, j])
             rows.append({"variant": v, "env": rises.env, "threshold": float(t), "mean": m.mean, "ci": m.ci,
-                         "n": m.n, "n_censored": int(rises.censored[sel, j].sum())})  # fmt: skip
+                         "n": m.n, "n_censored": int(rises.censored[sel, j].sum()),
+                         "run_length": rises.run_length})  # fmt: skip
     return pd.DataFrame(rows, columns=list(CURVE_COLUMNS))
 
 
@@ -163,6 +166,7 @@ class Check:
 
     @property
     def judged(self) -> int:
+        "the measured cells (a cell with censored runs is a bound, compared as one, never consistent)"
         return int(self.cells["consistent"].notna().sum())
 
 
@@ -195,7 +199,9 @@ def cells_at(curves: pd.DataFrame, threshold: float) -> pd.DataFrame:
     grid = curves["threshold"].unique()
     t = grid[np.argmin(np.abs(grid - threshold))]
     c = curves[curves["threshold"] == t]
-    return c.assign(metric="rise")[["variant", "env", "metric", "mean", "ci", "n", "n_censored"]]
+    return c.assign(metric="rise")[
+        ["variant", "env", "metric", "mean", "ci", "n", "n_censored", "run_length"]
+    ]
 
 
 def check(curves: pd.DataFrame, published: pd.DataFrame, fam: str, threshold: float) -> Check:
