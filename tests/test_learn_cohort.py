@@ -91,7 +91,11 @@ def test_test_episode_leaves_every_learner_tensor_and_stream_unchanged():
         assert run_test_episodes(algo, task, nets, "cpu")[0]["return"] == out[0]["return"]
 
 
-@pytest.mark.parametrize("variant", ["DQN", "DDPG", "DDPG-copy-target", "DQN-bf16", "DDPG-bf16"])
+# bf16 (opt-in, off by default) is slow on CPUs without AMX (about 16 s each on an AMD EPYC): -m slow
+BF16 = [pytest.param(v, marks=pytest.mark.slow) for v in ("DQN-bf16", "DDPG-bf16")]
+
+
+@pytest.mark.parametrize("variant", ["DQN", "DDPG", "DDPG-copy-target", *BF16])
 def test_cohort_invariance_seed_7_alone_and_in_a_cohort_of_4(variant, tmp_path):
     recipe = tiny("pendulum.protocol.learning_episodes=4")
     if variant == "DDPG-copy-target":  # the default target start is GRL's blend; the copy must hold too
@@ -111,7 +115,7 @@ def test_cohort_invariance_seed_7_alone_and_in_a_cohort_of_4(variant, tmp_path):
     assert a["rng"] == b["rng"]
 
 
-@pytest.mark.parametrize("variant", ["DQN", "DDPG", "DQN-bf16", "DDPG-bf16"])  # DDPG: GRL's target start
+@pytest.mark.parametrize("variant", ["DQN", "DDPG", *BF16])  # DDPG: GRL's target start
 def test_stop_mid_episode_and_resume_in_another_cohort_is_bit_identical(variant, tmp_path):
     recipe = tiny()
     if variant.endswith("-bf16"):
