@@ -111,6 +111,9 @@ class WorkOptions:
     "keep a run's checkpoint after it is done (they hold the replay memory: tens of MB each)"
     deadline: float | None = None
     "Unix time to stop at (checkpoint, release, exit); no cohort is claimed that would end after it"
+    calibrate_s: float = 0.0
+    """with a deadline: seconds of a calibration (``queue --dry-run``'s) that price a cohort of a cost key
+    with no measured rate (0: such a cohort is claimed unpriced)"""
 
     @property
     def heartbeat_s(self) -> float:
@@ -120,9 +123,9 @@ class WorkOptions:
 @dataclass(frozen=True)
 class PoolEvent:
     """Something a worker did. ``kind``: started, claimed, progress, finished, failed, lost, warning,
-    idle, over_budget (a cohort it will not claim: it would not finish in the time left), exited (from
-    the worker), died (the parent saw it exit abnormally); stopping (worker -1: the pool stops, after a
-    signal or at its deadline)."""
+    idle, calibrating (pricing a cohort with no measured rate), over_budget (a cohort it will not claim:
+    it would not finish in the time left), exited (from the worker), died (the parent saw it exit
+    abnormally); stopping (worker -1: the pool stops, after a signal or at its deadline)."""
 
     worker: int
     pid: int
@@ -347,6 +350,7 @@ class _Worker:
         self.host = platform.node()
         self.name = f"{self.host}:{self.pid}"
         self.reported_over: set[str] = set()
+        self.calibrated: dict[sweep.CostKey, sweep.Rate] = {}
 
     def emit(self, kind: str, **data: Any) -> None:
         try:
@@ -416,8 +420,37 @@ class _Worker:
         assert self.opts.deadline is not None
         rates = sweep.measured_rates(self.store.cohort_rates())
         cohorts = self.store.claimable_cohorts(self.opts.cohort_size)
+        if self.opts.calibrate_s > 0:
+            rates = {**self.calibrations(cohorts, rates), **rates}
         left = self.opts.deadline - time.time()
         return budget_fit(cohorts, rates, left, self.opts.checkpoint_dir)
+
+    def calibrations(
+        self, cohorts: Sequence[ClaimableCohort], rates: Mapping[sweep.CostKey, sweep.Rate]
+    ) -> dict[sweep.CostKey, sweep.Rate]:
+        """Rates for the cost keys of ``cohorts`` that ``rates`` lacks, each measured once by this worker
+        (``queue --dry-run``'s calibration of the plain algorithm at the cohort's size): on a fresh
+        database, or one whose finished cohorts were imported or resumed (no whole-run rate), the
+        budget would otherwise claim cohorts it cannot price, and a part's last ones would not finish."""
+        from lqrrepro.learn.calibrate import calibrate
+
+        for c in cohorts:
+            try:
+                recipe = recipe_from_content(c.recipe_content)
+                key = sweep.cost_key(recipe, c.variant, c.env)
+            except (LqrreproError, KeyError, ValueError):
+                continue  # priced as unpriced by budget_fit
+            if key in rates or key in self.calibrated:
+                continue
+            self.emit("calibrating", variant=c.variant, env=c.env, seconds=self.opts.calibrate_s)
+            try:
+                measured = calibrate(recipe, key[0], c.env, len(c.runs), self.opts.calibrate_s)
+            except ValueError:
+                continue  # runs too short to calibrate on: cheap anyway, claimed unpriced
+            self.calibrated[key] = sweep.Rate(
+                measured, len(c.runs), sweep.CALIBRATION_SOURCE.format(seconds=self.opts.calibrate_s)
+            )
+        return dict(self.calibrated)
 
     def report_over(self, over: Sequence[OverBudget]) -> None:
         for o in over:

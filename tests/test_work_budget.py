@@ -54,6 +54,7 @@ def test_until_is_the_next_such_time_or_a_future_date_time() -> None:
         (["--for", "30"], "--for 30: give a unit, e.g. 30s or 30m"),
         (["--for", "30m2h"], "--for 30m2h: not a duration"),
         (["--for", "1h", "--until", "06:45"], "--for 1h --until 06:45: give one of them"),
+        (["--for", "1h", "--calibrate-s", "-1"], "--calibrate-s -1: give 0 (claim unpriced cohorts) or more"),
         (["--until", "25:00"], "--until 25:00: not a time of day; use HH:MM or HH:MM:SS"),
         (["--until", "soon"], "--until soon: not a time; use HH:MM"),
         (["--until", "2001-01-01T00:00"], "--until 2001-01-01T00:00: that time has passed"),
@@ -99,7 +100,7 @@ def test_budget_fit_prices_cohorts_by_the_measured_rate_and_their_progress(tmp_p
 def _work_for(url: str, tmp_path: Path, name: str, budget: float) -> tuple[str, float]:
     """``work --for BUDGET`` in a process of its own: (its log, its seconds); it must exit 0."""
     t0 = time.monotonic()
-    proc = start_work(url, tmp_path, name, "--for", f"{budget:g}s")
+    proc = start_work(url, tmp_path, name, "--for", f"{budget:g}s", "--calibrate-s", "0")  # claimed unpriced
     try:
         code = wait(proc, 60)
     finally:
@@ -186,3 +187,32 @@ def test_budget_fit_says_how_many_runs_of_a_cohort_over_budget_would_fit(tmp_pat
     assert budget_fit([three], rates, 12.0, tmp_path)[1][0].seeds_that_fit == 1
     assert budget_fit([three], rates, 9.0, tmp_path)[1][0].seeds_that_fit == 0  # not even one seed
     assert budget_fit([three], rates, 30.0, tmp_path)[0] == ["three"]
+
+
+def test_a_cohort_with_no_rate_here_is_priced_by_a_calibration_and_not_claimed_if_too_long(
+    tmp_path: Path,
+) -> None:
+    """A fresh database (or one whose cohorts were imported or resumed) has no measured rate: ``work
+    --for`` calibrates the cohort's algorithm and task for ``--calibrate-s`` seconds, as ``queue
+    --dry-run`` does, instead of claiming a cohort it cannot price."""
+    url = f"sqlite:///{tmp_path / 'fresh.db'}"
+    queue(url, "--variant", "DQN", "--env", "pendulum", "--set", "pendulum.protocol.learning_episodes=5000")
+    res = CliRunner().invoke(
+        app,
+        [
+            "--db",
+            url,
+            "work",
+            "--checkpoint-dir",
+            str(tmp_path / "ckpt"),
+            "--for",
+            "2m",
+            "--calibrate-s",
+            "2",
+        ],
+    )
+    assert res.exit_code == 0, res.output
+    assert "no rate for DQN pendulum here yet: 2 s of calibration" in res.output, res.output
+    assert res.output.count("not claiming DQN pendulum seeds 0-1: about ") == 1, res.output
+    with Store.open(url) as store:
+        assert store.attempts() == [], "never claimed"

@@ -14,7 +14,15 @@ from rich.text import Text
 
 from lqrrepro.commands._context import db_url
 from lqrrepro.store import Store, StoreError, sweep
-from lqrrepro.work import DEFAULT_COHORT, DEFAULT_LEASE_S, Pool, PoolEvent, WorkOptions, budget_deadline
+from lqrrepro.work import (
+    DEFAULT_COHORT,
+    DEFAULT_LEASE_S,
+    Pool,
+    PoolEvent,
+    WorkError,
+    WorkOptions,
+    budget_deadline,
+)
 
 
 def _duration(seconds: float) -> str:
@@ -50,6 +58,8 @@ def _event_line(ev: PoolEvent) -> str | None:
     if ev.kind == "died":
         why = d.get("error") or f"exit code {d.get('exitcode')}"
         return f"{w} died ({why}); its runs are reclaimed when their lease expires"
+    if ev.kind == "calibrating":
+        return f"{w}: no rate for {d['variant']} {d['env']} here yet: {d['seconds']:g} s of calibration"
     if ev.kind == "over_budget":
         return (f"{w}: not claiming {d['variant']} {d['env']} seeds {sweep.format_seeds(d['seeds'])}: "
                 f"about {sweep.format_duration(d['seconds'])} at the measured rate, "
@@ -84,11 +94,17 @@ def work(
         None,
         "--for",
         help="work this long, e.g. 2h30m, 90m, 45s: claim no cohort that the rates measured on this "
-        "database say cannot finish in the time left (one with no rate yet is claimed); at the end, "
+        "database (or a short calibration, --calibrate-s) say cannot finish in the time left; at the end, "
         "checkpoint and release the runs as Ctrl-C does, and exit 0",
     ),
     until: str | None = typer.Option(
         None, "--until", help="as --for, up to a time: HH:MM (the next one), HH:MM:SS or an ISO date-time"
+    ),
+    calibrate_s: float = typer.Option(
+        3.0,
+        "--calibrate-s",
+        help="with --for/--until: seconds of training (queue --dry-run's calibration) that price a cohort "
+        "with no measured rate on this database (0: such a cohort is claimed unpriced)",
     ),
 ) -> None:
     """Claim and train queued runs until none is left. Ctrl-C checkpoints and requeues what is running.
@@ -100,11 +116,14 @@ def work(
         lqrrepro work -j 2 --for 2h30m    # stops by then; the next work resumes from the checkpoints
         lqrrepro --db postgresql+psycopg://lab@db/lqrrepro work -j 16 --checkpoint-dir /shared/ckpt
     """
+    if calibrate_s < 0:
+        raise WorkError(f"--calibrate-s {calibrate_s:g}: give 0 (claim unpriced cohorts) or more seconds")
     deadline = budget_deadline(for_, until, time.time())
     budget = f"--for {for_}" if for_ is not None else f"--until {until}"
     opts = WorkOptions(
         url=db_url(ctx), jobs=jobs, cohort_size=cohort, device=device, checkpoint_dir=checkpoint_dir,
         forever=forever, lease_s=lease, keep_checkpoints=keep_checkpoints, deadline=deadline,
+        calibrate_s=calibrate_s,
     )  # fmt: skip
     pool = Pool(opts)
     console = Console(stderr=True)
