@@ -132,7 +132,8 @@ def test_cli_target_init_changes_the_ddpg_run_and_is_deterministic(tmp_path: Pat
     def last_return(*extra: str) -> float:
         out = tmp_path / f"r{len(list(tmp_path.iterdir()))}.jsonl"
         _cli("run", "DDPG", "pendulum", "--seeds", "0", "--episodes", "11", "--quiet", "--out", str(out),
-             "--set", "ddpg.warmup_transitions=16", "--set", "pendulum.steps_per_episode=40", *extra)  # fmt: skip
+             "--set", "ddpg.warmup_transitions=16", "--set", "pendulum.steps_per_episode=40",
+             *extra)  # fmt: skip
         return max(read_jsonl_records(out).items())[1]["return"]
 
     grl = last_return()
