@@ -184,11 +184,11 @@ def dense(b: Tensor, x: Tensor, w: Tensor) -> Tensor:
 
     For a batch of one seed and one output column, CPU ``baddbmm`` takes a different kernel (a
     matrix-vector product) than for two or more seeds, and the results differ in the last bits. Such a
-    layer is therefore computed as a batch of two (the seed twice, the copy discarded), so a seed's
-    numbers never depend on the size of its cohort; the copy gets a zero gradient, so the parameters'
-    gradient is exactly the seed's own. Measured on this machine's CPU (MKL): every other layer shape
-    of the paper's networks, forward and backward, is bit-identical between S = 1 and S >= 2;
-    ``tests/test_learn_cohort.py`` checks the whole loop.
+    layer is therefore computed as a batch of two (the seed twice, the copy discarded, each operand's
+    inner layout kept by :func:`_twice`), so a seed's numbers never depend on the size of its cohort;
+    the copy gets a zero gradient, so the parameters' gradient is exactly the seed's own.
+    ``tests/test_kernels.py`` sweeps every product the engine makes over S = 1..8 on the running CPU,
+    and ``tests/test_learn_cohort.py`` checks the whole loop.
 
     A bf16 ``w`` (from :func:`matmul_weights` of a bf16 network) makes it ``b + bf16(x) @ w`` in fp32.
     """
@@ -228,7 +228,8 @@ def _bmm(a: Tensor, b: Tensor, out: Tensor | None = None) -> Tensor:
 
 def _twice(t: Tensor) -> Tensor:
     """(1, m, n) -> (2, m, n), the seed twice, in the same inner layout (a transposed view stays one):
-    the bf16 kernel's blocking follows the operands' layout, and the lone seed must match a cohort's."""
+    the kernels' paths follow the operands' layout (bf16's blocking; on AVX2 CPUs MKL's fp32 path for a
+    one-column transposed operand, DDPG's ``g @ W^T``), and the lone seed must match a cohort's."""
     if t.dim() == 3 and t.stride(-2) == 1 and t.stride(-1) != 1:
         return torch.cat([t.mT, t.mT]).mT
     return torch.cat([t, t])
