@@ -21,7 +21,8 @@ a warning, noted on the attempt; training goes on from memory.
 
 Time budget (``work --for`` / ``--until``, :attr:`WorkOptions.deadline`): before each claim a worker
 prices the claimable cohorts with the rates ``queue --dry-run`` reads (:func:`budget_fit`) and claims
-only one that finishes before the deadline, or one with no measured rate; at the deadline the parent
+only one that finishes before the deadline (a cost key with no measured rate is priced by a short
+calibration, ``WorkOptions.calibrate_s``; with 0, such a cohort is claimed); at the deadline the parent
 stops the workers as a first Ctrl-C does (checkpoint, release, exit).
 
 The pool reports to its caller through :class:`PoolEvent` callbacks; it never prints.
@@ -177,7 +178,7 @@ class OverBudget:
     left_s: float
     "the time that was left"
     seeds_that_fit: int = 0
-    "how many of its runs a smaller cohort could train in the time left (0: none, or it is resumed)"
+    "how many of its runs a smaller cohort could train in the time left (0: not even one)"
 
 
 def budget_fit(
