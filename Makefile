@@ -149,7 +149,8 @@ REPRO_SEEDS ?= 0-4
 .PHONY: reproduction-page
 reproduction-page: setup
 	$(BIN)/python bench/fill_page.py docs/reproduction.md reproduction -- $(BIN)/python bench/reproduction_page.py \
-	  $(REPRO_DIR) --seeds $(REPRO_SEEDS) --figures docs/figures/reproduction --link figures/reproduction
+	  $(REPRO_DIR) --seeds $(REPRO_SEEDS) --figures docs/figures/reproduction --link figures/reproduction \
+	  --explanations docs/disagreements.toml
 
 # ---- the Table 1 campaign (issue 21): seeds 0-4 of all 36 cells, in parts ------------------------
 # One part: import the committed export into a local database (idempotent), queue seeds 0-2 of every

@@ -5,9 +5,11 @@
 
 prints the block (``lqrrepro.analysis.reproduction.render_page``) on stdout and writes its figures (per
 task: ``learning_curves_<task>.png`` and ``rise_threshold_<task>.png``) into --figures, linked from the
-page as --link/<name>. The recipe is the export's ``recipe.json`` (``--recipe`` to override); the
-campaign's seeds are ``--seeds`` (default 0-4). ``make reproduction-page`` runs it through
-``bench/fill_page.py``. A bad argument is one line on stderr and exit code 2.
+page as --link/<name>. --explanations names the hand-written disagreements file
+(docs/disagreements.toml) the page joins to the cells that disagree. The recipe is the export's
+``recipe.json`` (``--recipe`` to override); the campaign's seeds are ``--seeds`` (default 0-4).
+``make reproduction-page`` runs it through ``bench/fill_page.py``. A bad argument is one line on
+stderr and exit code 2.
 """
 
 from __future__ import annotations
@@ -25,12 +27,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--figures", type=Path, default=None, help="directory for the PNGs (default: none)")
     ap.add_argument("--link", default=None, help="the figures' directory as the page links it")
     ap.add_argument("--resamples", type=int, default=1000, help="bootstrap resamples of the threshold fit")
+    ap.add_argument("--explanations", type=Path, default=None,
+                    help="the disagreements file (e.g. docs/disagreements.toml; default: none)")  # fmt: skip
     args = ap.parse_args(argv)
 
     from lqrrepro.errors import LqrreproError
 
     try:
-        text = page(args.export, args.recipe, args.seeds, args.figures, args.link, args.resamples)
+        text = page(args.export, args.recipe, args.seeds, args.figures, args.link, args.resamples,
+                    args.explanations)  # fmt: skip
     except LqrreproError as e:
         print(f"Error: {e}", file=sys.stderr)
         return 2
@@ -39,7 +44,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def page(export: Path, recipe: str | None, seeds: str, figures: Path | None, link: str | None,
-         resamples: int) -> str:  # fmt: skip
+         resamples: int, explanations: Path | None = None) -> str:  # fmt: skip
     """Read the export, compute the page, write its figures, return its Markdown."""
     from lqrrepro.analysis.compare import read_published
     from lqrrepro.analysis.figures import (
@@ -48,8 +53,8 @@ def page(export: Path, recipe: str | None, seeds: str, figures: Path | None, lin
         learning_curves,
         style,
     )
-    from lqrrepro.analysis.reproduction import render_page, reproduction, seeds_text
-    from lqrrepro.analysis.stats import published_cells
+    from lqrrepro.analysis.reproduction import parse_explanations, render_page, reproduction, seeds_text
+    from lqrrepro.analysis.stats import AnalysisError, published_cells
     from lqrrepro.analysis.table import table_spec
     from lqrrepro.recipe import RecipeError, load_recipe
     from lqrrepro.store.frames import ExportResults
@@ -65,7 +70,12 @@ def page(export: Path, recipe: str | None, seeds: str, figures: Path | None, lin
     campaign = parse_seeds(seeds)
     episodes = source.recipe_test_episodes(r, spec.variants, spec.envs, max(campaign) + 1)
     published = published_cells(read_published())
-    rep = reproduction(episodes, spec, published, campaign, resamples=resamples)
+    notes = []
+    if explanations is not None:
+        if not explanations.is_file():
+            raise AnalysisError(f"no disagreements file {explanations}; give an existing TOML file")
+        notes = parse_explanations(explanations.read_text(), str(explanations))
+    rep = reproduction(episodes, spec, published, campaign, resamples=resamples, explanations=notes)
 
     curve_links: dict[str, str] = {}
     threshold_links: dict[str, str] = {}

@@ -9,7 +9,10 @@ number comes from the analysis modules the commands use, none is computed here a
   the bold marks of both (ours: the bold rule over the cells that are in);
 * the paper's claims decided on our cells and on the published ones (``compare.compare``);
 * the rank agreement (``compare.compare``'s Kendall tau-b per family, task and metric);
-* the threshold study (``thresholds.threshold_study``).
+* the threshold study (``thresholds.threshold_study``);
+* the disagreements: every cell that ``compare`` finds inconsistent with the published one (or slower
+  even as a bound), joined with its entry in docs/disagreements.toml (``parse_explanations``): explained,
+  open (with what would settle it), or not yet examined.
 
 :func:`render_page` writes the Markdown; the learning-curve and threshold figures are files the caller
 writes (``bench/reproduction_page.py``) and passes in by their links. All pure.
@@ -17,17 +20,86 @@ writes (``bench/reproduction_page.py``) and passes in by their links. All pure.
 
 from __future__ import annotations
 
+import tomllib
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
+from typing import Literal, get_args
 
 import pandas as pd
 
-from lqrrepro.analysis.compare import BOUND_UNDECIDED, Comparison, compare
-from lqrrepro.analysis.stats import METRIC_TITLES, METRICS, cell_summaries, family, run_summaries
+from lqrrepro.analysis.compare import BOUND_UNDECIDED, INCONSISTENT, SLOWER_BOUND, Comparison, compare
+from lqrrepro.analysis.stats import (
+    METRIC_TITLES,
+    METRICS,
+    AnalysisError,
+    cell_summaries,
+    family,
+    run_summaries,
+)
 from lqrrepro.analysis.table import ENV_TITLES, TableSpec, build_table, format_mean_ci
 from lqrrepro.analysis.thresholds import NEAR, Check, ThresholdFit, cells_at, threshold_study
 
 NOT_RUN = "not yet run"
+NOT_EXAMINED = "not yet examined"
+
+Status = Literal["explained", "open"]
+"explained: a measurement shows why; open: a suspect and what would settle it (docs/fidelity.md)"
+
+
+@dataclass(frozen=True)
+class Explanation:
+    """One ``[[cell]]`` of docs/disagreements.toml: why one cell of ours disagrees with the paper's.
+
+    Written by hand from the evidence; the page joins it to the cells ``compare`` finds inconsistent now,
+    so an entry whose cell has come back into agreement shows as such, and a new disagreement with no
+    entry shows as not yet examined.
+    """
+
+    variant: str
+    env: str
+    metric: str
+    "rise or end"
+    status: Status
+    suspect: str
+    "what the difference is put down to, in a few words"
+    evidence: str
+    "a link to the measurement (explained) or to the open question in docs/fidelity.md (open)"
+    note: str = ""
+    "one or two sentences: the reading, or what would settle it"
+
+
+def parse_explanations(text: str, source: str = "disagreements.toml") -> list[Explanation]:
+    """The ``[[cell]]`` entries of a disagreements file. A bad entry raises :class:`AnalysisError` naming
+    it and what is valid; two entries for one cell are refused."""
+    try:
+        doc = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise AnalysisError(f"{source} is not TOML: {e}") from None
+    unknown = set(doc) - {"cell"}
+    if unknown:
+        raise AnalysisError(f"{source}: unknown table {sorted(unknown)[0]!r}; valid: [[cell]]")
+    names = [f.name for f in fields(Explanation)]
+    required = [f.name for f in fields(Explanation) if f.name != "note"]
+    out: list[Explanation] = []
+    seen: set[tuple[str, str, str]] = set()
+    for i, entry in enumerate(doc.get("cell", []), start=1):
+        where = f"{source}: cell {i}"
+        extra = set(entry) - set(names)
+        if extra:
+            raise AnalysisError(f"{where}: unknown field {sorted(extra)[0]!r}; valid: {', '.join(names)}")
+        missing = [k for k in required if k not in entry]
+        if missing:
+            raise AnalysisError(f"{where}: missing {missing[0]!r} (needs {', '.join(required)})")
+        if entry["metric"] not in METRICS:
+            raise AnalysisError(f"{where}: metric {entry['metric']!r}; valid: {', '.join(METRICS)}")
+        if entry["status"] not in get_args(Status):
+            raise AnalysisError(f"{where}: status {entry['status']!r}; valid: {', '.join(get_args(Status))}")
+        key = (entry["variant"], entry["env"], entry["metric"])
+        if key in seen:
+            raise AnalysisError(f"{where}: a second entry for {' '.join(key)}")
+        seen.add(key)
+        out.append(Explanation(**{k: str(v) for k, v in entry.items()}))
+    return out
 
 
 @dataclass(frozen=True)
@@ -44,6 +116,8 @@ class Reproduction:
     comparison: Comparison
     study: dict[str, tuple[ThresholdFit, pd.DataFrame]] = field(default_factory=dict)
     "task -> (fit, rise curves)"
+    explanations: tuple[Explanation, ...] = ()
+    "docs/disagreements.toml's entries"
 
 
 def reproduction(
@@ -53,9 +127,11 @@ def reproduction(
     seeds: Sequence[int],
     *,
     resamples: int = 1000,
+    explanations: Sequence[Explanation] = (),
 ) -> Reproduction:
     """Everything the page shows, from ``episodes`` (the recipe's finished runs, e.g.
-    ``Results.recipe_test_episodes``) restricted to the campaign's ``seeds``."""
+    ``Results.recipe_test_episodes``) restricted to the campaign's ``seeds``, and the hand-written
+    ``explanations`` of disagreements."""
     eps = episodes[episodes["seed"].isin(list(seeds))]
     runs = eps.drop_duplicates("run_id")
     index = pd.MultiIndex.from_product([list(spec.variants), list(spec.envs)], names=["variant", "env"])
@@ -65,7 +141,57 @@ def reproduction(
     cells = build_table(cell_summaries(run_rows), spec, allow_partial=True)
     comparison = compare(cells, published, runs=run_rows)
     study = threshold_study(eps, spec, published, resamples=resamples) if len(eps) else {}
-    return Reproduction(spec, tuple(seeds), progress, cells, published, comparison, study)
+    return Reproduction(
+        spec, tuple(seeds), progress, cells, published, comparison, study, tuple(explanations)
+    )
+
+
+DISAGREES = (INCONSISTENT, SLOWER_BOUND)
+"the cell verdicts that are a disagreement with the paper (an undecided bound is not)"
+
+
+def disagreements(rep: Reproduction) -> pd.DataFrame:
+    """The cells that disagree with the paper now, each with its explanation (if any) and, for a rise
+    cell, ``compare``'s verdict at the inferred threshold.
+
+    Columns: variant, env, metric, n, mean, ci, n_censored, paper_mean, paper_ci, verdict, direction
+    (faster/slower, better/worse than published), at_inferred (a verdict, or "" where there is no fit or
+    no rise), status (explained, open or :data:`NOT_EXAMINED`), suspect, evidence, note.
+    """
+    cells = rep.comparison.cells
+    bad = cells[cells["verdict"].isin(DISAGREES)]
+    notes = {(e.variant, e.env, e.metric): e for e in rep.explanations}
+    rows = []
+    for r in bad.itertuples(index=False):
+        key = (r.variant, r.env, r.metric)
+        lower_is_better = r.metric == "rise"
+        ahead = (r.mean < r.paper_mean) == lower_is_better
+        direction = ("faster" if ahead else "slower") if lower_is_better else ("better" if ahead else "worse")
+        e = notes.get(key)
+        rows.append({
+            "variant": r.variant, "env": r.env, "metric": r.metric, "n": int(r.n), "mean": float(r.mean),
+            "ci": float(r.ci), "n_censored": int(r.n_censored), "paper_mean": float(r.paper_mean),
+            "paper_ci": float(r.paper_ci), "verdict": r.verdict, "direction": direction,
+            "at_inferred": _at_inferred(rep, r.variant, r.env) if r.metric == "rise" else "",
+            "status": e.status if e else NOT_EXAMINED, "suspect": e.suspect if e else "",
+            "evidence": e.evidence if e else "", "note": e.note if e else "",
+        })  # fmt: skip
+    return pd.DataFrame(rows, columns=[
+        "variant", "env", "metric", "n", "mean", "ci", "n_censored", "paper_mean", "paper_ci", "verdict",
+        "direction", "at_inferred", "status", "suspect", "evidence", "note",
+    ])  # fmt: skip
+
+
+def _at_inferred(rep: Reproduction, variant: str, env: str) -> str:
+    """``compare``'s verdict of the rise cell at the task's inferred threshold ("" without a fit)."""
+    if env not in rep.study:
+        return ""
+    fit, _ = rep.study[env]
+    chk = fit.fit_inferred if family(variant) == "DQN" else fit.held_out_inferred
+    hit = chk.cells[chk.cells["variant"] == variant]
+    if fit.best != fit.best or hit.empty:
+        return ""
+    return str(hit.iloc[0]["verdict"])
 
 
 # --------------------------------------------------------------------------------------------
@@ -285,6 +411,53 @@ def render_thresholds(rep: Reproduction, figures: Mapping[str, str]) -> list[str
     return out
 
 
+def render_disagreements(rep: Reproduction) -> list[str]:
+    d = disagreements(rep)
+    judged = rep.comparison.cells["verdict"].isin([*DISAGREES, "yes"]).sum()
+    if d.empty:
+        out = [f"None: every one of the {judged} cells that can be judged agrees with the paper's."]
+    else:
+        thresholds = {env: fit.best for env, (fit, _) in rep.study.items()}
+        rows = []
+        for r in d.itertuples(index=False):
+            inferred = f"{r.at_inferred} (at {_thr(thresholds[r.env])})" if r.at_inferred else "-"
+            said = f"{r.suspect}: {r.note}" if r.note else r.suspect
+            if r.evidence:
+                said += f" ([evidence]({r.evidence}))"
+            rows.append([
+                _title(r.env), r.variant, METRIC_TITLES[r.metric].name, str(r.n),
+                _pm(r.mean, r.ci, censored=r.n_censored), _pm(r.paper_mean, r.paper_ci),
+                f"{r.direction}", inferred, f"**{r.status}**", said or "-",
+            ])  # fmt: skip
+        head = ["task", "variant", "metric", "n", "ours", "paper", "ours vs paper",
+                "at the inferred threshold", "status", "explanation or what would settle it"]  # fmt: skip
+        out = _table(head, rows, "lllrrrllll")
+        count = d["status"].value_counts()
+        out += [
+            "",
+            f"{len(d)} of the {judged} cells that can be judged disagree with the paper's: "
+            f"{count.get('explained', 0)} explained, {count.get('open', 0)} open, "
+            f"{count.get(NOT_EXAMINED, 0)} {NOT_EXAMINED}.",
+        ]
+    now = set(zip(d["variant"], d["env"], d["metric"], strict=True))
+    back = [e for e in rep.explanations if (e.variant, e.env, e.metric) not in now]
+    if back:
+        listed = "; ".join(
+            f"{e.variant} on the {_title(e.env)} ({METRIC_TITLES[e.metric].name})" for e in back
+        )
+        out += ["", f"Explained or open before, and no longer a disagreement with the runs in now: {listed}."]
+    return out + [
+        "",
+        "A disagreement: `compare`'s verdict no (|ours - paper| > sqrt(ci_ours² + ci_paper²)), or slower "
+        "than published even as a bound (†). The explanations are written by hand in "
+        "`docs/disagreements.toml` from the evidence they link; open ones are rows of docs/fidelity.md's "
+        "open questions. At the "
+        "inferred threshold: the rise cell's verdict at the threshold the task's DQN rises infer (the "
+        "section below); for a DQN cell that threshold was fitted to it, so agreement there is a "
+        "suspect, not a proof, until the held-out DDPG cells agree too.",
+    ]
+
+
 def render_page(
     rep: Reproduction,
     *,
@@ -299,7 +472,8 @@ def render_page(
     out += render_progress(rep) + ["", "## Table 1, side by side with the paper", ""]
     out += render_side_by_side(rep) + ["", "## The paper's claims", ""]
     out += render_claims(rep) + ["", "## Rank agreement", ""]
-    out += render_ranks(rep) + ["", "## Learning curves (Figure 3)", ""]
+    out += render_ranks(rep) + ["", "## Disagreements, explained or open", ""]
+    out += render_disagreements(rep) + ["", "## Learning curves (Figure 3)", ""]
     if curve_figures:
         for env, link in curve_figures.items():
             out += [f"![{_title(env)}: learning curves]({link})", ""]

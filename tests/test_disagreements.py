@@ -1,0 +1,101 @@
+"""The page's disagreements (issue 21, item 5): every cell ``compare`` finds inconsistent, joined with its
+hand-written entry in docs/disagreements.toml; the file's bad entries refused with one line each."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from test_thresholds import TRUE, episodes, published_at
+
+from lqrrepro.analysis.compare import compare_cells
+from lqrrepro.analysis.reproduction import (
+    NOT_EXAMINED,
+    Explanation,
+    disagreements,
+    parse_explanations,
+    render_page,
+    reproduction,
+)
+from lqrrepro.analysis.stats import AnalysisError
+from lqrrepro.analysis.table import table_spec
+from lqrrepro.recipe import load_recipe
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def spec():
+    return table_spec(load_recipe("paper"))
+
+
+def _inconsistent(rep) -> set[tuple[str, str, str]]:
+    c = compare_cells(rep.cells, rep.published)
+    c = c[c["verdict"] == "no"]
+    return set(zip(c["variant"], c["env"], c["metric"], strict=True))
+
+
+def test_every_inconsistent_cell_is_listed_with_its_entry_or_as_not_yet_examined(spec) -> None:
+    note = Explanation("DQN", "pendulum", "rise", "open", "the rise threshold", "#thresholds", "fit it")
+    rep = reproduction(
+        episodes(), spec, published_at(TRUE, 0.01), range(5), resamples=20, explanations=[note]
+    )
+    bad = _inconsistent(rep)
+    assert ("DQN", "pendulum", "rise") in bad and len(bad) >= 2  # the published rises were made at -900
+    d = disagreements(rep)
+    assert set(zip(d["variant"], d["env"], d["metric"], strict=True)) == bad
+    status = d.set_index(["variant", "env", "metric"])["status"]
+    assert status[("DQN", "pendulum", "rise")] == "open"
+    assert (status.drop(("DQN", "pendulum", "rise")) == NOT_EXAMINED).all()
+    # ours rise at -1000, earlier than at the paper's -900: faster
+    assert set(d.loc[d["metric"] == "rise", "direction"]) == {"faster"}
+    page = render_page(rep, source="`test/`")
+    section = page.split("## Disagreements, explained or open")[1].split("## ")[0]
+    row = next(
+        line for line in section.splitlines() if line.startswith("| pendulum swing-up | DQN | rise time")
+    )
+    assert "**open**" in row and "the rise threshold: fit it ([evidence](#thresholds))" in row
+    assert f"{len(bad)} of the " in page and f"0 explained, 1 open, {len(bad) - 1} {NOT_EXAMINED}." in page
+
+
+def test_an_entry_whose_cell_agrees_now_is_listed_as_no_longer_a_disagreement(spec) -> None:
+    # published at the recipe's own threshold: no rise cell disagrees
+    note = Explanation("DQN", "pendulum", "rise", "explained", "the threshold", "#x")
+    rep = reproduction(episodes(), spec, published_at(-1000.0), range(5), resamples=20, explanations=[note])
+    assert ("DQN", "pendulum", "rise") not in _inconsistent(rep)
+    d = disagreements(rep)
+    assert ("DQN", "pendulum", "rise") not in set(zip(d["variant"], d["env"], d["metric"], strict=True))
+    page = render_page(rep, source="`test/`")
+    assert "no longer a disagreement with the runs in now: DQN on the pendulum swing-up (rise time)." in page
+
+
+GOOD = 'variant = "DQN"\nenv = "cartpole"\nmetric = "rise"\nstatus = "open"\nsuspect = "s"\nevidence = "#e"\n'
+
+
+@pytest.mark.parametrize(
+    ("entry", "message"),
+    [
+        (GOOD.replace('"open"', '"maybe"'), "status 'maybe'; valid: explained, open"),
+        (GOOD.replace('"rise"', '"speed"'), "metric 'speed'; valid: rise, end"),
+        (GOOD + 'colour = "red"\n', "unknown field 'colour'"),
+        (GOOD.replace('suspect = "s"\n', ""), "missing 'suspect'"),
+    ],
+)
+def test_a_bad_entry_is_refused_naming_it(entry: str, message: str) -> None:
+    with pytest.raises(AnalysisError, match="cell 1") as e:
+        parse_explanations("[[cell]]\n" + entry, "d.toml")
+    assert message in str(e.value) and "\n" not in str(e.value)
+
+
+def test_two_entries_for_one_cell_and_a_stray_table_are_refused() -> None:
+    with pytest.raises(AnalysisError, match="cell 2: a second entry for DQN cartpole rise"):
+        parse_explanations(f"[[cell]]\n{GOOD}[[cell]]\n{GOOD}")
+    with pytest.raises(AnalysisError, match="unknown table 'cells'"):
+        parse_explanations(f"[[cells]]\n{GOOD}")
+
+
+def test_the_projects_disagreements_file_parses_and_names_cells_of_table_1(spec) -> None:
+    notes = parse_explanations((ROOT / "docs" / "disagreements.toml").read_text())
+    assert notes
+    for n in notes:
+        assert n.variant in spec.variants and n.env in spec.envs, n
