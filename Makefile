@@ -155,8 +155,9 @@ reproduction-page: setup
 # ---- the Table 1 campaign (issue 21): seeds 0-4 of all 36 cells, in parts ------------------------
 # One part: import the committed export into a local database (idempotent), queue seeds 0-2 of every
 # cell and then seeds 3-4 (idempotent; queue order is claim order: the cart-pole first, then the flyer,
-# then the pendulum), work niced within HOURS (work --for: no cohort is claimed that the measured rates
-# say cannot finish; at the end the running ones checkpoint), and export again with each run's last
+# then the pendulum; then the DDPG target-interval grid below), work niced within HOURS (work --for: no
+# cohort is claimed that the measured rates say cannot finish; at the end the running ones checkpoint),
+# and export again with each run's last
 # trace, the resolved recipe and the commits that ran the runs. The database and the checkpoints live in
 # CAMPAIGN_DIR, outside the checkout, so a stopped part resumes there. In the background:
 #     nohup make campaign HOURS=2.5 > campaign.log 2>&1 &
@@ -165,6 +166,11 @@ CAMPAIGN_DIR ?= $(HOME)/.cache/lqrrepro/campaign
 CAMPAIGN_DB ?= sqlite:///$(CAMPAIGN_DIR)/campaign.db
 CAMPAIGN_EXPORT := results/paper-seeds0-4
 CAMPAIGN_COHORT ?= 3
+# Issue 21 item 5: DDPG's soft target update every 10 minibatches (the pendulum's published rise) against
+# GRL's shipped 50 (cart-pole) and 100 (flyer), seeds 0-2, queued after the table's runs (claim order is
+# queue order). Grid runs have their own run keys: the table and the page never read them;
+# `lqrrepro sensitivity --from-export results/paper-seeds0-4 --key cartpole.protocol.ddpg_target_interval`.
+CAMPAIGN_TARGET_INTERVAL ?= 10
 CAMPAIGN_L = $(BIN)/lqrrepro --db $(CAMPAIGN_DB)
 
 .PHONY: campaign campaign-export
@@ -173,6 +179,8 @@ campaign: setup
 	if [ -f $(CAMPAIGN_EXPORT)/manifest.json ]; then $(CAMPAIGN_L) import $(CAMPAIGN_EXPORT); fi
 	for seeds in 0-2 3-4; do for env in cartpole flyer pendulum; do \
 	  $(CAMPAIGN_L) queue --all --env $$env --seeds $$seeds || exit 1; done; done
+	for env in cartpole flyer; do $(CAMPAIGN_L) queue --variant DDPG --env $$env --seeds 0-2 \
+	  --grid $$env.protocol.ddpg_target_interval=$(CAMPAIGN_TARGET_INTERVAL) || exit 1; done
 	nice -n 19 $(CAMPAIGN_L) work -j $(JOBS) --cohort $(CAMPAIGN_COHORT) --for $(HOURS)h \
 	  --checkpoint-dir $(CAMPAIGN_DIR)/checkpoints
 	$(MAKE) campaign-export
