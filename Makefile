@@ -185,10 +185,42 @@ campaign: setup
 	  --checkpoint-dir $(CAMPAIGN_DIR)/checkpoints
 	$(MAKE) campaign-export
 
+# An export built part by part ($(1)) with its resolved recipe $(2) (recipe.json) and the commits whose
+# code ran its runs (commit.txt: the attempts' commits, in order, not the importing ones').
+define export_provenance
+	$(BIN)/python -c 'import json; from lqrrepro.recipe import load_recipe; \
+	  print(json.dumps(load_recipe("$(2)").to_dict(), indent=1))' > $(1)/recipe.json
+	$(BIN)/python -c 'import pandas as pd; a = pd.read_csv("$(1)/attempts.csv"); \
+	  a = a[a.outcome != "imported"].dropna(subset=["git_commit"]); \
+	  print("\n".join(a.groupby("git_commit", sort=False).size().index))' > $(1)/commit.txt
+endef
+
 campaign-export: setup
 	$(CAMPAIGN_L) export --traces last $(CAMPAIGN_EXPORT)
-	$(BIN)/python -c 'import json; from lqrrepro.recipe import load_recipe; \
-	  print(json.dumps(load_recipe("paper").to_dict(), indent=1))' > $(CAMPAIGN_EXPORT)/recipe.json
-	$(BIN)/python -c 'import pandas as pd; a = pd.read_csv("$(CAMPAIGN_EXPORT)/attempts.csv"); \
-	  a = a[a.outcome != "imported"].dropna(subset=["git_commit"]); \
-	  print("\n".join(a.groupby("git_commit", sort=False).size().index))' > $(CAMPAIGN_EXPORT)/commit.txt
+	$(call export_provenance,$(CAMPAIGN_EXPORT),paper)
+
+# ---- the acrobot study (issue 23, item 5; docs/tasks.md) ---------------------------------------------
+# The example plug-in task: DQN against DQN-LQR-IA and DDPG against DDPG-LQR-IA, seeds 0-2, at the
+# example recipe's length (500 episodes), in its own database beside the campaign's, in parts as the
+# campaign (import the committed export, queue, work niced within HOURS, export). It shares the cores with
+# the Table 1 campaign: run it when that does not need them. Its table in docs/tasks.md: acrobot-table.
+# acrobot.toml with the study's four variants
+ACRO_RECIPE := examples/acrobot/acrobot-study.toml
+ACRO_DB ?= sqlite:///$(CAMPAIGN_DIR)/acrobot.db
+ACRO_EXPORT := results/acrobot
+ACRO_L = $(BIN)/lqrrepro --db $(ACRO_DB)
+
+.PHONY: acrobot-study acrobot-table
+acrobot-study: setup
+	mkdir -p $(CAMPAIGN_DIR)
+	if [ -f $(ACRO_EXPORT)/manifest.json ]; then $(ACRO_L) import $(ACRO_EXPORT); fi
+	$(ACRO_L) queue --all --recipe $(ACRO_RECIPE) --seeds 0-2
+	nice -n 19 $(ACRO_L) work -j $(JOBS) --cohort 3 --for $(HOURS)h \
+	  --checkpoint-dir $(CAMPAIGN_DIR)/acrobot-checkpoints
+	$(ACRO_L) export --traces last $(ACRO_EXPORT)
+	$(call export_provenance,$(ACRO_EXPORT),$(ACRO_RECIPE))
+
+# docs/tasks.md's study table, from the committed export alone (no database, no rerun).
+acrobot-table: setup
+	$(BIN)/python bench/fill_page.py docs/tasks.md acrobot-study -- $(BIN)/lqrrepro table \
+	  --from-export $(ACRO_EXPORT) --recipe $(ACRO_EXPORT)/recipe.json --format markdown --allow-partial

@@ -196,3 +196,14 @@ def test_ddpg_lqr_a_is_refused_as_on_the_paper_tasks(tmp_path, command, message)
     res = cli(*head, "--recipe", str(RECIPE), *args, db=f"sqlite:///{db}")
     assert res.returncode == 2 and len(res.stderr.strip().splitlines()) == 1, res.stderr
     assert message in res.stderr and not db.exists()
+
+
+def test_the_study_recipe_runs_four_of_the_example_recipes_own_runs() -> None:
+    from lqrrepro.recipe import load_recipe
+
+    study = load_recipe(str(RECIPE.with_name("acrobot-study.toml")))
+    example = load_recipe(str(RECIPE))
+    assert study.sweep.variants == ("DQN", "DQN-LQR-IA", "DDPG", "DDPG-LQR-IA")
+    assert study.sweep.envs == ("acrobot",)
+    for v in study.sweep.variants:  # the sweep section is not in a run's key: the same runs
+        assert study.run_key(v, "acrobot", 2) == example.run_key(v, "acrobot", 2)
