@@ -152,6 +152,20 @@ reproduction-page: setup
 	  $(REPRO_DIR) --seeds $(REPRO_SEEDS) --figures docs/figures/reproduction --link figures/reproduction \
 	  --explanations docs/disagreements.toml
 
+# ---- the same numbers on every CPU (issue 20): this machine against the pinned returns -------------
+# Whether the default (AVX2-pinned) kernels give this CPU the bits tests/data/pinned_returns.json and the
+# campaign's export were made with (an AMD EPYC, AVX2), whether each library's own pick does, and what
+# the pin costs here (engine rows pinned and native against the same unpinned reference, one run).
+.PHONY: cpu-check
+cpu-check: setup
+	$(BIN)/python -c 'from lqrrepro.kernels import cpu_model, cpu_isa, kernel_path; \
+	  print(cpu_model(), "|", cpu_isa(), "|", kernel_path())'
+	$(BIN)/pytest -q -p no:cacheprovider tests/test_pinned_returns.py tests/test_kernels.py
+	LQRREPRO_KERNELS=native $(BIN)/pytest -q -p no:cacheprovider tests/test_pinned_returns.py \
+	  || echo "cpu-check: the native kernels give other bits on this CPU than the pinned returns"
+	$(BIN)/lqrrepro verify $(CAMPAIGN_EXPORT) --runs 3 --tests 2
+	$(BIN)/python bench/bench_learn.py --sizes 1,3 --paths real --rounds 3 --kernels avx2,native
+
 # ---- the Table 1 campaign (issue 21): seeds 0-4 of all 36 cells, in parts ------------------------
 # One part: import the committed export into a local database (idempotent), queue seeds 0-2 of every
 # cell and then seeds 3-4 (idempotent; queue order is claim order: the cart-pole first, then the flyer,

@@ -18,6 +18,10 @@ from the first step (``ddpg.warmup_transitions = 1``):
   checkpoint directory, run length 3 episodes;
 - ``--precisions fp32,bf16``: the bare and real rows once per ``network.matmul_precision`` (bf16: the
   opt-in bf16 matrix products; the reference stays fp32);
+- ``--kernels avx2,native``: the bare and real rows once per CPU code path (``LQRREPRO_KERNELS``:
+  lqrrepro's default pin to the AVX2 kernels, or each library's own pick; ``lqrrepro.kernels``). The pin
+  is put into each child's environment before Python starts, as ``import lqrrepro`` does for a user's
+  process; the reference child gets the environment as it is, unpinned, as a user's own script runs;
 - ``--base DIR``: the bare and real rows again with the engine of another checkout (e.g. a
   ``git worktree`` of an older commit; its ``lqrrepro`` package is put first on the child's path), so
   before/after ratios come from one invocation.
@@ -52,6 +56,8 @@ HIDDEN = (400, 300)
 SKIP = 50
 "steps of a run not counted (allocation, the first updates); the loop reports progress every 50 steps"
 BENCH_DIR = Path(__file__).resolve().parent
+USER_ENV = dict(os.environ)
+"the environment before ``import lqrrepro`` (which pins the kernels in os.environ): the children's base"
 
 
 def matmul_rate() -> float:
@@ -251,15 +257,36 @@ def _one(kind: str, algo: str, S: int, steps: int, precision: str = "fp32") -> d
     return {"cpu": float(rates[0]), "wall": float(rates[1])}
 
 
+def child_env(kind: str, kernels: str) -> dict[str, str]:
+    """The environment of one child: an engine row's with the ``kernels`` pin set before Python starts
+    (the child imports torch before lqrrepro, too late for ``import lqrrepro`` to pin it); the
+    reference's as it is. A variable set in this environment wins, as it does for lqrrepro."""
+    env = dict(USER_ENV)
+    if kind != "reference":
+        from lqrrepro.kernels import KERNEL_PINS, KERNELS_ENV
+
+        for key, value in KERNEL_PINS[kernels].items():
+            env.setdefault(key, value)
+        env[KERNELS_ENV] = kernels
+    return env
+
+
 def measure(
-    kind: str, algo: str, S: int, steps: int, procs: int, base: str | None, precision: str = "fp32"
+    kind: str,
+    algo: str,
+    S: int,
+    steps: int,
+    procs: int,
+    base: str | None,
+    precision: str = "fp32",
+    kernels: str = "avx2",
 ) -> dict[str, float]:
     """Seed-steps/s (cpu and wall; summed over ``procs`` copies at once) of one child run each."""
     code = (
         f"import sys, json; sys.path.insert(0, {str(BENCH_DIR)!r}); import bench_learn as b; "
         f"print(json.dumps(b._one({kind!r}, {algo!r}, {S}, {steps}, {precision!r})))"
     )
-    env = dict(os.environ)
+    env = child_env(kind, kernels)
     if base is not None:
         env["PYTHONPATH"] = os.pathsep.join([base, env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
     children = [
@@ -283,9 +310,20 @@ def main() -> None:
     parser.add_argument("--procs", type=int, default=1)
     parser.add_argument("--precisions", default="fp32", help="network.matmul_precision values: fp32,bf16")
     parser.add_argument(
+        "--kernels", default="avx2", help="LQRREPRO_KERNELS values of the engine rows: avx2,native"
+    )
+    parser.add_argument(
         "--base", default=None, help="another checkout whose engine to measure beside this one"
     )
     args = parser.parse_args()
+    from lqrrepro.kernels import KERNEL_PINS, cpu_isa, cpu_model
+
+    kernel_paths = args.kernels.split(",")
+    bad = [k for k in kernel_paths if k not in KERNEL_PINS]
+    if bad:
+        raise SystemExit(f"--kernels {bad[0]!r} is not a kernel path; valid: {', '.join(KERNEL_PINS)}")
+    aten = torch.backends.cpu.get_cpu_capability()
+    print(f"CPU: {cpu_model()} ({cpu_isa()}); torch {torch.__version__}, this process's ATen: {aten}")
     torch.set_num_threads(1)
     rate = matmul_rate()
     load = os.getloadavg()
@@ -303,19 +341,30 @@ def main() -> None:
     print("|---|---|---|---|---|---|---|---|")
     precisions = args.precisions.split(",")
     for algo in args.algos.split(","):
-        rows = [("reference (1 seed, plain, fused Adam)", "-", "reference", 1, None, "fp32")]
+        rows = [("reference (1 seed, plain, fused Adam)", "-", "reference", 1, None, "fp32", "avx2")]
         rows += [
-            (f"{p} S={S}" + ("" if prec == "fp32" else f" {prec}"), name, p, S, root, prec)
+            (
+                f"{p} S={S}"
+                + ("" if prec == "fp32" else f" {prec}")
+                + ("" if kernels == "avx2" and len(kernel_paths) == 1 else f" {kernels}"),
+                name,
+                p,
+                S,
+                root,
+                prec,
+                kernels,
+            )  # fmt: skip
             for S in sizes
             for p in paths
             for prec in precisions
+            for kernels in kernel_paths
             for name, root in engines
             if prec == "fp32" or root is None  # an older checkout's recipe has no matmul_precision
         ]
         got: dict[int, list[dict[str, float]]] = {i: [] for i in range(len(rows))}
         for _ in range(args.rounds):
-            for i, (_, _, kind, S, root, prec) in enumerate(rows):
-                got[i].append(measure(kind, algo, S, args.steps, args.procs, root, prec))
+            for i, (_, _, kind, S, root, prec, kernels) in enumerate(rows):
+                got[i].append(measure(kind, algo, S, args.steps, args.procs, root, prec, kernels))
         flops = flops_per_seed_step(algo)
         for i, (label, engine, *_) in enumerate(rows):
             cpu = statistics.median(r["cpu"] for r in got[i])
