@@ -10,6 +10,7 @@ import pytest
 from typer.testing import CliRunner
 
 from lqrrepro.cli import app
+from lqrrepro.duration import format_duration
 from lqrrepro.recipe import load_recipe
 from lqrrepro.store import Store, sweep
 from lqrrepro.store.store import CohortRate
@@ -82,7 +83,7 @@ def test_dry_run_reads_the_rates_the_last_work_measured(tmp_path: Path) -> None:
     # 4 seeds at the default cohort (10): one cohort of 4 on one of the 2 workers
     seconds = 4 * 300 / (2 * 300 / wall)
     assert (
-        f"Wall time of work -j 2 --cohort {DEFAULT_COHORT}: about {sweep.format_duration(seconds)} (1 cohort,"
+        f"Wall time of work -j 2 --cohort {DEFAULT_COHORT}: about {format_duration(seconds)} (1 cohort,"
         in out
     )
 

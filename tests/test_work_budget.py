@@ -19,6 +19,7 @@ import pytest
 from typer.testing import CliRunner
 
 from lqrrepro.cli import app
+from lqrrepro.duration import parse_duration
 from lqrrepro.errors import LqrreproError
 from lqrrepro.recipe import Recipe, load_recipe
 from lqrrepro.store import ClaimableCohort, ClaimableRun, Store, sweep
@@ -33,7 +34,7 @@ from tests.test_work_crash import queue, start_work, wait
      ("2H", 7200.0)],
 )  # fmt: skip
 def test_durations(text: str, seconds: float) -> None:
-    assert sweep.parse_duration(text) == seconds
+    assert parse_duration(text) == seconds
 
 
 def test_until_is_the_next_such_time_or_a_future_date_time() -> None:

@@ -7,6 +7,7 @@ from typing import Any
 import typer
 
 from lqrrepro.commands._context import db_url
+from lqrrepro.duration import format_duration
 from lqrrepro.errors import LqrreproError
 from lqrrepro.recipe import Recipe, load_recipe
 from lqrrepro.store import Store, sweep
@@ -165,9 +166,9 @@ def _echo_wall_time(
         return
     partial = " for the runs with a rate" if est.missing else ""
     typer.echo(
-        f"Wall time of work -j {jobs} --cohort {cohort}{partial}: about {sweep.format_duration(est.seconds)} "
+        f"Wall time of work -j {jobs} --cohort {cohort}{partial}: about {format_duration(est.seconds)} "
         f"({len(est.cohorts)} cohort{'' if len(est.cohorts) == 1 else 's'}, "
-        f"{sweep.format_duration(est.worker_seconds)} of one worker)"
+        f"{format_duration(est.worker_seconds)} of one worker)"
     )
 
 

@@ -13,6 +13,7 @@ from rich.text import Text
 
 from lqrrepro.commands._context import db_url
 from lqrrepro.commands._filters import EnvFilter, RecipeFilter, VariantFilter
+from lqrrepro.duration import format_compact
 from lqrrepro.store import FailedRun, RunState, StatusReport, Store, sweep
 from lqrrepro.store.progress import CohortProgress, SweepProgress, sweep_progress
 
@@ -20,20 +21,11 @@ STATES = [s.value for s in RunState]
 
 
 def _age(seconds: float | None) -> str:
-    if seconds is None:
-        return "-"
-    s = int(abs(seconds))
-    text = f"{s // 3600}h{s // 60 % 60:02d}m" if s >= 3600 else f"{s // 60}m{s % 60:02d}s"
-    return text if seconds >= 0 else f"-{text}"
+    return "-" if seconds is None else format_compact(seconds)
 
 
 def _eta(seconds: float | None) -> str:
-    if seconds is None:
-        return "-"
-    s = int(round(seconds))
-    if s >= 86400:
-        return f"{s // 86400}d{s // 3600 % 24:02d}h"
-    return _age(s)
+    return "-" if seconds is None else format_compact(round(seconds), days=True)
 
 
 def _count(n: float) -> str:

@@ -13,6 +13,7 @@ from rich.table import Table
 from rich.text import Text
 
 from lqrrepro.commands._context import db_url
+from lqrrepro.duration import format_compact, format_duration
 from lqrrepro.store import Store, StoreError, sweep
 from lqrrepro.work import (
     DEFAULT_COHORT,
@@ -23,11 +24,6 @@ from lqrrepro.work import (
     WorkOptions,
     budget_deadline,
 )
-
-
-def _duration(seconds: float) -> str:
-    s = int(seconds)
-    return f"{s // 3600}h{s // 60 % 60:02d}m" if s >= 3600 else f"{s // 60}m{s % 60:02d}s"
 
 
 def _event_line(ev: PoolEvent) -> str | None:
@@ -62,8 +58,8 @@ def _event_line(ev: PoolEvent) -> str | None:
         return f"{w}: no rate for {d['variant']} {d['env']} here yet: {d['seconds']:g} s of calibration"
     if ev.kind == "over_budget":
         return (f"{w}: not claiming {d['variant']} {d['env']} seeds {sweep.format_seeds(d['seeds'])}: "
-                f"about {sweep.format_duration(d['seconds'])} at the measured rate, "
-                f"{sweep.format_duration(d['left_s'])} left"
+                f"about {format_duration(d['seconds'])} at the measured rate, "
+                f"{format_duration(d['left_s'])} left"
                 + (f" (a cohort of {d['seeds_that_fit']} would fit: claimed if nothing fits whole)"
                    if d.get("seeds_that_fit") else ""))  # fmt: skip
     if ev.kind == "stopping":
@@ -136,7 +132,7 @@ def work(
         done = counts["done"]
         rate = pool.throughput(done)
         left = counts["queued"] + counts["running"]
-        eta = _duration(left / rate * 3600) if rate > 0 else "-"
+        eta = format_compact(left / rate * 3600) if rate > 0 else "-"
         head = Table.grid(padding=(0, 2))
         head.add_row(
             ProgressBar(total=max(total, 1), completed=done, width=40),
@@ -192,7 +188,7 @@ def work(
         if state["time_up"]:
             line = f"Time is up ({budget}): {line}"
         elif state["over"]:
-            left = sweep.format_duration(max(deadline - time.time(), 0))
+            left = format_duration(max(deadline - time.time(), 0))
             line = f"Stopped with {left} of {budget} left: {line}; the queued runs would not finish in it"
         if partly:
             line += f"; {partly} of the queued runs are partly done (the next work resumes them)"
