@@ -219,7 +219,10 @@ class TaskConfig(typing.Protocol):
 
 
 class RunLength(NamedTuple):
-    """How long a run of a task learns: exactly one of ``episodes`` and ``steps`` is nonzero."""
+    """How long a run of a task learns: exactly one of ``episodes`` and ``steps`` is nonzero.
+
+    The learner stops on ``episodes`` or ``steps``; progress, estimates and ``status`` count
+    ``expected_steps`` (and ``learning_time``, in the task's seconds)."""
 
     episodes: int
     "learning episodes (0: the run is step-limited)"
@@ -227,14 +230,23 @@ class RunLength(NamedTuple):
     "learning steps (0: the run is episode-limited)"
     expected_steps: int
     "learning steps of a whole run (episodes x steps per episode for episode-limited runs)"
+    control_step: float
+    "seconds per control step of the task"
+
+    @property
+    def learning_time(self) -> float:
+        """Seconds of learning time of a whole run: ``expected_steps`` x ``control_step``."""
+        return self.expected_steps * self.control_step
 
 
 def run_length(task: TaskConfig) -> RunLength:
     """The run length of ``task``'s protocol (the loader refuses a recipe that sets both)."""
     p = task.protocol
     if p.learning_episodes > 0:
-        return RunLength(p.learning_episodes, 0, p.learning_episodes * task.steps_per_episode)
-    return RunLength(0, p.learning_steps, p.learning_steps)
+        return RunLength(
+            p.learning_episodes, 0, p.learning_episodes * task.steps_per_episode, task.control_step
+        )
+    return RunLength(0, p.learning_steps, p.learning_steps, task.control_step)
 
 
 def _check_task(task: TaskConfig, source: str, prefix: str) -> None:
@@ -513,6 +525,15 @@ def resolve_recipe_path(name_or_path: str | Path) -> Path:
             if candidate.is_file():
                 return candidate
     raise RecipeError(f"recipe {str(name_or_path)!r} not found (a .toml file path, or a name in recipes/)")
+
+
+def recipe_from_content(content: str) -> Recipe:
+    """Rebuild the recipe a run was queued with from its stored JSON (validated like a file)."""
+    try:
+        raw = json.loads(content)
+    except json.JSONDecodeError as e:
+        raise RecipeError(f"stored recipe is not valid JSON: {e}") from None
+    return Recipe.from_dict(raw, "<database>")
 
 
 def load_recipe(name_or_path: str | Path = "paper", overrides: list[str] | None = None) -> Recipe:

@@ -10,7 +10,7 @@ database, only the export directory (:func:`lqrrepro.store.transfer.read_export`
   of the lowest rank. So 3 runs of a full sweep cover both algorithms and 3 tasks; a cell repeats
   only once every cell of the selection has a run.
 * **The re-run** (:func:`rerun_first_tests`): each run's recipe is rebuilt from the JSON it was queued
-  with (:func:`lqrrepro.work.recipe_from_content`), unchanged, and trained from scratch, the sampled
+  with (:func:`lqrrepro.recipe.recipe_from_content`), unchanged, and trained from scratch, the sampled
   seeds of one (recipe, variant, task) together in one cohort (a run's numbers do not depend on its
   cohort), one torch thread as a worker, without checkpoints. Training stops through
   ``train_cohort``'s ``should_stop`` once every seed of the cohort has written its K-th test record:
@@ -21,7 +21,7 @@ database, only the export directory (:func:`lqrrepro.store.transfer.read_export`
   leading significant digits of the two values' shortest round-trip decimals (``repr``) agree.
 * **The machines**: the export's side from the ``attempts`` rows of the attempt that wrote each compared
   test (CPU model, ISA, kernel path, torch; "not recorded" in exports older than schema 3), this side
-  from :func:`lqrrepro.work.provenance`.
+  from :func:`lqrrepro.provenance.collect`.
 """
 
 from __future__ import annotations
@@ -36,9 +36,11 @@ from decimal import Decimal
 from pathlib import Path
 from typing import Any
 
+from lqrrepro import provenance
 from lqrrepro.errors import LqrreproError
 from lqrrepro.learn.sink import TestRecord
 from lqrrepro.learn.variants import parse_variant
+from lqrrepro.recipe import recipe_from_content
 from lqrrepro.store.models import RunState
 from lqrrepro.store.sweep import format_seeds
 
@@ -450,7 +452,6 @@ def rerun_first_tests(
     import torch
 
     from lqrrepro.learn.cohort import CohortProgress, train_cohort
-    from lqrrepro.work import recipe_from_content
 
     records: dict[str, list[TestRecord]] = {}
     seconds: dict[str, float] = {}
@@ -503,8 +504,6 @@ def verify_export(
     """Sample ``runs`` of the export's done runs, re-run their first ``tests`` test episodes, compare.
 
     ``on_sample(sample, candidates)`` is called once the sample is drawn, before any training."""
-    from lqrrepro.work import provenance
-
     if runs < 1:
         raise VerifyError(f"--runs {runs}: verify at least one run (default {DEFAULT_RUNS})")
     if tests < 1:
@@ -527,7 +526,7 @@ def verify_export(
         got = {rec.test_index: rec.return_ for rec in records[r.run_key]}
         compared = tuple(compare_returns(i, r.returns[i], got.get(i, math.nan)) for i in range(tests))
         verdicts.append(RunVerdict(r, compared, seconds[r.run_key], key_matches[r.run_key]))
-    p = provenance("cpu")
+    p = provenance.collect("cpu")
     here = Machine(p.cpu_model, p.cpu_isa, p.kernels, p.torch_version)
     return VerifyReport(directory, len(candidates), tests, sample_seed, tuple(verdicts), here)
 

@@ -30,14 +30,12 @@ The pool reports to its caller through :class:`PoolEvent` callbacks; it never pr
 
 from __future__ import annotations
 
-import json
 import multiprocessing as mp
 import os
 import pickle
 import platform
 import re
 import signal
-import subprocess
 import threading
 import time
 import traceback
@@ -48,12 +46,12 @@ from multiprocessing.connection import wait as wait_connections
 from pathlib import Path
 from typing import Any
 
-from lqrrepro import __version__
+from lqrrepro import provenance
 from lqrrepro.duration import parse_duration
 from lqrrepro.errors import LqrreproError
 from lqrrepro.paths import checkpoint_path, make_dir
-from lqrrepro.recipe import Recipe, RecipeError, run_length
-from lqrrepro.store import Claim, ClaimableCohort, Provenance, Store, sweep
+from lqrrepro.recipe import Recipe, recipe_from_content, run_length
+from lqrrepro.store import Claim, ClaimableCohort, Store, sweep
 from lqrrepro.store.errors import DatabaseUnavailable, StoreError
 
 DEFAULT_LEASE_S = 60.0
@@ -227,58 +225,6 @@ def budget_fit(
 
 
 # ------------------------------------------------------------------------------------------------
-# Provenance
-# ------------------------------------------------------------------------------------------------
-
-
-def _git(root: Path, *args: str) -> str | None:
-    try:
-        out = subprocess.run(
-            ["git", "-C", str(root), *args], capture_output=True, text=True, timeout=10, check=True
-        )
-    except (OSError, subprocess.SubprocessError):
-        return None
-    return out.stdout.strip()
-
-
-def provenance(device: str) -> Provenance:
-    """Versions, the CPU and the kernels' code path, and, when lqrrepro runs from a git checkout, its
-    commit and dirty flag."""
-    import numpy
-    import torch
-
-    from lqrrepro import kernels
-
-    root = Path(__file__).resolve().parent.parent
-    commit = dirty = None
-    if (root / ".git").exists():
-        commit = _git(root, "rev-parse", "HEAD")
-        status = _git(root, "status", "--porcelain", "--untracked-files=no")
-        dirty = None if status is None else bool(status)
-    return Provenance(
-        lqrrepro_version=__version__,
-        python_version=platform.python_version(),
-        device=device,
-        git_commit=commit,
-        git_dirty=dirty,
-        torch_version=torch.__version__,
-        numpy_version=numpy.__version__,
-        cpu_model=kernels.cpu_model(),
-        cpu_isa=kernels.cpu_isa(),
-        kernels=kernels.kernel_path(),
-    )
-
-
-def recipe_from_content(content: str) -> Recipe:
-    """Rebuild the recipe a run was queued with from its stored JSON (validated like a file)."""
-    try:
-        raw = json.loads(content)
-    except json.JSONDecodeError as e:
-        raise RecipeError(f"stored recipe is not valid JSON: {e}") from None
-    return Recipe.from_dict(raw, "<database>")
-
-
-# ------------------------------------------------------------------------------------------------
 # The worker side
 # ------------------------------------------------------------------------------------------------
 
@@ -377,7 +323,7 @@ class _Worker:
 
         torch.set_num_threads(1)
         self.store = self.db(lambda: Store.open(self.opts.url))
-        self.prov = provenance(self.opts.device)
+        self.prov = provenance.collect(self.opts.device)
         self.opts.checkpoint_dir.mkdir(parents=True, exist_ok=True)
         self.emit("started")
         try:

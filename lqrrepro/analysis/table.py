@@ -87,7 +87,7 @@ class TableSpec:
 def run_length_s(recipe: Recipe, env: str) -> float:
     """Learning seconds of one run of ``env``: learning episodes x steps x dt, or learning steps x dt."""
     task = recipe.task(env)
-    return run_length(task).expected_steps * task.control_step
+    return run_length(task).learning_time
 
 
 def parse_thresholds(items: list[str] | tuple[str, ...]) -> dict[str, float]:

@@ -87,7 +87,7 @@ def render_summary(p: SweepProgress) -> Text:
 
 def _progress_text(c: CohortProgress) -> str:
     slow = c.slowest
-    total = c.length.steps * c.length.control_step
+    total = c.length.learning_time
     return f"{slow.learning_time:,.0f}/{total:,.0f} s {c.fraction:4.0%}"
 
 
@@ -146,7 +146,7 @@ def render_runs(report: StatusReport, p: SweepProgress, width: int = 80) -> Grou
                    ("beat", "right")]  # fmt: skip
         rows = []
         for c in p.cohorts:
-            total = c.length.steps * c.length.control_step
+            total = c.length.learning_time
             for r in c.runs:
                 rate = "-" if r.rate is None else _count(r.rate)
                 learned = f"{r.learning_time:,.0f}/{total:,.0f} s"

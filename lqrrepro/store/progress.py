@@ -28,6 +28,7 @@ from typing import Any
 
 from sqlalchemy import and_, func, select
 
+from lqrrepro.recipe import RunLength, recipe_from_content, run_length
 from lqrrepro.store.models import RunModel, RunState, TestEpisodeModel
 from lqrrepro.store.store import FailedRun, RunFilter, Store
 
@@ -35,15 +36,6 @@ WINDOW_S = 300.0
 "the recent-rate window: the last 5 minutes of training"
 _TESTS_BACK = 50
 "test episodes read per running run, at most (the rate needs the last few)"
-
-
-@dataclass(frozen=True)
-class RunLength:
-    steps: int
-    "learning steps of one run"
-    episodes: int | None
-    "learning episodes, where the run length is counted in episodes"
-    control_step: float
 
 
 @dataclass(frozen=True)
@@ -81,7 +73,7 @@ class CohortProgress:
 
     @property
     def fraction(self) -> float:
-        return min(self.slowest.learning_steps / max(self.length.steps, 1), 1.0)
+        return min(self.slowest.learning_steps / max(self.length.expected_steps, 1), 1.0)
 
     @property
     def seed_rate(self) -> float | None:
@@ -105,11 +97,11 @@ class CohortProgress:
         per_seed = self.seed_rate
         if not per_seed:
             return None
-        return max(self.length.steps - self.slowest.learning_steps, 0) / per_seed
+        return max(self.length.expected_steps - self.slowest.learning_steps, 0) / per_seed
 
     @property
     def steps_left(self) -> int:
-        return sum(max(self.length.steps - r.learning_steps, 0) for r in self.runs)
+        return sum(max(self.length.expected_steps - r.learning_steps, 0) for r in self.runs)
 
 
 @dataclass(frozen=True)
@@ -160,9 +152,9 @@ class SweepProgress:
                     "seeds": list(c.seeds),
                     "worker": c.worker,
                     "host": c.host,
-                    "run_steps": c.length.steps,
-                    "run_episodes": c.length.episodes,
-                    "run_time_s": c.length.steps * c.length.control_step,
+                    "run_steps": c.length.expected_steps,
+                    "run_episodes": c.length.episodes or None,  # None: the run is counted in steps
+                    "run_time_s": c.length.learning_time,
                     "learning_steps": c.slowest.learning_steps,
                     "learning_episodes": c.slowest.learning_episodes,
                     "learning_time_s": c.slowest.learning_time,
@@ -176,19 +168,6 @@ class SweepProgress:
             ],  # fmt: skip
             "failed": [f.__dict__ for f in self.failed],
         }
-
-
-def run_length(recipe_content: str, env: str) -> RunLength:
-    """The run length of ``env`` under a stored recipe."""
-    from lqrrepro.work import recipe_from_content
-
-    cfg = recipe_from_content(recipe_content).task(env)
-    proto = cfg.protocol
-    if proto.learning_episodes > 0:
-        return RunLength(
-            proto.learning_episodes * cfg.steps_per_episode, proto.learning_episodes, cfg.control_step
-        )
-    return RunLength(proto.learning_steps, None, cfg.control_step)
 
 
 def recent_rate(tests: Sequence[tuple[int, float | None]], window_s: float = WINDOW_S) -> float | None:
@@ -238,10 +217,10 @@ def sweep_progress(store: Store, flt: RunFilter | None = None, *, window_s: floa
             content = contents[first]
             key = (hashlib.sha256(content.encode()).hexdigest(), env)
             if key not in lengths:
-                lengths[key] = run_length(content, env)
+                lengths[key] = run_length(recipe_from_content(content).task(env))
             length_of_cohort[cohort_key] = lengths[key]
             if state is RunState.queued:
-                queued_steps += int(n) * lengths[key].steps
+                queued_steps += int(n) * lengths[key].expected_steps
         running = s.execute(
             select(
                 RunModel.run_id, RunModel.run_key, RunModel.cohort_key, RunModel.recipe_name,

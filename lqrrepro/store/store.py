@@ -38,6 +38,7 @@ from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.engine import URL
 from sqlalchemy.orm import Session, defer, sessionmaker
 
+from lqrrepro.provenance import Provenance
 from lqrrepro.records import FLOAT_FIELDS, RECORD_FIELDS, TestRecord, column_name
 from lqrrepro.store.engine import display_url, make_engine, parse_url, prepare_database, session_scope
 from lqrrepro.store.errors import StoreError
@@ -76,23 +77,6 @@ class QueueResult:
     "new rows"
     existing: dict[str, int]
     "runs of the selection already in the database, by state"
-
-
-@dataclass(frozen=True)
-class Provenance:
-    """Where and with what an attempt runs (recorded per run in ``attempts``)."""
-
-    lqrrepro_version: str
-    python_version: str
-    device: str
-    git_commit: str | None = None
-    git_dirty: bool | None = None
-    torch_version: str | None = None
-    numpy_version: str | None = None
-    cpu_model: str | None = None
-    cpu_isa: str | None = None
-    kernels: str | None = None
-    "lqrrepro.kernels.kernel_path() of the worker"
 
 
 @dataclass(frozen=True)

@@ -53,6 +53,8 @@ from sqlalchemy import Boolean, Column, Enum, Float, Integer, delete, func, inse
 
 from lqrrepro import __version__
 from lqrrepro.paths import make_dir
+from lqrrepro.provenance import Provenance
+from lqrrepro.provenance import collect as collect_provenance
 from lqrrepro.store.errors import BadExport, StoreError
 from lqrrepro.store.frames import EPISODE_FRAME_COLUMNS, RUN_FRAME_COLUMNS
 from lqrrepro.store.models import (
@@ -64,7 +66,7 @@ from lqrrepro.store.models import (
     TestEpisodeModel,
     TraceModel,
 )
-from lqrrepro.store.store import Provenance, Store
+from lqrrepro.store.store import Store
 
 EXPORT_FORMAT = "lqrrepro-export"
 EXPORT_VERSION = 1
@@ -265,9 +267,7 @@ def export_dir(url: str, directory: Path, *, traces: str = "all") -> ExportRepor
               "data": row.data} for row in s.execute(select(d).order_by(d.c.run_id))),
         )  # fmt: skip
         source = store.url
-    from lqrrepro.work import provenance
-
-    prov = provenance("cpu")
+    prov = collect_provenance("cpu")
     manifest = {
         "format": EXPORT_FORMAT,
         "version": EXPORT_VERSION,
@@ -409,9 +409,7 @@ def import_dir(url: str, directory: Path, *, provenance: Provenance | None = Non
     """Merge the export in ``directory`` into the database at ``url`` (rules: the module docstring)."""
     manifest, source = read_export(directory)
     if provenance is None:
-        from lqrrepro.work import provenance as current
-
-        provenance = current("cpu")
+        provenance = collect_provenance("cpu")
     report = ImportReport()
     live = {RunState.queued, RunState.running}
     with Store.open(url) as store, store.session() as s:
