@@ -1,9 +1,12 @@
-"""Opening a database: URL checks, SQLite settings, schema creation and the session scope.
+"""Opening a database: URL checks, SQLite settings, error translation and the session scope.
 
 SQLite is configured for several writer processes on one machine: WAL, ``busy_timeout`` of 30 s,
 ``synchronous=NORMAL``, and every transaction started with ``BEGIN IMMEDIATE`` so that a reader never
 has to upgrade to a writer lock mid-transaction (the upgrade is what fails with "database is locked"
 regardless of the busy timeout). A SQLite file on a network filesystem is refused.
+
+The schema (its check, creation and upgrades) is :mod:`lqrrepro.store.migrate`'s, which builds on this
+module; nothing here imports it.
 """
 
 from __future__ import annotations
@@ -20,7 +23,6 @@ from sqlalchemy.engine import URL, make_url
 from sqlalchemy.exc import (
     ArgumentError,
     DBAPIError,
-    IntegrityError,
     NoSuchModuleError,
     OperationalError,
     SQLAlchemyError,
@@ -34,7 +36,6 @@ from lqrrepro.store.errors import (
     NetworkFilesystem,
     StoreError,
 )
-from lqrrepro.store.migrate import check_schema, create_schema, lock_schema, schema_state
 
 SQLITE_BUSY_TIMEOUT_MS = 30_000
 DISK_FULL_BYTES = 1 << 20
@@ -248,43 +249,3 @@ def session_scope(factory: sessionmaker[Session], where: str) -> Iterator[Sessio
 
 def sqlite_path(u: URL) -> Path | None:
     return Path(u.database).expanduser() if u.get_backend_name() == "sqlite" and u.database else None
-
-
-def prepare_database(u: URL, engine: Engine, *, create: bool) -> None:
-    """Check the schema version and, if ``create``, create the tables (safe under concurrent starts).
-
-    Nothing is written when the database is refused: a newer schema, or an older one that needs
-    ``lqrrepro db upgrade`` (see :mod:`lqrrepro.store.migrate`), is detected before any DDL.
-    """
-    where = display_url(u)
-    path = sqlite_path(u)
-    if path is not None:
-        if not path.exists() and not create:
-            raise DatabaseUnavailable(f"no database at {path}; queue runs first: lqrrepro --db {where} queue")
-        if not path.parent.is_dir():
-            raise DatabaseUnavailable(
-                f"cannot create database {path}: directory {path.parent} does not exist"
-            )
-        check_local_filesystem(path)
-    for attempt in range(5):
-        try:
-            with engine.begin() as conn:
-                lock_schema(conn)
-                state = schema_state(conn)
-                if not state.empty:
-                    check_schema(state, where)
-                    return
-                if not create:
-                    raise DatabaseUnavailable(
-                        f"database {where} has no lqrrepro tables; queue runs first: "
-                        f"lqrrepro --db {where} queue"
-                    )
-                create_schema(conn)
-            return
-        except (IntegrityError, OperationalError) as e:
-            # Another process created the schema between our check and our CREATE: look again.
-            if attempt == 4 or "already exists" not in str(e) and "UNIQUE" not in str(e).upper():
-                raise translate(e, where) from e
-            time.sleep(0.05 * (attempt + 1))
-        except SQLAlchemyError as e:
-            raise translate(e, where) from e

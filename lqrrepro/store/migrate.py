@@ -1,5 +1,9 @@
 """Schema versions and upgrades: lqrrepro's Alembic migrations (``store/migrations``), run in process.
 
+Every schema decision is here: :func:`prepare_database` (each ``Store.open``: check the version, create
+the tables of a new database), :func:`check_schema` (refuse a newer or not yet upgraded one) and
+:func:`upgrade` (``lqrrepro db upgrade``). It builds on :mod:`lqrrepro.store.engine`, never the reverse.
+
 Two records say which schema a database has, and both are written by every migration:
 
 * ``schema_version.version``: an integer, the number of the newest migration applied (1 for the
@@ -24,8 +28,17 @@ from pathlib import Path
 
 from sqlalchemy import Connection, Engine, inspect, select, text
 from sqlalchemy.engine import URL
+from sqlalchemy.exc import IntegrityError, OperationalError, SQLAlchemyError
 
 from lqrrepro import __version__
+from lqrrepro.store.engine import (
+    check_local_filesystem,
+    display_url,
+    make_engine,
+    parse_url,
+    sqlite_path,
+    translate,
+)
 from lqrrepro.store.errors import DatabaseUnavailable, SchemaTooNew, SchemaTooOld
 from lqrrepro.store.models import SCHEMA_REVISION, SCHEMA_VERSION, Base, SchemaVersionModel
 
@@ -150,6 +163,46 @@ def create_schema(conn: Connection) -> None:
     )
 
 
+def prepare_database(u: URL, engine: Engine, *, create: bool) -> None:
+    """Check the schema version and, if ``create``, create the tables (safe under concurrent starts).
+
+    Nothing is written when the database is refused: a newer schema, or an older one that needs
+    ``lqrrepro db upgrade`` (:func:`upgrade`), is detected before any DDL.
+    """
+    where = display_url(u)
+    path = sqlite_path(u)
+    if path is not None:
+        if not path.exists() and not create:
+            raise DatabaseUnavailable(f"no database at {path}; queue runs first: lqrrepro --db {where} queue")
+        if not path.parent.is_dir():
+            raise DatabaseUnavailable(
+                f"cannot create database {path}: directory {path.parent} does not exist"
+            )
+        check_local_filesystem(path)
+    for attempt in range(5):
+        try:
+            with engine.begin() as conn:
+                lock_schema(conn)
+                state = schema_state(conn)
+                if not state.empty:
+                    check_schema(state, where)
+                    return
+                if not create:
+                    raise DatabaseUnavailable(
+                        f"database {where} has no lqrrepro tables; queue runs first: "
+                        f"lqrrepro --db {where} queue"
+                    )
+                create_schema(conn)
+            return
+        except (IntegrityError, OperationalError) as e:
+            # Another process created the schema between our check and our CREATE: look again.
+            if attempt == 4 or "already exists" not in str(e) and "UNIQUE" not in str(e).upper():
+                raise translate(e, where) from e
+            time.sleep(0.05 * (attempt + 1))
+        except SQLAlchemyError as e:
+            raise translate(e, where) from e
+
+
 def _backup_sqlite(path: Path, version: int | None) -> Path:
     """A consistent copy of a SQLite file (the online backup API: safe while workers write)."""
     stamp = time.strftime("%Y%m%d-%H%M%S")
@@ -194,7 +247,7 @@ def upgrade(engine: Engine, u: URL, where: str, *, backup: bool = True) -> Upgra
         pass
     else:
         return UpgradeReport(before, before, None)
-    path = Path(u.database).expanduser() if u.get_backend_name() == "sqlite" and u.database else None
+    path = sqlite_path(u)
     copy = _backup_sqlite(path, before.version) if backup and path is not None else None
     with engine.begin() as conn:
         lock_schema(conn)
@@ -214,8 +267,6 @@ def upgrade(engine: Engine, u: URL, where: str, *, backup: bool = True) -> Upgra
 
 
 def _open_engine(url: str) -> tuple[URL, Engine, str]:
-    from lqrrepro.store.engine import check_local_filesystem, display_url, make_engine, parse_url, sqlite_path
-
     u = parse_url(url)
     where = display_url(u)
     path = sqlite_path(u)
@@ -228,10 +279,6 @@ def _open_engine(url: str) -> tuple[URL, Engine, str]:
 
 def database_schema(url: str) -> SchemaState:
     """The schema state of the database at ``url`` (any version; nothing is written)."""
-    from sqlalchemy.exc import SQLAlchemyError
-
-    from lqrrepro.store.engine import translate
-
     _, engine, where = _open_engine(url)
     try:
         with engine.connect() as conn:
@@ -244,10 +291,6 @@ def database_schema(url: str) -> SchemaState:
 
 def upgrade_database(url: str, *, backup: bool = True) -> UpgradeReport:
     """``lqrrepro db upgrade``: :func:`upgrade` the database at ``url``."""
-    from sqlalchemy.exc import SQLAlchemyError
-
-    from lqrrepro.store.engine import translate
-
     u, engine, where = _open_engine(url)
     try:
         return upgrade(engine, u, where, backup=backup)

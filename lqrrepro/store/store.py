@@ -40,8 +40,9 @@ from sqlalchemy.orm import Session, defer, sessionmaker
 
 from lqrrepro.provenance import Provenance
 from lqrrepro.records import FLOAT_FIELDS, RECORD_FIELDS, TestRecord, column_name
-from lqrrepro.store.engine import display_url, make_engine, parse_url, prepare_database, session_scope
+from lqrrepro.store.engine import display_url, make_engine, parse_url, session_scope
 from lqrrepro.store.errors import StoreError
+from lqrrepro.store.migrate import prepare_database
 from lqrrepro.store.models import (
     AttemptModel,
     DiagnosticModel,
