@@ -21,7 +21,6 @@ from typing import Any, Protocol
 import pandas as pd
 from sqlalchemy import ColumnElement, and_, select
 
-from lqrrepro.paths import make_dir
 from lqrrepro.recipe import Recipe
 from lqrrepro.records import RECORD_FIELDS, column_name
 from lqrrepro.store.errors import BadExport
@@ -270,17 +269,6 @@ def diagnostics(url: str, *, run_id: int | None = None) -> pd.DataFrame:
     return df
 
 
-def export_csv(url: str, directory: Path) -> tuple[Path, Path, int, int]:
-    """Write ``runs.csv`` and ``test_episodes.csv`` into ``directory``; (paths..., row counts)."""
-    runs = runs_frame(url)
-    episodes = test_episodes_frame(url)
-    make_dir(directory, f"export {directory}")
-    runs_path, episodes_path = directory / "runs.csv", directory / "test_episodes.csv"
-    runs.to_csv(runs_path, index=False)
-    episodes.to_csv(episodes_path, index=False)
-    return runs_path, episodes_path, len(runs), len(episodes)
-
-
 # ------------------------------------------------------------------------------------------------
 # The same frames from an export directory (``lqrrepro export``: runs.csv, test_episodes.csv,
 # traces.jsonl), with no database.
@@ -327,7 +315,7 @@ def read_export(directory: Path) -> tuple[pd.DataFrame, pd.DataFrame]:
     for column in ("grid_point", "last_error"):
         runs[column] = runs[column].astype(object).where(runs[column].notna(), None)
     runs = runs.sort_values("run_id", kind="stable").reset_index(drop=True)
-    if "run_key" not in episodes.columns:  # an export of frames.export_csv: the key from the run
+    if "run_key" not in episodes.columns:  # an older export (the two CSVs only): the key from the run
         episodes = episodes.merge(runs[["run_id", "run_key"]], on="run_id", how="left")
     episodes = episodes[[*EPISODE_FRAME_COLUMNS, "run_key"]]
     episodes = episodes.sort_values(["run_id", "test_index"], kind="stable").reset_index(drop=True)

@@ -29,11 +29,6 @@ from lqrrepro.recipe import Recipe, run_length
 from lqrrepro.store.errors import UnknownSelection
 from lqrrepro.store.store import RunFilter, RunSpec
 
-UPDATES_PER_CORE_SECOND = 250.0
-"""minibatch updates per second of one CPU core for a lone seed of the paper's (400, 300) networks,
-rounded from a measurement on a busy 2-core machine (DQN 210, DDPG 170 per s; in cohorts of 4 seeds
-780 and 430 per seed and s). For ``queue --dry-run`` estimates only: cohorts run several times faster."""
-
 
 @dataclass(frozen=True)
 class Selection:
@@ -68,10 +63,6 @@ class Estimate:
     @property
     def updates(self) -> int:
         return sum(g.updates * len(g.seeds) for g in self.groups)
-
-    @property
-    def core_hours(self) -> float:
-        return self.updates / UPDATES_PER_CORE_SECOND / 3600.0
 
 
 def parse_seeds(text: str) -> tuple[int, ...]:
