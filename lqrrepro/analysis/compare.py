@@ -80,7 +80,7 @@ from lqrrepro.analysis.stats import (
     higher_is_better,
     welch_p,
 )
-from lqrrepro.analysis.table import ENV_TITLES, format_mean_ci
+from lqrrepro.analysis.table import ENV_TITLES, format_mean_ci, tex_minus
 
 ALPHA = 0.05
 "the significance level of every claim test (95 %)"
@@ -730,10 +730,6 @@ def tex_escape(text: str) -> str:
     return s.replace("±", r"$\pm$").replace("†", r"$^\dagger$")
 
 
-def _tex_minus(s: str) -> str:
-    return ("$-$" + s[1:]) if s.startswith("-") and s != "-" else s
-
-
 _LATEX_VERDICTS: dict[str, str] = {
     CONSISTENT: "yes",
     INCONSISTENT: "\\textbf{no}",
@@ -804,8 +800,8 @@ def render_latex(c: Comparison) -> str:
                 om, oc = _ours(r0, "$^{{\\dagger{k}}}$")
                 pm, pc = format_mean_ci(r0.paper_mean, r0.paper_ci)
                 parts += [
-                    f"{_tex_minus(om)} $\\pm$ {oc}",
-                    f"{_tex_minus(pm)} $\\pm$ {pc}",
+                    f"{tex_minus(om)} $\\pm$ {oc}",
+                    f"{tex_minus(pm)} $\\pm$ {pc}",
                     _LATEX_VERDICTS[r0.verdict],
                 ]
             lines.append(" & ".join(parts) + " \\\\")
@@ -838,7 +834,7 @@ def render_latex(c: Comparison) -> str:
                     continue
                 left_out = int(r["n_left_out"].iloc[0])
                 counts = f"{r['n'].iloc[0]}" + (f"; {left_out}$^\\dagger$" if left_out else "")
-                parts.append(f"{_tex_minus(_num(r['tau'].iloc[0]))} ({counts})")
+                parts.append(f"{tex_minus(_num(r['tau'].iloc[0]))} ({counts})")
             lines.append(" & ".join(parts) + " \\\\")
     lines += ["\\bottomrule", "\\end{tabular}}", "\\end{table}", ""]
     # claims

@@ -28,7 +28,7 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch, Rectangle
 
-from lqrrepro.analysis.stats import PAPER_VARIANTS, AnalysisError, family, t_quantile
+from lqrrepro.analysis.stats import PAPER_VARIANTS, AnalysisError, column_mean_ci, family
 from lqrrepro.analysis.table import ENV_TITLES
 from lqrrepro.envs.registry import order_envs
 
@@ -137,13 +137,8 @@ def learning_curves(
         for k, (t, y) in enumerate(runs):
             inside = (grid >= t[0]) & (grid <= t[-1])
             ys[k, inside] = np.interp(grid[inside], t, y)
-        n = np.sum(~np.isnan(ys), axis=0)
-        filled = np.where(np.isnan(ys), 0.0, ys)
-        mean = filled.sum(axis=0) / np.maximum(n, 1)
-        dev2 = np.where(np.isnan(ys), 0.0, (ys - mean) ** 2).sum(axis=0)
-        sd = np.sqrt(dev2 / np.maximum(n - 1, 1))
-        tq = np.array([t_quantile(int(k)) if k >= 2 else 0.0 for k in n])
-        half = tq * sd / np.sqrt(np.maximum(n, 1))
+        mean, ci, n = column_mean_ci(ys)
+        half = np.where(n >= 2, ci, 0.0)  # one seed: a band of no width
         frame = pd.DataFrame({"variant": variant, "env": env, "time": grid, "mean": mean, "n": n})
         frame["lo"], frame["hi"] = mean - half, mean + half
         parts.append(frame.loc[n > 0, ["variant", "env", "time", "mean", "lo", "hi", "n"]])

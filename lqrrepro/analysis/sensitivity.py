@@ -278,14 +278,11 @@ def render_sensitivity(table: pd.DataFrame, fmt: str) -> str:
         lines = ["| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|"]
         lines += ["| " + " | ".join(row) + " |" for row in body]
         return "\n".join(lines) + "\n"
-    from lqrrepro.analysis.compare import tex_escape
-
-    def tex(cell: str) -> str:
-        return tex_escape(cell).replace("±", "$\\pm$").replace("†", "$^\\dagger$")
+    from lqrrepro.analysis.compare import tex_escape  # which writes ± and † as LaTeX too
 
     lines = ["\\begin{tabular}{lll" + "r" * (len(head) - 3) + "}", "\\hline"]
-    lines.append(" & ".join(tex(h) for h in head) + " \\\\")
+    lines.append(" & ".join(tex_escape(h) for h in head) + " \\\\")
     lines.append("\\hline")
-    lines += [" & ".join(tex(c) for c in row) + " \\\\" for row in body]
+    lines += [" & ".join(tex_escape(c) for c in row) + " \\\\" for row in body]
     lines += ["\\hline", "\\end{tabular}"]
     return "\n".join(lines) + "\n"

@@ -270,6 +270,14 @@ def t_quantile(n: int, confidence: float = CONFIDENCE) -> float:
     return float(sps.t.ppf(0.5 + confidence / 2, n - 1))
 
 
+def t_half_width(sd: float, n: int, confidence: float = CONFIDENCE) -> float:
+    """The Student-t half-width ``t_{n-1} * sd / sqrt(n)`` of the mean of ``n`` values whose sample
+    standard deviation (ddof 1) is ``sd``; NaN for ``n < 2`` (undefined). Every interval here is this."""
+    if n < 2:
+        return math.nan
+    return t_quantile(n, confidence) * sd / math.sqrt(n)
+
+
 def mean_ci(values: np.ndarray, confidence: float = CONFIDENCE) -> MeanCi:
     """Mean and Student-t half-width ``t_{n-1} * s / sqrt(n)`` (``s`` with ddof 1) of ``values``."""
     v = np.asarray(values, dtype=float)
@@ -279,7 +287,28 @@ def mean_ci(values: np.ndarray, confidence: float = CONFIDENCE) -> MeanCi:
     mean = float(v.mean())
     if n < 2:
         return MeanCi(mean, math.nan, n)
-    return MeanCi(mean, t_quantile(n, confidence) * float(v.std(ddof=1)) / math.sqrt(n), n)
+    return MeanCi(mean, t_half_width(float(v.std(ddof=1)), n, confidence), n)
+
+
+class ColumnMeanCi(NamedTuple):
+    mean: np.ndarray
+    "(T,) mean of each column over its values (0 where it has none)"
+    ci: np.ndarray
+    "(T,) Student-t half-width (NaN where a column has fewer than 2 values)"
+    n: np.ndarray
+    "(T,) int: values in each column"
+
+
+def column_mean_ci(values: np.ndarray, confidence: float = CONFIDENCE) -> ColumnMeanCi:
+    """:func:`mean_ci` of each column of ``values`` (K, T) at once, NaN marking a missing value: the
+    learning curves' band, where seeds (rows) cover different stretches of the time grid (columns)."""
+    missing = np.isnan(values)
+    n = np.sum(~missing, axis=0)
+    mean = np.where(missing, 0.0, values).sum(axis=0) / np.maximum(n, 1)
+    dev2 = np.where(missing, 0.0, (values - mean) ** 2).sum(axis=0)
+    sd = np.sqrt(dev2 / np.maximum(n - 1, 1))
+    ci = np.array([t_half_width(float(s), int(k), confidence) for s, k in zip(sd, n, strict=True)])
+    return ColumnMeanCi(mean, ci, n)
 
 
 def std_from_ci(ci: float, n: int, confidence: float = CONFIDENCE) -> float:

@@ -227,7 +227,7 @@ def _fmt_threshold(x: float) -> str:
 
 def caption_text(spec: TableSpec, cells: pd.DataFrame, bold: BoldRule, latex: bool) -> str:
     """The caption: what the numbers are, the thresholds, the seeds, the bold rule and the marks."""
-    minus = "$-$" if latex else "-"
+    minus = TEX_MINUS if latex else "-"
     pm = "$\\pm$" if latex else "±"
     dagger = "$^\\dagger$" if latex else "†"
     pct = "\\%" if latex else "%"
@@ -285,15 +285,21 @@ def _cell(cells: pd.DataFrame, variant: str, env: str, metric: str) -> pd.Series
     return hit.iloc[0]
 
 
-def _tex_num(s: str) -> str:
-    return s.replace("-", "$-$", 1) if s.startswith("-") and s != "-" else s
+TEX_MINUS = "$-$"
+"a minus sign in LaTeX text, where a bare hyphen would print as a hyphen"
+
+
+def tex_minus(s: str) -> str:
+    """A formatted number for LaTeX text: its leading minus as :data:`TEX_MINUS` (``"-"`` alone, an empty
+    cell, stays as it is)."""
+    return s.replace("-", TEX_MINUS, 1) if s.startswith("-") and s != "-" else s
 
 
 def _latex_cell(c: pd.Series) -> tuple[str, str]:
     mean, ci = format_mean_ci(float(c["mean"]), float(c["ci"]))
     if mean == "-":
         return "--", ""
-    m = _tex_num(mean)
+    m = tex_minus(mean)
     if bool(c["bold"]):
         m = f"\\textbf{{{m}}}"
     marks = ""
