@@ -1,10 +1,13 @@
-"""The record of one test episode, the one type it keeps from the learner to the analysis frames.
+"""The values the learner hands out: the record of one test episode, and a warning.
+
+A :class:`TestRecord` is the one type a test episode keeps from the learner to the analysis frames.
 
 The learner builds a :class:`TestRecord` per test episode (``lqrrepro.learn.cohort``), a sink writes it
 (``lqrrepro.learn.sink``: JSON lines; ``lqrrepro.store``: the ``test_episodes`` table, whose columns are
 these fields), and ``lqrrepro.store.frames`` reads the same names back. ``return`` is a Python keyword,
 so the field is ``return_`` and :meth:`TestRecord.row` names it ``return`` (JSON key and column), in one
-place. This module imports nothing, so every layer can use it.
+place. A :class:`LearnerWarning` names the seed it concerns as a field, so the worker pool notes it on
+that run's attempt without reading its text. This module imports nothing, so every layer can use it.
 """
 
 from __future__ import annotations
@@ -52,3 +55,18 @@ RECORD_FIELDS: tuple[str, ...] = tuple(f.name for f in dataclasses.fields(TestRe
 
 FLOAT_FIELDS: tuple[str, ...] = tuple(f.name for f in dataclasses.fields(TestRecord) if f.type == "float")
 "the float fields (a NaN is stored as NULL)"
+
+
+@dataclass(frozen=True)
+class LearnerWarning:
+    """Something the learner could not do and went on without: a checkpoint it could not read (the
+    run starts over) or write (training goes on from memory)."""
+
+    seed: int | None
+    "the seed (the run) it concerns; None: the whole cohort"
+    message: str
+    "what happened and what the learner did about it, without the seed"
+
+    def __str__(self) -> str:
+        """The line shown and noted on the attempt: ``seed 3: checkpoint ... not written (...); ...``."""
+        return self.message if self.seed is None else f"seed {self.seed}: {self.message}"

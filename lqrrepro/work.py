@@ -34,7 +34,6 @@ import multiprocessing as mp
 import os
 import pickle
 import platform
-import re
 import signal
 import threading
 import time
@@ -51,6 +50,7 @@ from lqrrepro.duration import parse_duration
 from lqrrepro.errors import LqrreproError
 from lqrrepro.paths import checkpoint_path, make_dir
 from lqrrepro.recipe import Recipe, recipe_from_content, run_length
+from lqrrepro.records import LearnerWarning
 from lqrrepro.store import Claim, ClaimableCohort, Store, sweep
 from lqrrepro.store.errors import DatabaseUnavailable, StoreError
 
@@ -254,7 +254,9 @@ class FencedSink:
     def _retry(self, write: Callable[[], Any]) -> Any:
         return retry_db(write, self._on_warning)
 
-    def _lose(self, run_ids: set[int]) -> None:
+    def lose(self, run_ids: set[int]) -> None:
+        """The leases of ``run_ids`` are lost (a write was refused, or the heartbeat no longer holds them):
+        report each once through ``on_lost``, and write nothing more for them."""
         with self._lock:  # the heartbeat thread and the learner both call this: report each run once
             new = run_ids - self.lost
             self.lost |= new
@@ -268,21 +270,21 @@ class FencedSink:
             if run_id not in self.lost:
                 by_run.setdefault(run_id, []).append(r)
         if by_run:
-            self._lose(self._retry(lambda: self.store.write_records(self.token, by_run)).rejected)
+            self.lose(self._retry(lambda: self.store.write_records(self.token, by_run)).rejected)
 
     def write_diagnostics(self, seed: int, diag: dict[str, Any]) -> None:
         run_id = self.run_of_seed[seed]
         if run_id not in self.lost and not self._retry(
             lambda: self.store.write_diagnostics(self.token, run_id, diag)
         ):
-            self._lose({run_id})
+            self.lose({run_id})
 
     def write_trace(self, seed: int, test_index: int, trace: dict[str, list]) -> None:
         run_id = self.run_of_seed[seed]
         if run_id not in self.lost and not self._retry(
             lambda: self.store.write_trace(self.token, run_id, test_index, trace)
         ):
-            self._lose({run_id})
+            self.lose({run_id})
 
 
 class _Worker:
@@ -442,12 +444,12 @@ class _Worker:
         run_of_seed = sink.run_of_seed
         noted: set[tuple[int, str]] = set()
 
-        def on_learner_warning(msg: str) -> None:
+        def on_learner_warning(w: LearnerWarning) -> None:
             # A learner warning (a checkpoint that could not be read or written) is shown and recorded
-            # once on the attempt of the run it names ("seed N: ..."), or of every run of the cohort.
+            # once on the attempt of the run of its seed, or of every run of the cohort.
+            msg = str(w)
             self.emit("warning", message=msg)
-            m = re.match(r"seed (-?\d+): ", msg)
-            targets = [run_of_seed[int(m.group(1))]] if m and int(m.group(1)) in run_of_seed else ids
+            targets = [run_of_seed[w.seed]] if w.seed in run_of_seed else ids
             targets = [i for i in targets if (i, msg) not in noted and i not in sink.lost]
             if targets:
                 noted.update((i, msg) for i in targets)
@@ -462,7 +464,7 @@ class _Worker:
                 except StoreError as e:  # the database is briefly unreachable: keep trying
                     self.emit("warning", message=f"heartbeat failed: {e}")
                     continue
-                sink._lose(set(ids) - held)
+                sink.lose(set(ids) - held)
 
         beater = threading.Thread(target=heartbeat, name="heartbeat", daemon=True)
         beater.start()
@@ -510,7 +512,7 @@ class _Worker:
             beat_stop.set()
             held = [i for i in ids if i not in sink.lost]
             tb = traceback.format_exc()
-            sink._retry(lambda: self.store.fail(claim.token, held, tb))
+            self.db(lambda: self.store.fail(claim.token, held, tb))
             self.emit("failed", run_ids=held, error=f"{type(e).__name__}: {e}".splitlines()[0])
             return
         finally:
@@ -518,11 +520,11 @@ class _Worker:
             beater.join(timeout=5)
 
         resumed = {run_of_seed[s]: bool(v) for s, v in result.resumed.items()}
-        sink._retry(lambda: self.store.mark_resumed(claim.token, resumed))
+        self.db(lambda: self.store.mark_resumed(claim.token, resumed))
         finished = [run_of_seed[s] for s, f in result.finished.items() if f]
         unfinished = [run_of_seed[s] for s, f in result.finished.items() if not f]
-        done = sink._retry(lambda: self.store.complete(claim.token, finished))
-        released = sink._retry(lambda: self.store.release(claim.token, unfinished))
+        done = self.db(lambda: self.store.complete(claim.token, finished))
+        released = self.db(lambda: self.store.release(claim.token, unfinished))
         if not self.opts.keep_checkpoints:
             keys = {r.run_id: r.run_key for r in claim.runs}
             for run_id in done.accepted:

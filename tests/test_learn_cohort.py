@@ -24,6 +24,7 @@ from lqrrepro.learn.evaluate import run_test_episodes
 from lqrrepro.learn.sink import ListSink
 from lqrrepro.learn.variants import UnknownVariant, parse_variant
 from lqrrepro.recipe import load_recipe
+from lqrrepro.records import LearnerWarning
 
 torch.set_num_threads(1)
 
@@ -165,12 +166,25 @@ def test_corrupt_or_foreign_checkpoint_is_reported_and_the_run_restarts(tmp_path
     warnings: list[str] = []
     sink = ListSink()
     result = train_cohort(
-        recipe, "DQN", "pendulum", [0, 1], sink, checkpoint_dir=tmp_path, on_warning=warnings.append
-    )
+        recipe, "DQN", "pendulum", [0, 1], sink, checkpoint_dir=tmp_path,
+        on_warning=lambda w: warnings.append(str(w)),  # a LearnerWarning; its text is what is shown
+    )  # fmt: skip
     assert len(result.warnings) == 2 and warnings == result.warnings
     assert "seed 0" in warnings[0] and "seed 1" in warnings[1] and "another" in warnings[1]
     assert result.resumed == {0: False, 1: False} and result.finished == {0: True, 1: True}
     assert returns(sink, 0) == returns(fresh, 0) and returns(sink, 1) == returns(fresh, 1)
+
+
+def test_a_learner_warning_names_its_seed_as_a_value(tmp_path):
+    """The worker pool notes a warning on the attempt of its seed's run from ``LearnerWarning.seed``,
+    without reading the seed out of the text."""
+    recipe = tiny("pendulum.protocol.learning_episodes=1")
+    (tmp_path / f"{recipe.run_key('DQN', 'pendulum', 3)}.pt").write_bytes(b"not a checkpoint")
+    got: list[LearnerWarning] = []
+    sink = ListSink()
+    train_cohort(recipe, "DQN", "pendulum", [2, 3], sink, checkpoint_dir=tmp_path, on_warning=got.append)
+    assert [w.seed for w in got] == [3]
+    assert got[0].message.startswith("checkpoint ") and str(got[0]) == f"seed 3: {got[0].message}"
 
 
 # ---- the CLI: SIGKILL after the first checkpoint, rerun, compare with an uninterrupted run ------------

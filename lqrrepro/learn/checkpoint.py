@@ -21,6 +21,7 @@ from lqrrepro.envs import Task
 from lqrrepro.learn.algorithm import CohortState, learner_tensors
 from lqrrepro.learn.replay import Replay
 from lqrrepro.paths import checkpoint_path
+from lqrrepro.records import LearnerWarning
 
 CHECKPOINT_FORMAT = 1
 
@@ -159,7 +160,7 @@ class CohortCheckpoints:
 
     def resume(
         self, state: CohortState, task: Task, capacity: int, device: str,
-        fresh: Callable[[int], CohortState], warn: Callable[[str], None],
+        fresh: Callable[[int], CohortState], warn: Callable[[LearnerWarning], None],
     ) -> list[bool]:  # fmt: skip
         """Load every seed's checkpoint into ``state``; -> per slot, whether it resumed.
 
@@ -180,7 +181,8 @@ class CohortCheckpoints:
                 replay_states[s] = ckpt["replay"]
                 resumed[s] = True
             except Exception as e:  # noqa: BLE001 - any unreadable checkpoint means: start over
-                warn(f"seed {seed}: checkpoint {path} is unusable ({type(e).__name__}: {e}); starting over")
+                why = f"checkpoint {path} is unusable ({type(e).__name__}: {e}); starting over"
+                warn(LearnerWarning(int(seed), why))
                 copy_slot(state, s, fresh(s), 0)
         if any(rs is not None for rs in replay_states):
             empty = Replay.empty(1, task.obs_dim, task.feature_dim, task.action_dim, capacity).seed_state(0)
@@ -190,7 +192,7 @@ class CohortCheckpoints:
             )  # fmt: skip
         return resumed
 
-    def save(self, state: CohortState, which: np.ndarray, warn: Callable[[str], None]) -> None:
+    def save(self, state: CohortState, which: np.ndarray, warn: Callable[[LearnerWarning], None]) -> None:
         """Write the checkpoints of the slots with ``which`` (S,) true. A full or failing disk is warned
         about and training goes on: the results still reach the sink, and the last good file is kept."""
         if self.directory is None:
@@ -200,5 +202,6 @@ class CohortCheckpoints:
             try:
                 write_atomic(seed_checkpoint(state, s, self.run_keys[s], self.variant, self.env), path)
             except OSError as e:
-                warn(f"seed {state.seeds[s]}: checkpoint {path} not written ({e.strerror or e}); "
-                     "the last good checkpoint is kept and training goes on")  # fmt: skip
+                why = (f"checkpoint {path} not written ({e.strerror or e}); "
+                       "the last good checkpoint is kept and training goes on")  # fmt: skip
+                warn(LearnerWarning(int(state.seeds[s]), why))

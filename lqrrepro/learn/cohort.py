@@ -46,6 +46,7 @@ from lqrrepro.learn.evaluate import TestEpisode, run_test_episodes
 from lqrrepro.learn.sink import Sink, TestRecord
 from lqrrepro.learn.variants import parse_variant
 from lqrrepro.recipe import Recipe, ReplayConfig, RunLength, run_length
+from lqrrepro.records import LearnerWarning
 
 __all__ = ["CohortProgress", "CohortResult", "flush_denormals", "train_cohort"]
 
@@ -57,7 +58,8 @@ class CohortResult:
     resumed: dict[int, bool]
     "seed -> continued from a checkpoint"
     warnings: list[str] = field(default_factory=list)
-    "checkpoints that could not be used (the run restarted from scratch) or written, and why"
+    """checkpoints that could not be used (the run restarted from scratch) or written, and why: the text
+    of each LearnerWarning ``on_warning`` received"""
     last_return: dict[int, float] = field(default_factory=dict)
     "seed -> return of its latest test episode (nan if none)"
 
@@ -101,7 +103,7 @@ def train_cohort(
     should_stop: Callable[[], bool] | None = None,
     on_progress: Callable[[CohortProgress], None] | None = None,
     checkpoint_interval_s: float | None = None,
-    on_warning: Callable[[str], None] | None = None,
+    on_warning: Callable[[LearnerWarning], None] | None = None,
     clock: Callable[[], float] = time.monotonic,
 ) -> CohortResult:
     """Train ``seeds`` of (recipe, variant, env) in lockstep; see the module docstring.
@@ -127,10 +129,10 @@ def train_cohort(
     )
     warnings: list[str] = []
 
-    def warn(msg: str) -> None:
-        warnings.append(msg)
+    def warn(w: LearnerWarning) -> None:
+        warnings.append(str(w))
         if on_warning is not None:
-            on_warning(msg)
+            on_warning(w)
 
     def fresh(s: int) -> CohortState:
         return new_cohort_state(algo, task, recipe, variant, env, [seeds[s]], device)
