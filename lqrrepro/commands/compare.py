@@ -5,13 +5,19 @@ from __future__ import annotations
 import typer
 
 from lqrrepro.commands._context import results
-from lqrrepro.commands._filters import FromExportOption, RiseAtOption, ThresholdOption, check_choice
+from lqrrepro.commands._options import (
+    FromExportOption,
+    RecipeOption,
+    RiseAtOption,
+    ThresholdOption,
+    check_choice,
+)
 from lqrrepro.recipe import load_recipe
 
 
 def compare(
     ctx: typer.Context,
-    recipe: str = typer.Option("paper", "--recipe", help="recipe name or .toml path"),
+    recipe: RecipeOption = "paper",
     fmt: str = typer.Option(
         "markdown", "--format", help="output format: markdown, latex, or csv (the cells, one row each)"
     ),

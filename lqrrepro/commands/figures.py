@@ -8,7 +8,7 @@ from typing import TYPE_CHECKING
 import typer
 
 from lqrrepro.commands._context import results
-from lqrrepro.commands._filters import FromExportOption
+from lqrrepro.commands._options import FromExportOption, RecipeOption
 from lqrrepro.paths import make_dir
 from lqrrepro.recipe import FlyerConfig, Recipe, load_recipe
 
@@ -76,7 +76,7 @@ def save_figure(fig: Figure, directory: Path, stem: str) -> list[Path]:
 
 def figures(
     ctx: typer.Context,
-    recipe: str = typer.Option("paper", "--recipe", help="recipe name or .toml path"),
+    recipe: RecipeOption = "paper",
     out: Path = typer.Option(Path("figures"), "--out", help="directory for the PDF and PNG files"),  # noqa: B008
     seed: int = typer.Option(0, "--seed", help="seed whose last test episode the state figures show"),
     from_export: FromExportOption = None,

@@ -7,6 +7,7 @@ from typing import Any
 import typer
 
 from lqrrepro.commands._context import db_url
+from lqrrepro.commands._options import EnvFilter, RecipeOption, SeedsFilter, SetOption, VariantFilter
 from lqrrepro.duration import format_duration
 from lqrrepro.errors import LqrreproError
 from lqrrepro.recipe import Recipe, load_recipe
@@ -19,10 +20,10 @@ DEFAULT_CALIBRATE_S = 3.0
 def queue(
     ctx: typer.Context,
     all_: bool = typer.Option(False, "--all", help="the recipe's whole sweep (variants x tasks x seeds)"),
-    recipe: str = typer.Option("paper", "--recipe", help="recipe file or name in recipes/"),
-    variant: list[str] = typer.Option([], "--variant", help="only this variant (repeatable)"),  # noqa: B008
-    env: list[str] = typer.Option([], "--env", help="only this task (repeatable)"),  # noqa: B008
-    seeds: str | None = typer.Option(None, "--seeds", help="seeds, e.g. 0-19 or 0,3,5-7"),
+    recipe: RecipeOption = "paper",
+    variant: VariantFilter = [],  # noqa: B006 - never mutated
+    env: EnvFilter = [],  # noqa: B006
+    seeds: SeedsFilter = None,
     dry_run: bool = typer.Option(
         False, "--dry-run", help="show what would be queued, its compute and the wall time of work -j JOBS"
     ),
@@ -38,7 +39,7 @@ def queue(
         help="--dry-run: seconds of training per algorithm and task to measure a rate the database "
         f"has none for (default {DEFAULT_CALIBRATE_S:g}; 0: none, those runs are left out of the estimate)",
     ),  # fmt: skip
-    set_: list[str] = typer.Option([], "--set", help="recipe override path.to.key=value (repeatable)"),  # noqa: B008
+    set_: SetOption = [],  # noqa: B006
     grid: list[str] = typer.Option(  # noqa: B008
         [],
         "--grid",
@@ -82,8 +83,8 @@ def queue(
     shape = " x ".join(f"{n} {word}{'' if n == 1 else 's'}" for n, word in dims) + f" = {len(specs)} runs"
     if dry_run:
         typer.echo(f"Would queue recipe {r.name} ({r.source}): {shape}")
-        for point in points:
-            est = sweep.estimate(r.replace(point) if point else r, selection)
+        ests = [sweep.estimate(r.replace(p) if p else r, selection) for p in points]
+        for point, est in zip(points, ests, strict=True):
             if grid:
                 typer.echo(f"grid point {sweep.grid_point_json(point) or '(the recipe itself)'}:")
             for g in est.groups:
@@ -91,7 +92,6 @@ def queue(
                     f"  {g.variant:<15} {g.env:<9} seeds {sweep.format_seeds(g.seeds):<8} "
                     f"{len(g.seeds):>3} runs x {g.learning_steps:,} learning steps"
                 )
-        ests = [sweep.estimate(r.replace(p) if p else r, selection) for p in points]
         steps = sum(e.learning_steps for e in ests)
         updates = sum(e.updates for e in ests)
         typer.echo(f"Compute: {steps:,} learning steps, {updates:,} minibatch updates")

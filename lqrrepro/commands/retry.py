@@ -5,7 +5,7 @@ from __future__ import annotations
 import typer
 
 from lqrrepro.commands._context import db_url
-from lqrrepro.commands._filters import EnvFilter, RecipeFilter, SeedsFilter, VariantFilter
+from lqrrepro.commands._options import EnvFilter, RecipeFilter, SeedsFilter, VariantFilter
 from lqrrepro.store import RunState, Store, sweep
 
 

@@ -6,6 +6,7 @@ import json
 
 import typer
 
+from lqrrepro.commands._options import RecipeOption, SetOption
 from lqrrepro.recipe import TASK_HELP, load_recipe
 
 
@@ -14,10 +15,8 @@ def rollout(
     controller: str = typer.Option(
         "lqr", "--controller", help="controller: zero or lqr (the known-model LQR)"
     ),
-    overrides: list[str] = typer.Option(  # noqa: B008
-        [], "--set", help="recipe override path.to.key=value (repeatable)"
-    ),
-    recipe: str = typer.Option("paper", "--recipe", help="recipe name or .toml path"),
+    overrides: SetOption = [],  # noqa: B006 - never mutated
+    recipe: RecipeOption = "paper",
     as_json: bool = typer.Option(False, "--json", help="print one JSON object"),
 ) -> None:
     """Run one test episode from the task's test start with a fixed controller; print return and steps.

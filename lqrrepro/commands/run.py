@@ -10,36 +10,19 @@ from typing import Any
 
 import typer
 
+from lqrrepro.commands._options import RecipeOption, SeedsOption, SetOption
 from lqrrepro.errors import LqrreproError
-from lqrrepro.learn.sink import JsonlSink, ListSink, Sink, TestRecord, read_jsonl_records
+from lqrrepro.learn.sink import JsonlSink, ListSink, Sink, read_jsonl_records
 from lqrrepro.learn.variants import VARIANTS, parse_variant
 from lqrrepro.paths import make_dir
 from lqrrepro.recipe import TASK_HELP, load_recipe
 from lqrrepro.store.sweep import parse_seeds
 
 
-class _TeeSink:
-    """Forwards to a sink and keeps this session's records for the summary."""
-
-    def __init__(self, inner: Sink) -> None:
-        self.inner = inner
-        self.records: list[TestRecord] = []
-
-    def write_records(self, records: list[TestRecord]) -> None:
-        self.records.extend(records)
-        self.inner.write_records(records)
-
-    def write_diagnostics(self, seed: int, diag: dict[str, Any]) -> None:
-        self.inner.write_diagnostics(seed, diag)
-
-    def write_trace(self, seed: int, test_index: int, trace: dict[str, list]) -> None:
-        self.inner.write_trace(seed, test_index, trace)
-
-
 def run(
     variant: str = typer.Argument(..., help=f"variant: {', '.join(VARIANTS)}"),
     env: str = typer.Argument(..., help=TASK_HELP),
-    seeds: str = typer.Option("0-9", "--seeds", help="seeds, e.g. 0-9, 7 or 0,3,5-6"),
+    seeds: SeedsOption = "0-9",
     episodes: int | None = typer.Option(None, "--episodes", help="run length in learning episodes"),
     steps: int | None = typer.Option(None, "--steps", help="run length in learning steps"),
     out: Path | None = typer.Option(None, "--out", help="append test-episode records to this .jsonl"),  # noqa: B008
@@ -47,10 +30,8 @@ def run(
         None, "--checkpoint-dir", help="resume from and write checkpoints here (one .pt per run)"
     ),
     device: str = typer.Option("cpu", "--device", help="cpu or cuda"),
-    overrides: list[str] = typer.Option(  # noqa: B008
-        [], "--set", help="recipe override path.to.key=value (repeatable)"
-    ),
-    recipe: str = typer.Option("paper", "--recipe", help="recipe name or .toml path"),
+    overrides: SetOption = [],  # noqa: B006 - never mutated
+    recipe: RecipeOption = "paper",
     quiet: bool = typer.Option(False, "--quiet", help="no progress bar"),
 ) -> None:
     """Train seeds of one variant on one task in lockstep; write test records; print a summary.
@@ -64,9 +45,9 @@ def run(
     lqrrepro run DQN pendulum --seeds 0-4 --out dqn.jsonl --checkpoint-dir ckpt
     lqrrepro run DDPG pendulum --seeds 7 --episodes 50 --set protocol.checkpoint_interval_s=60
     """
-    import numpy as np
     import torch
 
+    from lqrrepro.analysis.run_summary import seed_summaries
     from lqrrepro.analysis.stats import rise_rule
     from lqrrepro.learn.cohort import CohortProgress, train_cohort
 
@@ -100,8 +81,8 @@ def run(
         make_dir(checkpoint_dir, f"--checkpoint-dir {checkpoint_dir}")
     torch.set_num_threads(1)
 
-    base: Sink = JsonlSink(out, extra={"variant": v.name, "env": env}) if out is not None else ListSink()
-    sink = _TeeSink(base)
+    memory = ListSink()  # keeps the records where no --out file does
+    sink: Sink = JsonlSink(out, extra={"variant": v.name, "env": env}) if out is not None else memory
 
     stop = {"flag": False}
 
@@ -109,12 +90,11 @@ def run(
         stop["flag"] = True
 
     previous = {sig: signal.signal(sig, _on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
-    warnings: list[str] = []
     try:
         if quiet:
             result = train_cohort(
                 rec, v.name, env, seed_list, sink, checkpoint_dir=checkpoint_dir, device=device,
-                should_stop=lambda: stop["flag"], on_warning=warnings.append,
+                should_stop=lambda: stop["flag"],
             )  # fmt: skip
         else:
             from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
@@ -147,42 +127,23 @@ def run(
 
                 result = train_cohort(
                     rec, v.name, env, seed_list, sink, checkpoint_dir=checkpoint_dir, device=device,
-                    should_stop=lambda: stop["flag"], on_progress=on_progress, on_warning=warnings.append,
+                    should_stop=lambda: stop["flag"], on_progress=on_progress,
                 )  # fmt: skip
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
 
-    for w in warnings:
+    for w in result.warnings:
         typer.echo(f"Warning: {w}", err=True)
-    # per-seed summary over every record of the run (earlier sessions too, when --out has them)
-    by_seed: dict[int, dict[int, tuple[float, float, int]]] = {s: {} for s in seed_list}
-    if out is not None and out.exists():
-        for (seed, index), obj in read_jsonl_records(out).items():
-            if seed in by_seed and obj.get("variant") == v.name and obj.get("env") == env:
-                by_seed[seed][index] = (obj["learning_time"], obj["return"], obj["steps"])
-    for r in sink.records:
-        by_seed[r.seed][r.test_index] = (r.learning_time, r.return_, r.steps)
+    # Per seed, over every record of the run: a JsonlSink's file holds this session's records (each
+    # (seed, test_index) once, the latest) and earlier sessions' of the same file.
+    if out is not None:
+        rows: list[dict[str, Any]] = list(read_jsonl_records(out).values()) if out.exists() else []
+    else:
+        rows = [{**r.row(), "variant": v.name, "env": env} for r in memory.records]
     rule = rise_rule(rec, env)
-    for seed in seed_list:
-        rows = [by_seed[seed][i] for i in sorted(by_seed[seed])]
-        state = "finished" if result.finished[seed] else "stopped"
-        resumed = ", resumed" if result.resumed[seed] else ""
-        if not rows:
-            typer.echo(f"seed {seed}: no test episode yet ({state}{resumed})")
-            continue
-        times, returns, lengths = zip(*rows, strict=True)
-        rise = rule.rise(np.asarray(times), np.asarray(returns), math.inf, steps=np.asarray(lengths))
-        rose = (
-            f"rose at {rise.time:.0f} s"
-            if not rise.censored
-            else f"did not rise above {rule.threshold:g}"
-            + (f" in {rule.full_episode_steps}-step episodes" if rule.full_episode_steps else "")
-        )
-        last_time, last_return, _ = rows[-1]
-        typer.echo(
-            f"seed {seed}: last test {last_return:.2f} after {last_time:.0f} s; {rose} ({state}{resumed})"
-        )
+    for summary in seed_summaries(rule, v.name, env, seed_list, result.finished, result.resumed, rows):
+        typer.echo(summary.line)
     if not all(result.finished.values()):
         typer.echo(
             "stopped: checkpoints written" if checkpoint_dir is not None else "stopped (no --checkpoint-dir)"

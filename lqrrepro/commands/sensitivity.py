@@ -5,18 +5,26 @@ from __future__ import annotations
 import typer
 
 from lqrrepro.commands._context import results
-from lqrrepro.commands._filters import FromExportOption, RiseAtOption, ThresholdOption, check_choice
+from lqrrepro.commands._options import (
+    EnvFilter,
+    FromExportOption,
+    RecipeOption,
+    RiseAtOption,
+    ThresholdOption,
+    VariantFilter,
+    check_choice,
+)
 from lqrrepro.recipe import load_recipe
 
 
 def sensitivity(
     ctx: typer.Context,
-    recipe: str = typer.Option("paper", "--recipe", help="recipe name or .toml path"),
+    recipe: RecipeOption = "paper",
     key: str = typer.Option(
         ..., "--key", help="the grid key, e.g. ddpg.actor_learning_rate (KEY1:KEY2 joint)"
     ),
-    variant: list[str] = typer.Option([], "--variant", help="only this variant (repeatable)"),  # noqa: B008
-    env: list[str] = typer.Option([], "--env", help="only this task (repeatable)"),  # noqa: B008
+    variant: VariantFilter = [],  # noqa: B006 - never mutated
+    env: EnvFilter = [],  # noqa: B006
     fmt: str = typer.Option("markdown", "--format", help="output format: markdown, csv or latex"),
     rise_at: RiseAtOption = None,
     threshold: ThresholdOption = [],  # noqa: B006

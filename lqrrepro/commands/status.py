@@ -12,7 +12,7 @@ from rich.table import Table
 from rich.text import Text
 
 from lqrrepro.commands._context import db_url
-from lqrrepro.commands._filters import EnvFilter, RecipeFilter, VariantFilter
+from lqrrepro.commands._options import EnvFilter, RecipeFilter, VariantFilter
 from lqrrepro.duration import format_compact
 from lqrrepro.store import FailedRun, RunState, StatusReport, Store, sweep
 from lqrrepro.store.progress import CohortProgress, SweepProgress, sweep_progress

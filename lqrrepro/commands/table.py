@@ -8,7 +8,13 @@ import typer
 
 from lqrrepro.analysis import FORMATS
 from lqrrepro.commands._context import results
-from lqrrepro.commands._filters import FromExportOption, RiseAtOption, ThresholdOption, check_choice
+from lqrrepro.commands._options import (
+    FromExportOption,
+    RecipeOption,
+    RiseAtOption,
+    ThresholdOption,
+    check_choice,
+)
 from lqrrepro.recipe import load_recipe
 
 if TYPE_CHECKING:
@@ -17,7 +23,7 @@ if TYPE_CHECKING:
 
 def table(
     ctx: typer.Context,
-    recipe: str = typer.Option("paper", "--recipe", help="recipe name or .toml path"),
+    recipe: RecipeOption = "paper",
     fmt: str = typer.Option("latex", "--format", help=f"output format: {', '.join(FORMATS)}"),
     bold: str = typer.Option("ci", "--bold", help="bold rule: ci (inside the best row's CI) or welch"),
     allow_partial: bool = typer.Option(

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import typer
 
-from lqrrepro.commands._filters import EnvFilter, VariantFilter, check_choice
+from lqrrepro.commands._options import EnvFilter, VariantFilter, check_choice
 from lqrrepro.verify import DEFAULT_RUNS, DEFAULT_TESTS
 
 FORMATS = ("text", "json")
