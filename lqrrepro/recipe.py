@@ -249,6 +249,22 @@ def run_length(task: TaskConfig) -> RunLength:
     return RunLength(0, p.learning_steps, p.learning_steps, task.control_step)
 
 
+def run_length_overrides(env: str, *, episodes: int | None = None, steps: int | None = None) -> list[str]:
+    """The ``--set`` items that give a run of ``env`` ``episodes`` learning episodes or ``steps`` learning
+    steps (``lqrrepro run --episodes/--steps``; neither: none). Both, or a count below 1, is a one-line
+    :class:`RecipeError`."""
+    if episodes is not None and steps is not None:
+        raise RecipeError("give --episodes or --steps, not both")
+    for flag, value in (("--episodes", episodes), ("--steps", steps)):
+        if value is not None and value < 1:
+            raise RecipeError(f"{flag} {value}: the run length must be a positive integer, e.g. {flag} 100")
+    if episodes is not None:
+        return [f"{env}.protocol.learning_episodes={episodes}", f"{env}.protocol.learning_steps=0"]
+    if steps is not None:
+        return [f"{env}.protocol.learning_steps={steps}", f"{env}.protocol.learning_episodes=0"]
+    return []
+
+
 def _check_task(task: TaskConfig, source: str, prefix: str) -> None:
     """What a task section's types cannot say: one run length, one discretisation count per action."""
     p, where = task.protocol, f"{prefix}protocol"

@@ -8,6 +8,7 @@ learning_time, return``); nothing here reads the database or writes files (the c
 - :mod:`lqrrepro.analysis.table`: Table 1 in the paper's layout as LaTeX, Markdown or CSV.
 - :mod:`lqrrepro.analysis.compare`: ours vs the published table; the paper's claims as data, decided.
 - :mod:`lqrrepro.analysis.figures`: Figure 3 (learning curves) and Figures 1-2 (2d-flyer state evolution).
+- :mod:`lqrrepro.analysis.run_summary`: the per-seed lines ``lqrrepro run`` prints (last test, rise).
 
 This package module itself imports nothing, so the CLI can name the table formats without pandas.
 """

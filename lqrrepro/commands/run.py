@@ -15,7 +15,7 @@ from lqrrepro.errors import LqrreproError
 from lqrrepro.learn.sink import JsonlSink, ListSink, Sink, read_jsonl_records
 from lqrrepro.learn.variants import VARIANTS, parse_variant
 from lqrrepro.paths import make_dir
-from lqrrepro.recipe import TASK_HELP, load_recipe
+from lqrrepro.recipe import TASK_HELP, load_recipe, run_length_overrides
 from lqrrepro.store.sweep import parse_seeds
 
 
@@ -55,21 +55,12 @@ def run(
     from lqrrepro.envs.registry import require_env
 
     require_env(load_recipe(recipe, overrides), env)  # before the run length is set on its section
-    if episodes is not None and steps is not None:
-        raise LqrreproError("give --episodes or --steps, not both")
-    for flag, value in (("--episodes", episodes), ("--steps", steps)):
-        if value is not None and value < 1:
-            raise LqrreproError(f"{flag} {value}: the run length must be a positive integer, e.g. {flag} 100")
+    length = run_length_overrides(env, episodes=episodes, steps=steps)
     if device not in ("cpu", "cuda"):
         raise LqrreproError(f"unknown --device {device!r}; valid: cpu, cuda")
     if device == "cuda" and not torch.cuda.is_available():
         raise LqrreproError("--device cuda: no CUDA device is available; use --device cpu")
-    extra = list(overrides)
-    if episodes is not None:
-        extra += [f"{env}.protocol.learning_episodes={episodes}", f"{env}.protocol.learning_steps=0"]
-    if steps is not None:
-        extra += [f"{env}.protocol.learning_steps={steps}", f"{env}.protocol.learning_episodes=0"]
-    rec = load_recipe(recipe, extra)
+    rec = load_recipe(recipe, [*overrides, *length])
     seed_list = list(parse_seeds(seeds))
     if out is not None:
         if out.is_dir():
