@@ -147,21 +147,6 @@ class RunFilter:
 
 
 @dataclass(frozen=True)
-class RunningRun:
-    run_id: int
-    variant: str
-    env: str
-    seed: int
-    attempts: int
-    worker: str
-    host: str
-    learning_time: float | None
-    test_index: int | None
-    heartbeat_age_s: float | None
-    lease_left_s: float | None
-
-
-@dataclass(frozen=True)
 class FailedRun:
     run_id: int
     variant: str
@@ -176,7 +161,6 @@ class FailedRun:
 class StatusReport:
     counts: dict[tuple[str, str], dict[str, int]]
     "(variant, env) -> state -> runs"
-    running: list[RunningRun]
     failed: list[FailedRun]
 
     def totals(self) -> dict[str, int]:
@@ -758,7 +742,6 @@ class Store:
     def status(self, flt: RunFilter | None = None, *, max_failed: int = 50) -> StatusReport:
         where = (flt or RunFilter()).clause()
         with self.session(write=False) as s:
-            now = float(s.execute(select(self._now())).scalar_one())
             counts: dict[tuple[str, str], dict[str, int]] = {}
             for variant, env, state, n in s.execute(
                 select(RunModel.variant, RunModel.env, RunModel.state, func.count())
@@ -766,27 +749,6 @@ class Store:
                 .group_by(RunModel.variant, RunModel.env, RunModel.state)
             ):
                 counts.setdefault((variant, env), {})[state.value] = int(n)
-            running = [
-                RunningRun(
-                    run_id=r.run_id,
-                    variant=r.variant,
-                    env=r.env,
-                    seed=r.seed,
-                    attempts=r.attempts,
-                    worker=r.worker or "?",
-                    host=r.host or "?",
-                    learning_time=r.learning_time,
-                    test_index=r.test_index,
-                    heartbeat_age_s=None if r.heartbeat_at is None else now - r.heartbeat_at,
-                    lease_left_s=None if r.lease_expires is None else r.lease_expires - now,
-                )
-                for r in s.execute(
-                    select(RunModel)
-                    .options(defer(RunModel.recipe_content))
-                    .where(where, RunModel.state == RunState.running)
-                    .order_by(RunModel.run_id)
-                ).scalars()
-            ]
             failed = [
                 FailedRun(
                     r.run_id, r.variant, r.env, r.seed, r.attempts, r.max_attempts, _first_line(r.last_error)
@@ -799,7 +761,7 @@ class Store:
                     .limit(max_failed)
                 ).scalars()
             ]
-        return StatusReport(counts=counts, running=running, failed=failed)
+        return StatusReport(counts=counts, failed=failed)
 
     def retry(
         self, flt: RunFilter, *, states: Sequence[RunState], max_attempts: int | None = None
