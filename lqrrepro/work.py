@@ -30,14 +30,11 @@ The pool reports to its caller through :class:`PoolEvent` callbacks; it never pr
 
 from __future__ import annotations
 
-import json
 import multiprocessing as mp
 import os
 import pickle
 import platform
-import re
 import signal
-import subprocess
 import threading
 import time
 import traceback
@@ -48,11 +45,13 @@ from multiprocessing.connection import wait as wait_connections
 from pathlib import Path
 from typing import Any
 
-from lqrrepro import __version__
+from lqrrepro import provenance
+from lqrrepro.duration import parse_duration
 from lqrrepro.errors import LqrreproError
 from lqrrepro.paths import checkpoint_path, make_dir
-from lqrrepro.recipe import Recipe, RecipeError, run_length
-from lqrrepro.store import Claim, ClaimableCohort, Provenance, Store, sweep
+from lqrrepro.recipe import Recipe, recipe_from_content, run_length
+from lqrrepro.records import LearnerWarning
+from lqrrepro.store import Claim, ClaimableCohort, Store, sweep
 from lqrrepro.store.errors import DatabaseUnavailable, StoreError
 
 DEFAULT_LEASE_S = 60.0
@@ -157,12 +156,12 @@ class WorkerView:
 
 def budget_deadline(for_: str | None, until: str | None, now: float) -> float | None:
     """The Unix time ``work --for DURATION`` or ``--until TIME`` stops at, from ``now``; None for neither.
-    A bad value, or both, is a :class:`WorkError` naming it (:func:`sweep.parse_duration`,
+    A bad value, or both, is a :class:`WorkError` naming it (:func:`lqrrepro.duration.parse_duration`,
     :func:`sweep.parse_until`)."""
     if for_ is not None and until is not None:
         raise WorkError(f"--for {for_} --until {until}: give one of them (a duration or a time to stop at)")
     if for_ is not None:
-        return now + sweep.parse_duration(for_, "--for")
+        return now + parse_duration(for_, "--for")
     if until is not None:
         return sweep.parse_until(until, now, "--until")
     return None
@@ -226,58 +225,6 @@ def budget_fit(
 
 
 # ------------------------------------------------------------------------------------------------
-# Provenance
-# ------------------------------------------------------------------------------------------------
-
-
-def _git(root: Path, *args: str) -> str | None:
-    try:
-        out = subprocess.run(
-            ["git", "-C", str(root), *args], capture_output=True, text=True, timeout=10, check=True
-        )
-    except (OSError, subprocess.SubprocessError):
-        return None
-    return out.stdout.strip()
-
-
-def provenance(device: str) -> Provenance:
-    """Versions, the CPU and the kernels' code path, and, when lqrrepro runs from a git checkout, its
-    commit and dirty flag."""
-    import numpy
-    import torch
-
-    from lqrrepro import kernels
-
-    root = Path(__file__).resolve().parent.parent
-    commit = dirty = None
-    if (root / ".git").exists():
-        commit = _git(root, "rev-parse", "HEAD")
-        status = _git(root, "status", "--porcelain", "--untracked-files=no")
-        dirty = None if status is None else bool(status)
-    return Provenance(
-        lqrrepro_version=__version__,
-        python_version=platform.python_version(),
-        device=device,
-        git_commit=commit,
-        git_dirty=dirty,
-        torch_version=torch.__version__,
-        numpy_version=numpy.__version__,
-        cpu_model=kernels.cpu_model(),
-        cpu_isa=kernels.cpu_isa(),
-        kernels=kernels.kernel_path(),
-    )
-
-
-def recipe_from_content(content: str) -> Recipe:
-    """Rebuild the recipe a run was queued with from its stored JSON (validated like a file)."""
-    try:
-        raw = json.loads(content)
-    except json.JSONDecodeError as e:
-        raise RecipeError(f"stored recipe is not valid JSON: {e}") from None
-    return Recipe.from_dict(raw, "<database>")
-
-
-# ------------------------------------------------------------------------------------------------
 # The worker side
 # ------------------------------------------------------------------------------------------------
 
@@ -307,7 +254,9 @@ class FencedSink:
     def _retry(self, write: Callable[[], Any]) -> Any:
         return retry_db(write, self._on_warning)
 
-    def _lose(self, run_ids: set[int]) -> None:
+    def lose(self, run_ids: set[int]) -> None:
+        """The leases of ``run_ids`` are lost (a write was refused, or the heartbeat no longer holds them):
+        report each once through ``on_lost``, and write nothing more for them."""
         with self._lock:  # the heartbeat thread and the learner both call this: report each run once
             new = run_ids - self.lost
             self.lost |= new
@@ -321,21 +270,21 @@ class FencedSink:
             if run_id not in self.lost:
                 by_run.setdefault(run_id, []).append(r)
         if by_run:
-            self._lose(self._retry(lambda: self.store.write_records(self.token, by_run)).rejected)
+            self.lose(self._retry(lambda: self.store.write_records(self.token, by_run)).rejected)
 
     def write_diagnostics(self, seed: int, diag: dict[str, Any]) -> None:
         run_id = self.run_of_seed[seed]
         if run_id not in self.lost and not self._retry(
             lambda: self.store.write_diagnostics(self.token, run_id, diag)
         ):
-            self._lose({run_id})
+            self.lose({run_id})
 
     def write_trace(self, seed: int, test_index: int, trace: dict[str, list]) -> None:
         run_id = self.run_of_seed[seed]
         if run_id not in self.lost and not self._retry(
             lambda: self.store.write_trace(self.token, run_id, test_index, trace)
         ):
-            self._lose({run_id})
+            self.lose({run_id})
 
 
 class _Worker:
@@ -376,7 +325,7 @@ class _Worker:
 
         torch.set_num_threads(1)
         self.store = self.db(lambda: Store.open(self.opts.url))
-        self.prov = provenance(self.opts.device)
+        self.prov = provenance.collect(self.opts.device)
         self.opts.checkpoint_dir.mkdir(parents=True, exist_ok=True)
         self.emit("started")
         try:
@@ -495,12 +444,12 @@ class _Worker:
         run_of_seed = sink.run_of_seed
         noted: set[tuple[int, str]] = set()
 
-        def on_learner_warning(msg: str) -> None:
+        def on_learner_warning(w: LearnerWarning) -> None:
             # A learner warning (a checkpoint that could not be read or written) is shown and recorded
-            # once on the attempt of the run it names ("seed N: ..."), or of every run of the cohort.
+            # once on the attempt of the run of its seed, or of every run of the cohort.
+            msg = str(w)
             self.emit("warning", message=msg)
-            m = re.match(r"seed (-?\d+): ", msg)
-            targets = [run_of_seed[int(m.group(1))]] if m and int(m.group(1)) in run_of_seed else ids
+            targets = [run_of_seed[w.seed]] if w.seed in run_of_seed else ids
             targets = [i for i in targets if (i, msg) not in noted and i not in sink.lost]
             if targets:
                 noted.update((i, msg) for i in targets)
@@ -515,7 +464,7 @@ class _Worker:
                 except StoreError as e:  # the database is briefly unreachable: keep trying
                     self.emit("warning", message=f"heartbeat failed: {e}")
                     continue
-                sink._lose(set(ids) - held)
+                sink.lose(set(ids) - held)
 
         beater = threading.Thread(target=heartbeat, name="heartbeat", daemon=True)
         beater.start()
@@ -563,7 +512,7 @@ class _Worker:
             beat_stop.set()
             held = [i for i in ids if i not in sink.lost]
             tb = traceback.format_exc()
-            sink._retry(lambda: self.store.fail(claim.token, held, tb))
+            self.db(lambda: self.store.fail(claim.token, held, tb))
             self.emit("failed", run_ids=held, error=f"{type(e).__name__}: {e}".splitlines()[0])
             return
         finally:
@@ -571,11 +520,11 @@ class _Worker:
             beater.join(timeout=5)
 
         resumed = {run_of_seed[s]: bool(v) for s, v in result.resumed.items()}
-        sink._retry(lambda: self.store.mark_resumed(claim.token, resumed))
+        self.db(lambda: self.store.mark_resumed(claim.token, resumed))
         finished = [run_of_seed[s] for s, f in result.finished.items() if f]
         unfinished = [run_of_seed[s] for s, f in result.finished.items() if not f]
-        done = sink._retry(lambda: self.store.complete(claim.token, finished))
-        released = sink._retry(lambda: self.store.release(claim.token, unfinished))
+        done = self.db(lambda: self.store.complete(claim.token, finished))
+        released = self.db(lambda: self.store.release(claim.token, unfinished))
         if not self.opts.keep_checkpoints:
             keys = {r.run_id: r.run_key for r in claim.runs}
             for run_id in done.accepted:
