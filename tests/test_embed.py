@@ -9,6 +9,7 @@ import json
 import numpy as np
 import pytest
 import torch
+from learner_helpers import learner_snapshot
 from typer.testing import CliRunner
 
 from lqrrepro.cli import app
@@ -17,7 +18,7 @@ from lqrrepro.control.lqr import known_model_lqr, lqr_action
 from lqrrepro.envs import make_task
 from lqrrepro.errors import LqrreproError
 from lqrrepro.learn import build, dqn, embed
-from lqrrepro.learn.algorithm import learner_snapshot, new_cohort_state
+from lqrrepro.learn.algorithm import new_cohort_state
 from lqrrepro.learn.nets import init_q_net, q_values
 from lqrrepro.learn.replay import Replay
 from lqrrepro.learn.variants import VARIANTS, parse_variant, variant_from_parts
@@ -32,8 +33,7 @@ def _setup(variant: str, env: str, seeds=(0, 1), overrides=()):
     recipe = load_recipe("paper", [*SMALL, *overrides])
     v = VARIANTS[variant]
     task = make_task(recipe, env)
-    base = build.make_algorithm(recipe, v._replace(embedding="none", learned_dynamics=False), task, "cpu")
-    algo, hooks = embed.embed_algorithm(base, recipe, v, task)
+    algo, hooks = build.build_algorithm(recipe, v, task, "cpu")
     state = new_cohort_state(algo, task, recipe, v.name, env, list(seeds), "cpu")
     return recipe, task, algo, hooks, state
 

@@ -13,11 +13,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from learner_helpers import learner_snapshot
 from typer.testing import CliRunner
 
 from lqrrepro.cli import app
 from lqrrepro.envs import make_task
-from lqrrepro.learn.algorithm import learner_snapshot, new_cohort_state
+from lqrrepro.learn.algorithm import new_cohort_state
 from lqrrepro.learn.build import make_algorithm
 from lqrrepro.learn.cohort import train_cohort
 from lqrrepro.learn.evaluate import run_test_episodes

@@ -7,8 +7,9 @@ import math
 import numpy as np
 import pytest
 import torch
+from learner_helpers import learner_snapshot
 
-from lqrrepro.learn import ddpg, dqn
+from lqrrepro.learn import ddpg, dqn, value
 from lqrrepro.learn.nets import glorot_uniform, init_critic, init_q_net
 from lqrrepro.learn.optim import adam_init, adam_step, adam_step_reference
 from lqrrepro.learn.replay import Replay, Transitions
@@ -166,8 +167,6 @@ def _dqn_update(learner, batch, mask, interval=1000):
 
 
 def _snapshot(learner):
-    from lqrrepro.learn.algorithm import learner_snapshot
-
     return learner_snapshot(learner)
 
 
@@ -279,16 +278,16 @@ def test_ddpg_masked_seed_bit_identical_and_soft_update_schedule():
 def test_epsilon_greedy_picks_among_all_options_and_breaks_ties_at_random():
     rngs = [np.random.default_rng(0)]
     q = np.array([[0.0, 5.0, 1.0]])
-    picks = np.array([dqn.epsilon_greedy(q, rngs, 0.3, np.array([True]))[0] for _ in range(6000)])
+    picks = np.array([value.epsilon_greedy(q, rngs, 0.3, np.array([True]))[0] for _ in range(6000)])
     share = np.bincount(picks, minlength=3) / len(picks)
     # greedy w.p. 0.7 + 0.3/3, each other w.p. 0.1
     assert share == pytest.approx([0.1, 0.8, 0.1], abs=0.02)
     tie = np.array([[2.0, 2.0, 1.0]])
-    picks = np.array([dqn.epsilon_greedy(tie, rngs, 0.0, np.array([True]))[0] for _ in range(2000)])
+    picks = np.array([value.epsilon_greedy(tie, rngs, 0.0, np.array([True]))[0] for _ in range(2000)])
     assert set(picks.tolist()) == {0, 1}
     inactive = np.random.default_rng(1)
     state = inactive.bit_generator.state
-    dqn.epsilon_greedy(q, [inactive], 0.5, np.array([False]))
+    value.epsilon_greedy(q, [inactive], 0.5, np.array([False]))
     assert inactive.bit_generator.state == state
 
 

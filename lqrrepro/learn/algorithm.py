@@ -3,7 +3,8 @@
 The loop (:mod:`lqrrepro.learn.cohort`) knows four things about a variant, all defined here:
 
 - :class:`Algorithm`: how DQN or DDPG initialises, acts, acts greedily in tests and updates
-  (:mod:`lqrrepro.learn.dqn`, :mod:`lqrrepro.learn.ddpg` build it);
+  (:class:`lqrrepro.learn.dqn.Dqn`, :class:`lqrrepro.learn.ddpg.Ddpg`; an embedding wraps one in a
+  :class:`Wrapper` that overrides what it changes);
 - :class:`LoopHooks`: what an LQR embedding adds to the loop, namely what the replay memory stores
   and which seeds learn at a step, plus a refit at an episode start (:mod:`lqrrepro.learn.embed`);
   :class:`NoEmbedding` is the plain one (store the one-step transitions, every active seed learns);
@@ -18,7 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, ClassVar, NamedTuple, Protocol, TypedDict
 
@@ -79,11 +80,6 @@ def learner_tensors(learner: Learner) -> dict[str, Tensor]:
     return out
 
 
-def learner_snapshot(learner: Learner) -> dict[str, Tensor]:
-    """Copies of every learner tensor (for tests: compare before and after)."""
-    return {k: t.detach().clone() for k, t in learner_tensors(learner).items()}
-
-
 class TestPolicy(NamedTuple):
     """What a greedy test episode reads: copies of a seed subset's networks (and LQR gains), S' seeds."""
 
@@ -103,21 +99,64 @@ class TestPolicy(NamedTuple):
         return next(iter(net.values())).shape[0]
 
 
-class Algorithm(NamedTuple):
-    """What the loop needs from DQN or DDPG (with an embedding's candidate sets built in)."""
+class Algorithm(Protocol):
+    """What the loop needs from DQN or DDPG (with an embedding's candidate sets built in): ``dqn.Dqn``,
+    ``ddpg.Ddpg``, and the embeddings' :class:`Wrapper` s around them (``lqrrepro.learn.embed``)."""
 
-    init: Callable[[Sequence[torch.Generator]], Learner]
-    "one init generator per seed -> the learner"
-    act: Callable[[CohortState, np.ndarray, Tensor, np.ndarray], tuple[np.ndarray, np.ndarray]]
-    "(state, obs (S, n), feat (S, f), active (S,)) -> (applied action (S, m), choice (S,))"
-    greedy: Callable[[TestPolicy, np.ndarray, Tensor], np.ndarray]
-    "(test policy of S' seeds, obs, feat) -> greedy action (S', m): no learner randomness"
-    test_nets: Callable[[Learner, Tensor], TestPolicy]
-    "(learner, seed index (S',)) -> copies of what the test policy reads"
-    update: Callable[[Learner, Transitions, Tensor], Tensor]
-    "(learner, minibatch, mask (S,)) -> loss (S,)"
     warmup: int
     "transitions in a seed's memory before its first update"
+
+    def init(self, generators: Sequence[torch.Generator]) -> Learner:
+        """One init generator per seed -> the learner."""
+        ...
+
+    def act(
+        self, state: CohortState, obs: np.ndarray, feat: Tensor, active: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(state, obs (S, n), feat (S, f), active (S,)) -> (applied action (S, m) f64, choice (S,) int64).
+
+        Draws from the seeds' own streams (``state.rngs``) for ``active`` seeds only."""
+        ...
+
+    def greedy(self, policy: TestPolicy, obs: np.ndarray, feat: Tensor) -> np.ndarray:
+        """(test policy of S' seeds, obs (S', n), feat (S', f)) -> greedy action (S', m): no learner
+        randomness."""
+        ...
+
+    def test_nets(self, learner: Learner, idx: Tensor) -> TestPolicy:
+        """(learner, seed index (S',)) -> copies of what the test policy reads."""
+        ...
+
+    def update(self, learner: Learner, batch: Transitions, mask: Tensor) -> Tensor:
+        """(learner, minibatch (S, B, ...), mask (S,)) -> loss (S,); seeds outside ``mask`` stay
+        bit-identical."""
+        ...
+
+
+class Wrapper:
+    """An algorithm that hands every call to ``inner``: an embedding subclasses it and overrides only
+    what it changes (as Gymnasium's ``Wrapper`` does for an environment)."""
+
+    def __init__(self, inner: Algorithm) -> None:
+        self.inner = inner
+        self.warmup = inner.warmup
+
+    def init(self, generators: Sequence[torch.Generator]) -> Learner:
+        return self.inner.init(generators)
+
+    def act(
+        self, state: CohortState, obs: np.ndarray, feat: Tensor, active: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        return self.inner.act(state, obs, feat, active)
+
+    def greedy(self, policy: TestPolicy, obs: np.ndarray, feat: Tensor) -> np.ndarray:
+        return self.inner.greedy(policy, obs, feat)
+
+    def test_nets(self, learner: Learner, idx: Tensor) -> TestPolicy:
+        return self.inner.test_nets(learner, idx)
+
+    def update(self, learner: Learner, batch: Transitions, mask: Tensor) -> Tensor:
+        return self.inner.update(learner, batch, mask)
 
 
 # ------------------------------------------------------------------------------------------------

@@ -17,15 +17,14 @@ from lqrrepro.recipe import Recipe
 def make_algorithm(recipe: Recipe, variant: Variant, task: Task, device: str) -> Algorithm:
     """Plain DQN or DDPG (the variant's algorithm, without its embedding) with the recipe's settings."""
     if variant.algorithm == "dqn":
-        return dqn.make_algorithm(recipe, task, device=device)
-    return ddpg.make_algorithm(recipe, task, device=device)
+        return dqn.Dqn(recipe, task, device=device)
+    return ddpg.Ddpg(recipe, task, device=device)
 
 
 def build_algorithm(recipe: Recipe, variant: Variant, task: Task, device: str) -> tuple[Algorithm, LoopHooks]:
     """The variant's algorithm and its loop hooks (:class:`NoEmbedding` for plain DQN and DDPG)."""
-    base = make_algorithm(recipe, variant, task, device)
     if variant.embedding == "none":
-        return base, NoEmbedding()
+        return make_algorithm(recipe, variant, task, device), NoEmbedding()
     from lqrrepro.learn.embed import embed_algorithm  # control/ (scipy) loads only for an embedding
 
-    return embed_algorithm(base, recipe, variant, task, device)
+    return embed_algorithm(recipe, variant, task, device)

@@ -18,15 +18,13 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Protocol
+from typing import TYPE_CHECKING, Literal, NamedTuple, Protocol, overload
 
 import numpy as np
 import torch
 from torch import Tensor
 
-from lqrrepro.learn import dqn
-from lqrrepro.learn.algorithm import Algorithm, CohortState, TestPolicy
-from lqrrepro.learn.dqn import bootstrapped
+from lqrrepro.learn.algorithm import CohortState, TestPolicy
 from lqrrepro.learn.nets import (
     Net,
     Params,
@@ -44,6 +42,7 @@ from lqrrepro.learn.nets import (
 )
 from lqrrepro.learn.optim import AdamState, adam_init, adam_step
 from lqrrepro.learn.replay import Transitions
+from lqrrepro.learn.value import bootstrapped, epsilon_greedy, pick
 
 if TYPE_CHECKING:
     from lqrrepro.envs import Task
@@ -65,10 +64,10 @@ def signed_encoder(high: Sequence[float], device: str = "cpu") -> Callable[[Tens
 class DdpgLearner:
     """The learner state of a DDPG cohort."""
 
-    actor: Params
-    actor_target: Params
-    critic: Params
-    critic_target: Params
+    actor: Net
+    actor_target: Net
+    critic: Net
+    critic_target: Net
     actor_adam: AdamState
     critic_adam: AdamState
     updates: Tensor
@@ -118,12 +117,15 @@ def ddpg_init(
     )
 
 
-def _blend(net: Params, target: Params, tau: float) -> Params:
+def _blend(net: Net, target: Net, tau: float) -> Net:
     """theta' <- tau theta + (1 - tau) theta', the soft update's arithmetic, as a new target."""
-    with torch.no_grad():
-        if isinstance(net, Net) and isinstance(target, Net):  # the same arithmetic on the whole buffer
-            return Net.from_flat(tau * net.flat + (1.0 - tau) * target.flat, net.layout, net.precision)
-        return {k: tau * p.detach() + (1.0 - tau) * target[k] for k, p in net.items()}
+    with torch.no_grad():  # the same arithmetic on the whole buffer
+        return Net.from_flat(tau * net.flat + (1.0 - tau) * target.flat, net.layout, net.precision)
+
+
+# ------------------------------------------------------------------------------------------------
+# Learning: the target, the two losses and their gradients, one update
+# ------------------------------------------------------------------------------------------------
 
 
 def ddpg_target(
@@ -149,17 +151,88 @@ def ddpg_target(
             )
             q_extra = critic(critic_target, feat, extra_action_in.reshape(S, B * k, m)).reshape(S, B, k)
             q_next = torch.maximum(q_next, q_extra.max(dim=-1).values)
-        return bootstrapped(batch, q_next, gamma, reward_scale)
+        return bootstrapped(batch.reward, batch.n_steps, batch.absorbing, q_next, gamma, reward_scale)
 
 
-def critic_loss(crit: Params, batch: Transitions, action_in: Tensor, y: Tensor) -> Tensor:
-    """Per-seed MSE (S,), mean over the minibatch; action_in (S, B, m) normalised."""
-    return ((critic(crit, batch.feat, action_in) - y) ** 2).mean(dim=1)
+class CriticLoss(NamedTuple):
+    """The critic's minibatch loss and what its written-out backward reads."""
+
+    loss: Tensor
+    "(S,) per-seed MSE"
+    inputs: list[Tensor]
+    "the critic's layer inputs (:func:`~lqrrepro.learn.nets.critic_forward`)"
+    diff: Tensor
+    "(S, B) Q(s_b, a_b) - y_b"
 
 
-def actor_loss(actor: Params, crit: Params, batch: Transitions) -> Tensor:
-    """Per-seed -sum_b Q(s_b, mu(s_b)) (S,): its gradient is GRL's batch-summed actor gradient."""
-    return -critic(crit, batch.feat, mlp(actor, batch.feat, out="tanh")).sum(dim=1)
+@overload
+def critic_loss(crit: Params, batch: Transitions, action_in: Tensor, y: Tensor) -> Tensor: ...
+@overload
+def critic_loss(
+    crit: Params, batch: Transitions, action_in: Tensor, y: Tensor, *, keep: Literal[True]
+) -> CriticLoss: ...
+def critic_loss(
+    crit: Params, batch: Transitions, action_in: Tensor, y: Tensor, *, keep: bool = False
+) -> Tensor | CriticLoss:
+    """Per-seed MSE (S,), mean over the minibatch; action_in (S, B, m) normalised.
+
+    ``keep``: return the :class:`CriticLoss` for :func:`critic_loss_backward` (as :func:`ddpg_update` does).
+    """
+    q, inputs = critic_forward(crit, batch.feat, action_in)  # (S, B)
+    diff = q - y
+    loss = (diff**2).mean(dim=1)  # (S,)
+    return CriticLoss(loss, inputs, diff) if keep else loss
+
+
+def critic_loss_backward(crit: Params, fwd: CriticLoss) -> Params:
+    """d loss / d theta_Q of :func:`critic_loss` into the critic's gradient buffer: autograd's formulas
+    written out, d loss / d q = (1 / B) (2 (q - y)), then :func:`~lqrrepro.learn.nets.critic_backward`."""
+    diff = fwd.diff
+    grad_q = torch.ones((), dtype=diff.dtype, device=diff.device) / diff.shape[1] * (2.0 * diff)
+    grads = gradient_buffer(crit)
+    critic_backward(crit, fwd.inputs, grad_q, grads)
+    return grads
+
+
+class ActorLoss(NamedTuple):
+    """The actor's minibatch loss and what its written-out backward reads."""
+
+    loss: Tensor
+    "(S,) -sum_b Q(s_b, mu(s_b))"
+    mu: Tensor
+    "(S, B, m) mu(s_b), tanh output"
+    actor_inputs: list[Tensor]
+    "the actor's layer inputs"
+    q_mu: Tensor
+    "(S, B) Q(s_b, mu(s_b))"
+    critic_inputs: list[Tensor]
+    "the critic's layer inputs at (s_b, mu(s_b))"
+
+
+@overload
+def actor_loss(actor: Params, crit: Params, batch: Transitions) -> Tensor: ...
+@overload
+def actor_loss(actor: Params, crit: Params, batch: Transitions, *, keep: Literal[True]) -> ActorLoss: ...
+def actor_loss(actor: Params, crit: Params, batch: Transitions, *, keep: bool = False) -> Tensor | ActorLoss:
+    """Per-seed -sum_b Q(s_b, mu(s_b)) (S,): its gradient is GRL's batch-summed actor gradient.
+
+    ``keep``: return the :class:`ActorLoss` for :func:`actor_loss_backward` (as :func:`ddpg_update` does).
+    """
+    mu, actor_inputs = mlp_forward(actor, batch.feat, out="tanh")  # (S, B, m)
+    q_mu, critic_inputs = critic_forward(crit, batch.feat, mu)  # (S, B)
+    loss = -q_mu.sum(dim=1)  # (S,)
+    return ActorLoss(loss, mu, actor_inputs, q_mu, critic_inputs) if keep else loss
+
+
+def actor_loss_backward(actor: Params, crit: Params, fwd: ActorLoss) -> Params:
+    """d loss / d theta_mu of :func:`actor_loss` into the actor's gradient buffer: d loss / d Q(s, mu(s))
+    = -1, back through the critic's action input (no critic gradients) into the actor."""
+    grad_mu = critic_backward(
+        crit, fwd.critic_inputs, torch.full_like(fwd.q_mu, -1.0), None, action_grad=True
+    )  # (S, B, m)
+    grads = gradient_buffer(actor)
+    mlp_backward(actor, fwd.actor_inputs, fwd.mu, grad_mu, grads, out="tanh")
+    return grads
 
 
 def ddpg_update(
@@ -179,32 +252,22 @@ def ddpg_update(
     eps: float = 1e-8,
 ) -> Tensor:
     """One minibatch update (critic, then actor) of the seeds with ``mask`` (S,) true. -> critic loss (S,)."""
-    # ALGO LOGIC: critic target with the target actor (and any extra candidates, recomputed now)
+    # the critic's target with the target actor (and any extra candidates, recomputed now)
     extra = None if extra_candidates is None else encode(extra_candidates(batch.next_obs))
     y = ddpg_target(learner.actor_target, learner.critic_target, batch, gamma, reward_scale, extra)  # (S, B)
 
-    # The gradients are critic_loss's and actor_loss's, by the written-out backward passes (nets.py):
-    # d loss_q / d q = (1 / B) (2 (q - y)); d loss_mu / d Q(s, mu(s)) = -1, back through the critic's
-    # action input into the actor.
     with torch.no_grad():
-        # ALGO LOGIC: critic step
-        q, inputs = critic_forward(learner.critic, batch.feat, encode(batch.action))  # (S, B)
-        diff = q - y
-        loss_q = (diff**2).mean(dim=1)  # (S,)
-        grad_q = torch.ones((), dtype=diff.dtype, device=diff.device) / diff.shape[1] * (2.0 * diff)
-        grads = gradient_buffer(learner.critic)
-        critic_backward(learner.critic, inputs, grad_q, grads)
+        # the critic's step: its loss and gradient, one Adam step per seed
+        fwd_q = critic_loss(learner.critic, batch, encode(batch.action), y, keep=True)
+        grads = critic_loss_backward(learner.critic, fwd_q)
         adam_step(learner.critic, grads, learner.critic_adam, mask, critic_lr, *betas, eps)
 
-        # ALGO LOGIC: actor step through the updated critic, gradient summed over the minibatch
-        mu, actor_inputs = mlp_forward(learner.actor, batch.feat, out="tanh")  # (S, B, m)
-        q_mu, inputs = critic_forward(learner.critic, batch.feat, mu)  # (S, B)
-        grad_mu = critic_backward(learner.critic, inputs, torch.full_like(q_mu, -1.0), None, action_grad=True)
-        grads = gradient_buffer(learner.actor)
-        mlp_backward(learner.actor, actor_inputs, mu, grad_mu, grads, out="tanh")
+        # the actor's step through the updated critic, its gradient summed over the minibatch
+        fwd_mu = actor_loss(learner.actor, learner.critic, batch, keep=True)
+        grads = actor_loss_backward(learner.actor, learner.critic, fwd_mu)
         adam_step(learner.actor, grads, learner.actor_adam, mask, actor_lr, *betas, eps)
 
-    # ALGO LOGIC: soft target update every target_interval minibatches of that seed
+    # soft target update every target_interval minibatches of that seed
     learner.updates += mask.to(torch.int64)
     sync = mask & (learner.updates % target_interval == 0)  # (S,)
     if bool(sync.any()):
@@ -213,18 +276,18 @@ def ddpg_update(
             for net, target in (
                 (learner.actor, learner.actor_target),
                 (learner.critic, learner.critic_target),
-            ):
-                if isinstance(net, Net) and isinstance(target, Net):  # one op per network, same bits
-                    p, t, keep = net.flat, target.flat, sync.view(-1, 1)
-                    if every_seed:  # in place: (1 - tau) t + tau p is tau p + (1 - tau) t, bit for bit
-                        t.mul_(1.0 - tau).add_(tau * p)
-                        continue
-                    t.copy_(torch.where(keep, tau * p + (1.0 - tau) * t, t))
-                    continue
-                for k, p in net.items():
-                    keep = sync.view((-1,) + (1,) * (p.dim() - 1))
-                    target[k].copy_(torch.where(keep, tau * p + (1.0 - tau) * target[k], target[k]))
-    return loss_q
+            ):  # one op per network, same bits as per tensor
+                p, t, synced = net.flat, target.flat, sync.view(-1, 1)
+                if every_seed:  # in place: (1 - tau) t + tau p is tau p + (1 - tau) t, bit for bit
+                    t.mul_(1.0 - tau).add_(tau * p)
+                else:
+                    t.copy_(torch.where(synced, tau * p + (1.0 - tau) * t, t))
+    return fwd_q.loss
+
+
+# ------------------------------------------------------------------------------------------------
+# Acting: mu(s) in action units, Ornstein-Uhlenbeck noise
+# ------------------------------------------------------------------------------------------------
 
 
 def actor_action(actor: Params, feat: Tensor, low: np.ndarray, high: np.ndarray) -> np.ndarray:
@@ -278,60 +341,69 @@ class Options(Protocol):
 # ------------------------------------------------------------------------------------------------
 
 
-def make_algorithm(
-    recipe: Recipe, task: Task, options: Options | None = None, device: str = "cpu"
-) -> Algorithm:
+class Ddpg:
     """DDPG on ``task`` with the recipe's ``ddpg``, ``adam`` and network settings (and ``options`` beside
-    mu(s)): init, behaviour, test policy and update."""
-    cfg, adam, proto = recipe.ddpg, recipe.adam, task.config.protocol
-    low, high = np.asarray(task.action_low), np.asarray(task.action_high)
-    betas = (adam.beta1, adam.beta2)
-    encode = signed_encoder(high, device)
-    sigma = np.asarray(proto.ou_sigma, dtype=np.float64)
+    mu(s)): an :class:`~lqrrepro.learn.algorithm.Algorithm`."""
 
-    def init(generators: Sequence[torch.Generator]) -> DdpgLearner:
+    def __init__(
+        self, recipe: Recipe, task: Task, options: Options | None = None, device: str = "cpu"
+    ) -> None:
+        self.cfg, self.adam, self.protocol = recipe.ddpg, recipe.adam, task.config.protocol
+        self.network, self.task, self.options, self.device = recipe.network, task, options, device
+        self.low, self.high = np.asarray(task.action_low), np.asarray(task.action_high)
+        self.encode = signed_encoder(self.high, device)
+        self.sigma = np.asarray(self.protocol.ou_sigma, dtype=np.float64)
+        self.warmup = self.cfg.warmup_transitions
+
+    def init(self, generators: Sequence[torch.Generator]) -> DdpgLearner:
+        cfg, task = self.cfg, self.task
         return ddpg_init(
-            task.feature_dim, task.action_dim, recipe.network.hidden, generators, device,
-            target_init=cfg.target_init, tau=cfg.tau, precision=recipe.network.matmul_precision,
+            task.feature_dim, task.action_dim, self.network.hidden, generators, self.device,
+            target_init=cfg.target_init, tau=cfg.tau, precision=self.network.matmul_precision,
         )  # fmt: skip
 
-    def best_of(crit: Params, feat: Tensor, mu: np.ndarray, extra: Tensor) -> tuple[Tensor, np.ndarray]:
+    def _best_of(
+        self, crit: Params, feat: Tensor, mu: np.ndarray, extra: Tensor
+    ) -> tuple[Tensor, np.ndarray]:
         """The candidates ``[mu(s), extra...]`` (S, 1+k, m) and their Q (S, 1+k)."""
-        cand = torch.cat([torch.as_tensor(mu, device=device).unsqueeze(1), extra.to(device)], dim=1)
+        cand = torch.cat([torch.as_tensor(mu, device=self.device).unsqueeze(1), extra.to(self.device)], dim=1)
         with torch.no_grad():
-            q = critic(crit, feat.unsqueeze(1).expand(-1, cand.shape[1], -1), encode(cand))
+            q = critic(crit, feat.unsqueeze(1).expand(-1, cand.shape[1], -1), self.encode(cand))
         return cand, q.cpu().numpy()
 
-    # ALGO LOGIC: mu(s) (or the epsilon-greedy pick by Q among the options), plus OU noise
-    def act(state: CohortState, obs: np.ndarray, feat: Tensor, active: np.ndarray):
-        learner = state.learner
+    def act(
+        self, state: CohortState, obs: np.ndarray, feat: Tensor, active: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """mu(s) (or the epsilon-greedy pick by Q among ``[mu(s), options...]``), plus OU noise."""
+        learner, options, low, high = state.learner, self.options, self.low, self.high
         mu = actor_action(learner.actor, feat, low, high)  # (S, m)
         chosen, choice = mu, np.zeros(len(mu), dtype=np.int64)
         if options is not None:
             explore = state.rngs["explore"]
-            cand, q = best_of(learner.critic, feat, mu, options.behaviour(learner, obs, explore, active))
-            choice = dqn.epsilon_greedy(q, explore, cfg.epsilon, active)  # 0: mu(s)
-            chosen = dqn.pick(cand, choice)
-        state.ou_noise = ou_step(state.ou_noise, state.rngs["ou"], cfg.ou_theta, sigma, active)
+            cand, q = self._best_of(
+                learner.critic, feat, mu, options.behaviour(learner, obs, explore, active)
+            )
+            choice = epsilon_greedy(q, explore, self.cfg.epsilon, active)  # 0: mu(s)
+            chosen = pick(cand, choice)
+        state.ou_noise = ou_step(state.ou_noise, state.rngs["ou"], self.cfg.ou_theta, self.sigma, active)
         return np.clip(chosen + state.ou_noise, low, high), choice
 
-    def greedy(policy: TestPolicy, obs: np.ndarray, feat: Tensor) -> np.ndarray:
-        mu = actor_action(policy.nets["actor"], feat, low, high)
-        if options is None:
+    def greedy(self, policy: TestPolicy, obs: np.ndarray, feat: Tensor) -> np.ndarray:
+        mu = actor_action(policy.nets["actor"], feat, self.low, self.high)
+        if self.options is None:
             return mu
-        cand, q = best_of(policy.nets["critic"], feat, mu, options.test(policy, obs))
-        return dqn.pick(cand, np.argmax(q, axis=1))  # the first maximum: no random tie-break in tests
+        cand, q = self._best_of(policy.nets["critic"], feat, mu, self.options.test(policy, obs))
+        return pick(cand, np.argmax(q, axis=1))  # the first maximum: no random tie-break in tests
 
-    def test_nets(learner: DdpgLearner, idx: Tensor) -> TestPolicy:
+    def test_nets(self, learner: DdpgLearner, idx: Tensor) -> TestPolicy:
         return TestPolicy({"actor": select(learner.actor, idx), "critic": select(learner.critic, idx)})
 
-    def update(learner: DdpgLearner, batch: Transitions, mask: Tensor) -> Tensor:
+    def update(self, learner: DdpgLearner, batch: Transitions, mask: Tensor) -> Tensor:
+        cfg, adam, proto, options = self.cfg, self.adam, self.protocol, self.options
         return ddpg_update(
-            learner, batch, mask, encode=encode, gamma=proto.gamma, reward_scale=proto.reward_scale,
+            learner, batch, mask, encode=self.encode, gamma=proto.gamma, reward_scale=proto.reward_scale,
             critic_lr=cfg.critic_learning_rate, actor_lr=cfg.actor_learning_rate, tau=cfg.tau,
             target_interval=proto.ddpg_target_interval,
-            extra_candidates=None if options is None else options.target(learner, batch), betas=betas,
-            eps=adam.eps,
+            extra_candidates=None if options is None else options.target(learner, batch),
+            betas=(adam.beta1, adam.beta2), eps=adam.eps,
         )  # fmt: skip
-
-    return Algorithm(init, act, greedy, test_nets, update, cfg.warmup_transitions)

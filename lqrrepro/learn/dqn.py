@@ -20,13 +20,13 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Protocol
+from typing import TYPE_CHECKING, Literal, NamedTuple, Protocol, overload
 
 import numpy as np
 import torch
 from torch import Tensor
 
-from lqrrepro.learn.algorithm import Algorithm, CohortState, TestPolicy
+from lqrrepro.learn.algorithm import CohortState, TestPolicy
 from lqrrepro.learn.nets import (
     Net,
     Params,
@@ -40,6 +40,7 @@ from lqrrepro.learn.nets import (
 )
 from lqrrepro.learn.optim import AdamState, adam_init, adam_step
 from lqrrepro.learn.replay import Transitions
+from lqrrepro.learn.value import bootstrapped, epsilon_greedy, pick
 
 if TYPE_CHECKING:
     from lqrrepro.envs import Task
@@ -73,8 +74,8 @@ def discrete_candidates(actions: np.ndarray, device: str = "cpu") -> Candidates:
 class DqnLearner:
     """The learner state of a DQN cohort."""
 
-    q_net: Params
-    q_target: Params
+    q_net: Net
+    q_target: Net
     adam: AdamState
     updates: Tensor
     "(S,) int64 minibatch updates done per seed (drives the target schedule)"
@@ -101,29 +102,8 @@ def dqn_init(
 
 
 # ------------------------------------------------------------------------------------------------
-# ALGO LOGIC: act (behaviour and the test policy's Q)
+# Acting: Q at every candidate (behaviour is value.epsilon_greedy over them; a test takes the first max)
 # ------------------------------------------------------------------------------------------------
-
-
-def epsilon_greedy(
-    q: np.ndarray, rngs: Sequence[np.random.Generator], epsilon: float, active: np.ndarray
-) -> np.ndarray:
-    """(S,) chosen option per seed from q (S, k): w.p. epsilon uniform over all k, else argmax, ties random.
-
-    Seeds with ``active`` false choose 0 and draw nothing from their generator.
-    """
-    S, k = q.shape
-    choice = np.zeros(S, dtype=np.int64)
-    for s in range(S):
-        if not active[s]:
-            continue
-        rng = rngs[s]
-        if rng.random() < epsilon:
-            choice[s] = rng.integers(k)
-        else:
-            best = np.flatnonzero(q[s] == q[s].max())
-            choice[s] = best[0] if best.size == 1 else best[rng.integers(best.size)]
-    return choice
 
 
 def greedy_q(q_net: Params, feat: Tensor, action_in: Tensor) -> Tensor:
@@ -133,7 +113,7 @@ def greedy_q(q_net: Params, feat: Tensor, action_in: Tensor) -> Tensor:
 
 
 # ------------------------------------------------------------------------------------------------
-# ALGO LOGIC: train (the target, the loss, one update)
+# Learning: the target, the loss and its gradient, one update
 # ------------------------------------------------------------------------------------------------
 
 
@@ -150,20 +130,51 @@ def td_target(
     """
     with torch.no_grad():
         q_next = q_values(q_target, batch.next_feat, next_action_in).max(dim=-1).values  # (S, B)
-        return bootstrapped(batch, q_next, gamma, reward_scale)
+        return bootstrapped(batch.reward, batch.n_steps, batch.absorbing, q_next, gamma, reward_scale)
 
 
-def bootstrapped(batch: Transitions, q_next: Tensor, gamma: float, reward_scale: float) -> Tensor:
-    """``scale r + gamma**tau q_next``, no gamma term where absorbing (DQN's and DDPG's target). -> (S, B)."""
-    discount = torch.pow(gamma, batch.n_steps.to(torch.float32))  # (S, B)
-    bootstrap = torch.where(batch.absorbing, 0.0, discount * q_next)
-    return reward_scale * batch.reward + bootstrap
+class QLoss(NamedTuple):
+    """A minibatch's loss and what its written-out backward reads (the tensors autograd would keep)."""
+
+    loss: Tensor
+    "(S,) per-seed MSE"
+    q: Tensor
+    "(S, B, 1) Q(s_b, a_b)"
+    inputs: list[Tensor]
+    "each layer's input (:func:`~lqrrepro.learn.nets.mlp_forward`)"
+    diff: Tensor
+    "(S, B) q - y"
 
 
-def q_loss(q_net: Params, batch: Transitions, action_in: Tensor, y: Tensor) -> Tensor:
-    """Per-seed MSE, mean over the minibatch. action_in (S, B, a_in) -> (S,)."""
-    q = q_values(q_net, batch.feat, action_in.unsqueeze(2)).squeeze(-1)  # (S, B)
-    return ((q - y) ** 2).mean(dim=1)
+@overload
+def q_loss(q_net: Params, batch: Transitions, action_in: Tensor, y: Tensor) -> Tensor: ...
+@overload
+def q_loss(
+    q_net: Params, batch: Transitions, action_in: Tensor, y: Tensor, *, keep: Literal[True]
+) -> QLoss: ...
+def q_loss(
+    q_net: Params, batch: Transitions, action_in: Tensor, y: Tensor, *, keep: bool = False
+) -> Tensor | QLoss:
+    """Per-seed MSE ``mean_b (Q(s_b, a_b) - y_b)**2`` (S,); action_in (S, B, a_in), y (S, B).
+
+    ``keep``: return the :class:`QLoss` (the loss and the forward's tensors) for :func:`q_loss_backward`;
+    this is how :func:`dqn_update` computes its loss.
+    """
+    x = torch.cat([batch.feat, action_in], dim=-1)  # (S, B, in): q_values' input with k = 1
+    q, inputs = mlp_forward(q_net, x)  # (S, B, 1)
+    diff = q.squeeze(-1) - y  # (S, B)
+    loss = (diff**2).mean(dim=1)  # (S,)
+    return QLoss(loss, q, inputs, diff) if keep else loss
+
+
+def q_loss_backward(q_net: Params, fwd: QLoss) -> Params:
+    """d loss / d theta of :func:`q_loss`, into ``q_net``'s gradient buffer: autograd's formulas written
+    out, d loss / d q = (1 / B) (2 (q - y)), then :func:`~lqrrepro.learn.nets.mlp_backward`."""
+    diff = fwd.diff
+    grad_q = torch.ones((), dtype=diff.dtype, device=diff.device) / diff.shape[1] * (2.0 * diff)
+    grads = gradient_buffer(q_net)
+    mlp_backward(q_net, fwd.inputs, fwd.q, grad_q.unsqueeze(-1), grads)
+    return grads
 
 
 def dqn_update(
@@ -184,35 +195,24 @@ def dqn_update(
 
     Returns the per-seed loss (S,) before the step.
     """
-    # ALGO LOGIC: the target, with D(s') recomputed now (an embedding's LQR(s') uses current gains)
+    # the target, with D(s') recomputed now (an embedding's LQR(s') uses the current gains)
     next_action_in = encode(candidates(batch.next_obs))  # (S, B, k, a_in)
     y = td_target(learner.q_target, batch, next_action_in, gamma, reward_scale)  # (S, B)
 
-    # ALGO LOGIC: regression of Q(s, a) on y, one Adam step per seed (d loss / d theta by the written-out
-    # backward of q_loss, autograd's formulas: d loss / d q = (1 / B) (2 (q - y)))
+    # regression of Q(s, a) on y: the loss, its gradient, one Adam step per seed
     with torch.no_grad():
-        x = torch.cat([batch.feat, encode(batch.action)], dim=-1)  # (S, B, in), q_values with k = 1
-        q, inputs = mlp_forward(learner.q_net, x)  # (S, B, 1)
-        diff = q.squeeze(-1) - y  # (S, B)
-        loss = (diff**2).mean(dim=1)  # (S,)
-        grad_q = torch.ones((), dtype=diff.dtype, device=diff.device) / diff.shape[1] * (2.0 * diff)
-        grads = gradient_buffer(learner.q_net)
-        mlp_backward(learner.q_net, inputs, q, grad_q.unsqueeze(-1), grads)
+        fwd = q_loss(learner.q_net, batch, encode(batch.action), y, keep=True)
+        grads = q_loss_backward(learner.q_net, fwd)
     adam_step(learner.q_net, grads, learner.adam, mask, learning_rate, *betas, eps)
 
-    # ALGO LOGIC: hard target copy every target_interval updates of that seed
+    # hard target copy every target_interval updates of that seed
     learner.updates += mask.to(torch.int64)
     copy = mask & (learner.updates % target_interval == 0)  # (S,)
     if bool(copy.any()):
         with torch.no_grad():
-            if isinstance(learner.q_net, Net) and isinstance(learner.q_target, Net):
-                index = torch.nonzero(copy, as_tuple=True)[0]
-                learner.q_target.flat[index] = learner.q_net.flat[index]
-            else:
-                for k, p in learner.q_net.items():
-                    keep = copy.view((-1,) + (1,) * (p.dim() - 1))
-                    learner.q_target[k].copy_(torch.where(keep, p, learner.q_target[k]))
-    return loss
+            index = torch.nonzero(copy, as_tuple=True)[0]
+            learner.q_target.flat[index] = learner.q_net.flat[index]
+    return fwd.loss
 
 
 # ------------------------------------------------------------------------------------------------
@@ -261,12 +261,6 @@ class Options(Protocol):
         ...
 
 
-def pick(cand: Tensor, choice: np.ndarray) -> np.ndarray:
-    """cand (S, k, m), choice (S,) -> the chosen rows (S, m) f64."""
-    rows = torch.arange(len(choice), device=cand.device)
-    return cand[rows, torch.as_tensor(choice, device=cand.device)].cpu().numpy().astype(np.float64)
-
-
 class DiscreteOptions:
     """The task's discrete action set at every state; the network sees GRL's unsigned normaliser."""
 
@@ -307,45 +301,51 @@ class DiscreteOptions:
 # ------------------------------------------------------------------------------------------------
 
 
-def make_algorithm(
-    recipe: Recipe, task: Task, options: Options | None = None, device: str = "cpu"
-) -> Algorithm:
+class Dqn:
     """DQN on ``task`` with the recipe's ``dqn``, ``adam`` and network settings, over ``options`` (default:
-    the task's discrete set): init, behaviour, test policy and update."""
-    cfg, adam, proto = recipe.dqn, recipe.adam, task.config.protocol
-    low, high = np.asarray(task.action_low), np.asarray(task.action_high)
-    if options is None:
-        options = DiscreteOptions(np.asarray(task.discrete_actions), low, high, device)
-    betas = (adam.beta1, adam.beta2)
+    the task's discrete set): an :class:`~lqrrepro.learn.algorithm.Algorithm`."""
 
-    def init(generators: Sequence[torch.Generator]) -> DqnLearner:
+    def __init__(
+        self, recipe: Recipe, task: Task, options: Options | None = None, device: str = "cpu"
+    ) -> None:
+        self.cfg, self.adam, self.protocol = recipe.dqn, recipe.adam, task.config.protocol
+        self.network, self.task, self.device = recipe.network, task, device
+        if options is None:
+            low, high = np.asarray(task.action_low), np.asarray(task.action_high)
+            options = DiscreteOptions(np.asarray(task.discrete_actions), low, high, device)
+        self.options = options
+        self.warmup = self.cfg.warmup_transitions
+
+    def init(self, generators: Sequence[torch.Generator]) -> DqnLearner:
         return dqn_init(
-            task.feature_dim + options.width, recipe.network.hidden, generators, device,
-            recipe.network.matmul_precision,
+            self.task.feature_dim + self.options.width, self.network.hidden, generators, self.device,
+            self.network.matmul_precision,
         )  # fmt: skip
 
-    # ALGO LOGIC: epsilon-greedy over every option, each seed from its own stream
-    def act(state: CohortState, obs: np.ndarray, feat: Tensor, active: np.ndarray):
-        learner, explore = state.learner, state.rngs["explore"]
+    def act(
+        self, state: CohortState, obs: np.ndarray, feat: Tensor, active: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Epsilon-greedy over every option, each seed from its own ``explore`` stream."""
+        learner, explore, options = state.learner, state.rngs["explore"], self.options
         cand = options.behaviour(learner, obs, explore, active)  # (S, k, width)
         q = greedy_q(learner.q_net, feat, options.encode(cand)).cpu().numpy()  # (S, k)
-        choice = epsilon_greedy(q, explore, cfg.epsilon, active)
+        choice = epsilon_greedy(q, explore, self.cfg.epsilon, active)
         return options.applied(learner, cand, choice, obs, explore, active), choice
 
-    def greedy(policy: TestPolicy, obs: np.ndarray, feat: Tensor) -> np.ndarray:
-        cand = options.test(policy, obs)  # (S', k, width)
-        q = greedy_q(policy.nets["q_net"], feat, options.encode(cand))  # (S', k)
+    def greedy(self, policy: TestPolicy, obs: np.ndarray, feat: Tensor) -> np.ndarray:
+        cand = self.options.test(policy, obs)  # (S', k, width)
+        q = greedy_q(policy.nets["q_net"], feat, self.options.encode(cand))  # (S', k)
         best = torch.argmax(q, dim=1).cpu().numpy()  # the first maximum: no random tie-break in tests
-        return options.test_applied(policy, cand, best, obs)
+        return self.options.test_applied(policy, cand, best, obs)
 
-    def test_nets(learner: DqnLearner, idx: Tensor) -> TestPolicy:
+    def test_nets(self, learner: DqnLearner, idx: Tensor) -> TestPolicy:
         return TestPolicy({"q_net": select(learner.q_net, idx)})
 
-    def update(learner: DqnLearner, batch: Transitions, mask: Tensor) -> Tensor:
+    def update(self, learner: DqnLearner, batch: Transitions, mask: Tensor) -> Tensor:
+        cfg, adam, options = self.cfg, self.adam, self.options
         return dqn_update(
             learner, batch._replace(action=options.stored(batch)), mask, candidates=options.target(learner),
-            encode=options.encode, gamma=proto.gamma, reward_scale=proto.reward_scale,
-            learning_rate=cfg.learning_rate, target_interval=cfg.target_interval, betas=betas, eps=adam.eps,
+            encode=options.encode, gamma=self.protocol.gamma, reward_scale=self.protocol.reward_scale,
+            learning_rate=cfg.learning_rate, target_interval=cfg.target_interval,
+            betas=(adam.beta1, adam.beta2), eps=adam.eps,
         )  # fmt: skip
-
-    return Algorithm(init, act, greedy, test_nets, update, cfg.warmup_transitions)

@@ -55,9 +55,10 @@ from lqrrepro.control.llr import llr_jacobian, state_change
 from lqrrepro.control.lqr import LqrController, feedforward, known_model_lqr, lqr_gain
 from lqrrepro.errors import LqrreproError
 from lqrrepro.learn import ddpg, dqn
-from lqrrepro.learn.algorithm import Algorithm, CohortState, StepData, TestPolicy, plain_rows
+from lqrrepro.learn.algorithm import Algorithm, CohortState, StepData, TestPolicy, Wrapper, plain_rows
 from lqrrepro.learn.nets import mlp
 from lqrrepro.learn.replay import Transitions
+from lqrrepro.learn.value import pick
 from lqrrepro.learn.variants import Variant
 from lqrrepro.recipe import LearnedDynamicsConfig, Recipe
 
@@ -449,26 +450,28 @@ class _Setting(NamedTuple):
         return lqr_actions(policy_lqr(policy), o, self.space, policy.rngs, draw).squeeze(1)
 
 
-def _capture(base: Algorithm, cx: _Setting) -> Algorithm:
-    """-LQR: RL outside the box (its own behaviour, drawing nothing for captured seeds), the LQR inside.
+class Capture(Wrapper):
+    """-LQR: RL outside the box (the inner algorithm's behaviour, drawing nothing for captured seeds), the
+    LQR inside. Not a candidate set but a switch of who acts, so it wraps ``act`` and ``greedy``."""
 
-    Not a candidate set but a switch of who acts, so it wraps the plain algorithm's act and greedy."""
-    task = cx.task
+    def __init__(self, inner: Algorithm, cx: _Setting) -> None:
+        super().__init__(inner)
+        self._cx = cx
 
-    def act(state: CohortState, obs: np.ndarray, feat: Tensor, active: np.ndarray):
-        captured = task.in_capture(obs)  # (S,)
-        action, choice = base.act(state, obs, feat, active & ~captured)
-        u = cx.lqr_at(state.learner, obs, state.rngs["explore"], active & captured).cpu().numpy()
+    def act(
+        self, state: CohortState, obs: np.ndarray, feat: Tensor, active: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        captured = self._cx.task.in_capture(obs)  # (S,)
+        action, choice = self.inner.act(state, obs, feat, active & ~captured)
+        u = self._cx.lqr_at(state.learner, obs, state.rngs["explore"], active & captured).cpu().numpy()
         return np.where(captured[:, None], u, action), np.where(captured, -1, choice)
 
-    def greedy(policy: TestPolicy, obs: np.ndarray, feat: Tensor) -> np.ndarray:
-        action = base.greedy(policy, obs, feat)
-        captured = task.in_capture(obs)
+    def greedy(self, policy: TestPolicy, obs: np.ndarray, feat: Tensor) -> np.ndarray:
+        action = self.inner.greedy(policy, obs, feat)
+        captured = self._cx.task.in_capture(obs)
         if not captured.any():
             return action
-        return np.where(captured[:, None], cx.policy_lqr_at(policy, obs).cpu().numpy(), action)
-
-    return base._replace(act=act, greedy=greedy)
+        return np.where(captured[:, None], self._cx.policy_lqr_at(policy, obs).cpu().numpy(), action)
 
 
 class AbstractOptions:
@@ -543,7 +546,7 @@ class IntegratedOptions:
         self, learner: LqrDqnLearner, cand: Tensor, choice: np.ndarray, obs: np.ndarray,
         rngs: Sequence[np.random.Generator], active: np.ndarray,
     ) -> np.ndarray:  # fmt: skip
-        return dqn.pick(cand, choice)
+        return pick(cand, choice)
 
     def test(self, policy: TestPolicy, obs: np.ndarray) -> Tensor:
         return self._with(self._cx.policy_lqr_at(policy, obs))
@@ -551,7 +554,7 @@ class IntegratedOptions:
     def test_applied(
         self, policy: TestPolicy, cand: Tensor, choice: np.ndarray, obs: np.ndarray
     ) -> np.ndarray:
-        return dqn.pick(cand, choice)
+        return pick(cand, choice)
 
     def target(self, learner: LqrDqnLearner) -> dqn.Candidates:
         lqr = lqr_view(learner)
@@ -658,52 +661,64 @@ class LqrHooks:
         return capture_learn_mask(active, self._task.in_capture(obs)) if self._capture else active
 
 
+class WithLqrState(Wrapper):
+    """An embedded algorithm's learner and test policy: the inner learner plus the embedding's ``lqr``,
+    ``llr`` and ``smdp`` tensors (:class:`LqrDqnLearner`, :class:`LqrDdpgLearner`), and a test policy that
+    carries a copy of the gains (and its own generators for an unsolved seed's random LQR actions)."""
+
+    def __init__(self, inner: Algorithm, cx: _Setting, known: LqrController) -> None:
+        super().__init__(inner)
+        variant, task = cx.variant, cx.task
+        self._learner_class = LqrDqnLearner if variant.algorithm == "dqn" else LqrDdpgLearner
+        self._learned = variant.learned_dynamics
+        self._known = None if self._learned else known  # -LD: unsolved until its first refit
+        self._llr_memory = cx.recipe.learned_dynamics.memory
+        self._capture = variant.embedding == "capture"
+        self._dims = task.obs_dim, task.action_dim, task.feature_dim
+
+    def init(self, generators: Sequence[torch.Generator]) -> LqrLearner:
+        inner = self.inner.init(generators)
+        S, (n, m, f) = len(generators), self._dims
+        return self._learner_class(
+            **{fl.name: getattr(inner, fl.name) for fl in dataclasses.fields(inner)},
+            lqr=lqr_tensors(S, n, m, self._known),
+            llr=llr_tensors(S, n, m, self._llr_memory) if self._learned else {},
+            smdp=smdp_tensors(S, n, f, m) if self._capture else {},
+        )
+
+    def test_nets(self, learner: LqrLearner, idx: Tensor) -> TestPolicy:
+        cpu = idx.cpu()
+        lqr = lqr_view(learner)
+        return TestPolicy(
+            nets=self.inner.test_nets(learner, idx).nets,
+            lqr={name: t[cpu].clone() for name, t in lqr._asdict().items()},
+            rngs=_test_rngs(lqr, learner.llr, cpu),
+        )
+
+
 def embed_algorithm(
-    base: Algorithm, recipe: Recipe, variant: Variant, task: Task, device: str = "cpu"
+    recipe: Recipe, variant: Variant, task: Task, device: str = "cpu"
 ) -> tuple[Algorithm, LqrHooks]:
     """The algorithm for an embedded ``variant`` and the embedding's loop hooks.
 
-    ``base`` is the plain DQN or DDPG algorithm of the same recipe and task: the capture embedding switches
-    its behaviour and test policy to the LQR inside the box; the abstract and integrated actions give the
-    algorithm another candidate set (:class:`AbstractOptions`, :class:`IntegratedOptions`,
-    :class:`DdpgIntegratedOptions`). The learner is the base learner plus ``lqr``, ``llr`` and ``smdp``
-    tensors (:class:`LqrDqnLearner`, :class:`LqrDdpgLearner`); the test policy carries a copy of the gains.
+    The capture embedding wraps plain DQN or DDPG in :class:`Capture` (the LQR acts inside the box); the
+    abstract and integrated actions give DQN or DDPG another candidate set (:class:`AbstractOptions`,
+    :class:`IntegratedOptions`, :class:`DdpgIntegratedOptions`). :class:`WithLqrState` adds the
+    embedding's per-seed state to the learner and the gains to the test policy.
     """
     cx = _Setting(
         recipe=recipe, variant=variant, task=task, device=device, space=lqr_space(task),
         discrete=np.array(task.discrete_actions), low=np.array(task.action_low),
         high=np.array(task.action_high),
     )  # fmt: skip
-    n, m, f = task.obs_dim, task.action_dim, task.feature_dim
     known = known_model_lqr(task)
-    learned, capture = variant.learned_dynamics, variant.embedding == "capture"
-    if capture:
-        algo = _capture(base, cx)
+    inner: Algorithm
+    if variant.embedding == "capture":
+        plain = dqn.Dqn if variant.algorithm == "dqn" else ddpg.Ddpg
+        inner = Capture(plain(recipe, task, None, device), cx)
     elif variant.algorithm == "dqn":
         options = AbstractOptions(cx) if variant.embedding == "abstract" else IntegratedOptions(cx)
-        algo = dqn.make_algorithm(recipe, task, options, device)
+        inner = dqn.Dqn(recipe, task, options, device)
     else:
-        algo = ddpg.make_algorithm(recipe, task, DdpgIntegratedOptions(cx), device)
-    inner_init, inner_test_nets = algo.init, algo.test_nets
-    learner_class = LqrDqnLearner if variant.algorithm == "dqn" else LqrDdpgLearner
-
-    def init(gens: Sequence[torch.Generator]) -> LqrLearner:
-        inner = inner_init(gens)
-        S = len(gens)
-        return learner_class(
-            **{fl.name: getattr(inner, fl.name) for fl in dataclasses.fields(inner)},
-            lqr=lqr_tensors(S, n, m, None if learned else known),
-            llr=llr_tensors(S, n, m, recipe.learned_dynamics.memory) if learned else {},
-            smdp=smdp_tensors(S, n, f, m) if capture else {},
-        )
-
-    def test_nets(learner: LqrLearner, idx: Tensor) -> TestPolicy:
-        cpu = idx.cpu()
-        lqr = lqr_view(learner)
-        return TestPolicy(
-            nets=inner_test_nets(learner, idx).nets,
-            lqr={name: t[cpu].clone() for name, t in lqr._asdict().items()},
-            rngs=_test_rngs(lqr, learner.llr, cpu),
-        )
-
-    return algo._replace(init=init, test_nets=test_nets), LqrHooks(cx, known)
+        inner = ddpg.Ddpg(recipe, task, DdpgIntegratedOptions(cx), device)
+    return WithLqrState(inner, cx, known), LqrHooks(cx, known)

@@ -174,7 +174,7 @@ def init_mlp(
     generators: Sequence[torch.Generator],
     device: str | torch.device = "cpu",
     precision: str = "fp32",
-) -> Params:
+) -> Net:
     """A batched MLP with layer widths ``sizes = [in, h1, ..., out]``."""
     return init_layers(list(zip(sizes[:-1], sizes[1:], strict=True)), generators, device, precision)
 
@@ -257,7 +257,7 @@ def init_q_net(
     generators: Sequence[torch.Generator],
     device: str = "cpu",
     precision: str = "fp32",
-) -> Params:
+) -> Net:
     """Q(s, a) with the action as an input and one output: ``[input_dim, *hidden, 1]``."""
     return init_mlp([input_dim, *hidden, 1], generators, device, precision)
 
@@ -269,7 +269,7 @@ def init_actor(
     generators: Sequence[torch.Generator],
     device: str = "cpu",
     precision: str = "fp32",
-) -> Params:
+) -> Net:
     """mu(s): ``[feature_dim, *hidden, action_dim]``, tanh output (use ``mlp(..., out="tanh")``)."""
     return init_mlp([feature_dim, *hidden, action_dim], generators, device, precision)
 
@@ -281,7 +281,7 @@ def init_critic(
     generators: Sequence[torch.Generator],
     device: str = "cpu",
     precision: str = "fp32",
-) -> Params:
+) -> Net:
     """DDPG critic: ``feature_dim -> h1``; ``h1 + action_dim -> h2 -> ... -> 1`` (action at layer 2)."""
     h = list(hidden)
     fans = [(feature_dim, h[0]), (h[0] + action_dim, h[1])]
