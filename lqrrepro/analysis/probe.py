@@ -28,8 +28,10 @@ import numpy as np
 import pandas as pd
 import torch
 
+from lqrrepro.control.lqr import lqr_action
 from lqrrepro.envs import Task, make_task
 from lqrrepro.learn.nets import Params, critic, mlp, q_values
+from lqrrepro.learn.value import bootstrapped
 from lqrrepro.learn.variants import parse_variant
 from lqrrepro.recipe import Recipe, load_recipe
 
@@ -72,11 +74,10 @@ def _nets(learner: dict[str, torch.Tensor], name: str) -> Params:
 
 
 def _lqr(learner: dict[str, torch.Tensor], task: Task, obs: np.ndarray) -> np.ndarray:
-    """LQR(s) (B, m) with the checkpoint's gains: clip(u_ff + K (goal - obs)), as the embedding does."""
+    """LQR(s) (B, m) with the checkpoint's gains (:func:`~lqrrepro.control.lqr.lqr_action`)."""
     K = learner["lqr/K"].double().numpy()
     u_ff = learner["lqr/u_ff"].double().numpy()
-    u = u_ff + (np.asarray(task.goal_obs) - obs) @ K.T
-    return np.clip(u, task.action_low, task.action_high)
+    return lqr_action(K, u_ff, task.goal_obs, obs, task.action_low, task.action_high)
 
 
 def _dqn_encode(task: Task, action: np.ndarray) -> torch.Tensor:
@@ -151,11 +152,15 @@ def td_targets(
     absorbing: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The learner's TD targets of B transitions, ``(y (B,), max Q'(s', .) (B,))``:
-    ``y = reward_scale r + gamma^n max Q'(s', .)``, no bootstrap where absorbing (the target networks)."""
+    ``y = reward_scale r + gamma^n max Q'(s', .)``, no bootstrap where absorbing (the target networks;
+    :func:`lqrrepro.learn.value.bootstrapped`, the learner's own formula, on float64 rewards and values)."""
     proto = task.config.protocol
     q_next = _value(learner, variant, task, next_obs, "target")
-    y = proto.reward_scale * reward + np.where(absorbing, 0.0, proto.gamma ** np.asarray(n_steps) * q_next)
-    return y, q_next
+    y = bootstrapped(
+        *(torch.as_tensor(np.asarray(a)) for a in (reward, n_steps, absorbing, q_next)), proto.gamma,
+        proto.reward_scale,
+    )  # fmt: skip
+    return y.numpy(), q_next
 
 
 def _q_of(

@@ -7,6 +7,7 @@ iteration (docs/fidelity.md, Control, "DARE solver").
 
 from __future__ import annotations
 
+import sys
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -328,20 +329,16 @@ def known_model_lqr(task: Any, method: str | None = None) -> LqrController:
     return LqrController(K=lqr.K, u_ff=u_ff, A=A, B=B, P=lqr.P, method=lqr.method)
 
 
-def lqr_action(
-    K: np.ndarray,
-    u_ff: np.ndarray,
-    goal_obs: np.ndarray,
-    obs: np.ndarray,
-    low: np.ndarray,
-    high: np.ndarray,
-) -> np.ndarray:
+def lqr_action(K: Any, u_ff: Any, goal_obs: Any, obs: Any, low: Any, high: Any) -> Any:
     r"""The clipped LQR state-feedback action, batched over seeds (GRL's ``state_feedback``).
 
     .. math::
         u = \mathrm{clip}(u_{ff} + K (x_{goal} - x), u_{low}, u_{high})
 
-    with **no angle wrapping** of :math:`x_{goal} - x` (GRL).
+    with **no angle wrapping** of :math:`x_{goal} - x` (GRL). The one definition of the LQR action: the
+    rollouts and the probe call it on numpy arrays, the learner's embeddings on torch tensors
+    (:func:`lqrrepro.learn.embed.lqr_actions`, which adds a state axis B: K (S, 1, m, n), u_ff (S, 1, m),
+    obs (S, B, n), all float64 on one device); the operations are the same either way.
 
     Parameters
     ----------
@@ -353,7 +350,7 @@ def lqr_action(
 
     Returns
     -------
-    (S, m) ndarray
+    (S, m) ndarray (a tensor for tensor inputs)
 
     Examples
     --------
@@ -363,10 +360,15 @@ def lqr_action(
     array([[-0.1],
            [-1. ]])
     """
-    K = np.asarray(K, dtype=float)
-    obs = np.asarray(obs, dtype=float)
-    if obs.ndim != 2 or K.shape[-1] != obs.shape[1]:
-        raise LqrreproError(f"lqr_action: expected obs (S, {K.shape[-1]}), found {obs.shape}")
-    e = np.asarray(goal_obs, dtype=float) - obs  # (S, n)
-    u = np.asarray(u_ff, dtype=float) + np.matmul(K, e[..., None])[..., 0]  # (S, m)
-    return np.clip(u, low, high)
+    torch = sys.modules.get("torch")  # only a caller that imported torch can pass tensors
+    tensors = torch is not None and isinstance(obs, torch.Tensor)
+    if not tensors:
+        K, u_ff, goal_obs, obs = (np.asarray(a, dtype=float) for a in (K, u_ff, goal_obs, obs))
+        if obs.ndim != 2 or K.shape[-1] != obs.shape[1]:
+            raise LqrreproError(f"lqr_action: expected obs (S, {K.shape[-1]}), found {obs.shape}")
+    err = goal_obs - obs  # (..., n)
+    # an elementwise product and a sum over n (not a batched matmul): a seed's result must not depend on S
+    u = u_ff + (K * err[..., None, :]).sum(-1)  # (..., m)
+    if tensors:
+        return torch.maximum(torch.minimum(u, high), low)
+    return np.maximum(np.minimum(u, high), low)

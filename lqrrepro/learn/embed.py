@@ -52,7 +52,7 @@ import torch
 from torch import Tensor
 
 from lqrrepro.control.llr import llr_jacobian, state_change
-from lqrrepro.control.lqr import LqrController, feedforward, known_model_lqr, lqr_gain
+from lqrrepro.control.lqr import LqrController, feedforward, known_model_lqr, lqr_action, lqr_gain
 from lqrrepro.errors import LqrreproError
 from lqrrepro.learn import ddpg, dqn
 from lqrrepro.learn.algorithm import Algorithm, CohortState, StepData, TestPolicy, Wrapper, plain_rows
@@ -128,19 +128,17 @@ def lqr_actions(
     rngs: Sequence[np.random.Generator] | None = None,
     draw: np.ndarray | None = None,
 ) -> Tensor:
-    """LQR(s) per seed at B states each: ``clip(u_ff + K (goal - obs))``, no angle wrapping (GRL).
+    """LQR(s) per seed at B states each: :func:`~lqrrepro.control.lqr.lqr_action`, ``clip(u_ff + K (goal -
+    obs))`` with no angle wrapping (GRL).
 
     obs (S, B, n) f64 -> (S, B, m) f64, on obs's device. A seed that is not ``solved`` gets a uniformly random
     action from ``rngs[s]`` where ``draw[s]`` (GRL: zero gains mean a random action), else ``clip(u_ff)`` (a
     placeholder the caller must not use). Only seeds with ``draw`` true touch their generator.
     """
     dev = obs.device
-    K, u_ff = lqr.K.to(dev), lqr.u_ff.to(dev)
+    K, u_ff = lqr.K.to(dev).unsqueeze(1), lqr.u_ff.to(dev).unsqueeze(1)  # (S, 1, m, n), (S, 1, m)
     low, high = space.low.to(dev), space.high.to(dev)
-    err = space.goal.to(dev) - obs.to(torch.float64)  # (S, B, n)
-    # an elementwise product and a sum over n (not a batched matmul): a seed's result must not depend on S
-    u = u_ff.unsqueeze(1) + (K.unsqueeze(1) * err.unsqueeze(2)).sum(dim=-1)  # (S, B, m)
-    u = torch.maximum(torch.minimum(u, high), low)
+    u = lqr_action(K, u_ff, space.goal.to(dev), obs.to(torch.float64), low, high)  # (S, B, m)
     unsolved = ~lqr.solved.cpu().numpy()
     if unsolved.any() and rngs is not None and draw is not None:
         S, B, m = u.shape
