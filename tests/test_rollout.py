@@ -9,8 +9,9 @@ import pytest
 from typer.testing import CliRunner
 
 from lqrrepro.cli import app
-from lqrrepro.control.rollout import run_episode, run_test_episode
+from lqrrepro.control.rollout import run_test_episode
 from lqrrepro.envs import make_task
+from lqrrepro.envs.episode import run_episode
 from lqrrepro.recipe import load_recipe
 
 runner = CliRunner()

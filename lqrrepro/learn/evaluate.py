@@ -13,6 +13,7 @@ import numpy as np
 import torch
 
 from lqrrepro.envs import Task
+from lqrrepro.envs.episode import run_episode
 from lqrrepro.learn.algorithm import Algorithm, TestPolicy
 
 
@@ -32,37 +33,24 @@ TestEpisode = TypedDict("TestEpisode", {"return": float, "steps": int, "jerk": f
 def run_test_episodes(
     algo: Algorithm, task: Task, policy: TestPolicy, device: str, n_seeds: int | None = None
 ) -> list[TestEpisode]:
-    """Greedy episodes from the test start for the ``policy.size`` (or ``n_seeds``) seeds of ``policy``."""
-    x = task.test_start(n_seeds if n_seeds is not None else policy.size)  # (S', ns)
-    S = x.shape[0]
-    alive = np.ones(S, dtype=bool)
-    ret = np.zeros(S)
-    jerk = np.zeros(S)
-    steps = np.zeros(S, dtype=np.int64)
-    prev = None
-    traces: list[Trace] = [{"obs": [], "action": [], "reward": []} for _ in range(S)]
-    for t in range(task.steps_per_episode):
-        obs = task.observe(x)  # (S', n)
+    """Greedy episodes from the test start for the ``policy.size`` (or ``n_seeds``) seeds of ``policy``
+    (:func:`lqrrepro.envs.episode.run_episode`, the known-model rollouts' runner too)."""
+
+    def greedy(obs: np.ndarray) -> np.ndarray:
         feat = torch.as_tensor(task.features(obs), dtype=torch.float32, device=device)
-        action = algo.greedy(policy, obs, feat)  # (S', m)
-        result = task.step(x, action)
-        for s in np.flatnonzero(alive):
-            traces[s]["obs"].append(obs[s].tolist())
-            traces[s]["action"].append(action[s].tolist())
-            traces[s]["reward"].append(float(result.reward[s]))
-        ret += np.where(alive, result.reward, 0.0)
-        if prev is not None:
-            jerk += np.where(alive, np.linalg.norm(action - prev, axis=1) * task.control_step, 0.0)
-        steps += alive
-        prev = action
-        x = np.where(alive[:, None], result.next_state, x)
-        alive &= ~np.asarray(result.terminated, dtype=bool)
-        if t == task.steps_per_episode - 1 or not alive.any():
-            final = task.observe(x)
-            for s in range(S):
-                traces[s]["obs"].append(final[s].tolist())
-            break
-    return [
-        {"return": float(ret[s]), "steps": int(steps[s]), "jerk": float(jerk[s]), "trace": traces[s]}
-        for s in range(S)
-    ]
+        return algo.greedy(policy, obs, feat)  # (S', m)
+
+    ep = run_episode(task, greedy, task.test_start(n_seeds if n_seeds is not None else policy.size))
+    # jerk: added step by step in time order, each seed while it runs
+    jerk = np.zeros(len(ep.steps))
+    for t in range(1, int(ep.steps.max())):
+        change = np.linalg.norm(ep.actions[:, t] - ep.actions[:, t - 1], axis=1) * task.control_step
+        jerk += np.where(t < ep.steps, change, 0.0)
+    out: list[TestEpisode] = []
+    for s, n in enumerate(ep.steps.tolist()):
+        trace: Trace = {
+            "obs": ep.obs[s, : n + 1].tolist(), "action": ep.actions[s, :n].tolist(),
+            "reward": ep.rewards[s, :n].tolist(),
+        }  # fmt: skip
+        out.append({"return": float(ep.return_[s]), "steps": n, "jerk": float(jerk[s]), "trace": trace})
+    return out
