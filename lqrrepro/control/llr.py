@@ -191,7 +191,7 @@ def llr_jacobian(
     counts = np.clip(counts, 0, N)
     k = min(neighbors, N)
 
-    # ALGO LOGIC: exact kNN per seed.
+    # the k nearest stored inputs of each seed to the query (exact, not approximate)
     valid = np.arange(N)[None, :] < counts[:, None]  # (S, N)
     centred_all = inputs - np.broadcast_to(query, (S, p))[:, None, :]  # (S, N, p)
     d2_all = np.where(valid, np.einsum("snp,snp->sn", centred_all, centred_all), np.inf)  # (S, N)
@@ -201,13 +201,13 @@ def llr_jacobian(
     Z = np.where(used[..., None], np.take_along_axis(centred_all, idx[..., None], axis=1), 0.0)  # (S, k, p)
     Y = np.where(used[..., None], np.take_along_axis(targets, idx[..., None], axis=1), 0.0)  # (S, k, n)
 
-    # ALGO LOGIC: weights w_i = sqrt(exp(-locality d_i^2 / h^2)), h = distance of the K-th neighbour.
+    # their weights w_i = sqrt(exp(-locality d_i^2 / h^2)), h = distance of the K-th neighbour
     h2 = np.max(np.where(used, d2, -np.inf), axis=1, initial=-np.inf)  # (S,)
     h2_safe = np.where(h2 > 0, h2, 1.0)[:, None]
     ratio = np.where(h2[:, None] > 0, np.where(used, d2, 0.0) / h2_safe, 0.0)
     w = np.where(used, np.sqrt(np.exp(-locality * ratio)), 0.0)  # (S, k)
 
-    # ALGO LOGIC: weighted ridge regression with the constant column (the prediction, and the paper's slope).
+    # weighted ridge regression with the constant column (the prediction, and the paper's slope)
     Phi = np.concatenate([Z, np.ones((S, k, 1))], axis=2) * w[..., None]  # (S, k, p+1)
     Yw = Y * w[..., None]  # (S, k, n)
     Pt = np.swapaxes(Phi, 1, 2)

@@ -155,13 +155,13 @@ def train_cohort(
             checkpoints.save(state, active, warn)
             break
 
-        # TRY NOT TO MODIFY: learning-episode starts, each seed on its own
+        # learning-episode starts, each seed on its own (start state, OU reset, the -LD refit)
         starting = active & (state.ep_step == 0)
         if starting.any():
             _draw_starts(state, task, starting)
             hooks.on_episode_start(state, starting)  # -LD: refit and re-solve the LQR
 
-        # ALGO LOGIC: act, step
+        # act (the variant's behaviour) and step the task
         obs = task.observe(state.env_state)  # (S, n)
         feat = _features(task, obs, device)  # (S, f)
         action, choice = algo.act(state, obs, feat, active)  # (S, m), (S,)
@@ -175,7 +175,7 @@ def train_cohort(
         terminated = np.asarray(result.terminated, dtype=bool)
         ended = active & (terminated | (state.ep_step >= task.steps_per_episode))
 
-        # ALGO LOGIC: store (the embedding decides what), then who learns
+        # store (the embedding decides what), then who learns
         step = StepData(active, obs, feat, action, choice, result.reward, next_obs, next_feat, ended)
         add, rows = hooks.store(state, step)
         if task.exit_absorbing:  # flyer.exit_absorbing: a transition that leaves the area has no bootstrap
@@ -183,11 +183,11 @@ def train_cohort(
         state.replay.add(torch.as_tensor(add, device=device), rows)
         learn = hooks.learn_mask(state, obs, active) & (state.replay.count.cpu().numpy() >= algo.warmup)
 
-        # ALGO LOGIC: train, every seed past its warm-up
+        # train: the minibatch updates of every learning seed past its warm-up
         if learn.any():
             _train(algo, state, learn, recipe.replay, device)
 
-        # TRY NOT TO MODIFY: episode ends, test episodes, run ends
+        # episode ends, test episodes, run ends, checkpoints and progress
         state.learning_episodes += ended
         state.ep_step[ended] = 0
         due, done = _due_and_done(state, active, ended, length, shared.test_interval)

@@ -286,7 +286,7 @@ def smdp_step(
     rows = plain_rows(step)
     absorbing = rows["absorbing"].clone()
 
-    # ALGO LOGIC: the LQR's step extends the pending RL transition (Eq. smdp)
+    # the LQR's step extends the pending RL transition (Eq. smdp)
     h = torch.as_tensor(np.flatnonzero(held), dtype=torch.int64)
     if h.numel():
         r = torch.as_tensor(step.reward, dtype=torch.float64)[h]
@@ -303,7 +303,7 @@ def smdp_step(
         absorbing[torch.as_tensor(np.flatnonzero(end_inside), dtype=torch.int64)] = absorbing_end
         acc["pending"][f] = False
 
-    # ALGO LOGIC: an RL action that enters the box starts a pending transition (unless the episode ends here)
+    # an RL action that enters the box starts a pending transition (unless the episode ends here)
     enter = rl & next_captured
     enter_end = enter & step.ended
     absorbing[torch.as_tensor(np.flatnonzero(enter_end), dtype=torch.int64)] = absorbing_end
@@ -588,7 +588,7 @@ class DdpgIntegratedOptions:
         mu_next = mu_next * space.high.to(mu_next.device)  # action units (a symmetric range)
 
         def extra(next_obs: Tensor) -> Tensor:
-            # ALGO LOGIC: LQR(s') with the current gains; an unsolved seed repeats mu'(s') (max unchanged)
+            # LQR(s') with the current gains; an unsolved seed repeats mu'(s') (max unchanged)
             u = lqr_actions(lqr, next_obs, space)  # (S, B, m)
             solved = lqr.solved.to(u.device).view(-1, 1, 1)
             return torch.where(solved, u, mu_next).unsqueeze(2)  # (S, B, 1, m)
