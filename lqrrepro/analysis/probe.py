@@ -30,6 +30,7 @@ import torch
 
 from lqrrepro.control.lqr import lqr_action
 from lqrrepro.envs import Task, make_task
+from lqrrepro.envs.episode import run_episode
 from lqrrepro.learn.nets import Params, critic, mlp, q_values
 from lqrrepro.learn.value import bootstrapped
 from lqrrepro.learn.variants import parse_variant
@@ -54,16 +55,13 @@ def probe_states(task: Task) -> dict[str, np.ndarray]:
     edge[0], edge[1] = -0.98, -0.4
     outside[0], outside[1] = -1.02, -0.4
     states = {"start": start, "goal": np.zeros(task.obs_dim), "edge": edge, "outside": outside}
-    x = task.test_start(1)
     spin = np.array([[task.action_high[0], task.action_low[1]]])
-    for t in range(task.steps_per_episode):
-        result = task.step(x, spin)
-        x = result.next_state
-        if t == 7:
-            states["spin8"] = task.observe(x)[0]
-        if result.terminated[0]:
-            states["spin_exit"] = task.observe(x)[0]
-            break
+    flight = run_episode(task, lambda obs: spin, task.test_start(1))
+    steps = int(flight.steps[0])
+    if steps >= 8:
+        states["spin8"] = flight.obs[0, 8]
+    if flight.terminated[0]:
+        states["spin_exit"] = flight.obs[0, steps]
     return states
 
 

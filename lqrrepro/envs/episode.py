@@ -36,6 +36,8 @@ class Episode(NamedTuple):
     "(S, T, m) action the policy chose (before any clipping by the task); 0 after the end"
     rewards: np.ndarray
     "(S, T) reward of each step; 0 after the end"
+    terminated: np.ndarray
+    "(S,) bool, the episode ended by the task's termination (not the timeout)"
 
 
 def run_episode(task: Task, policy: Policy, start_state: np.ndarray) -> Episode:
@@ -83,4 +85,6 @@ def run_episode(task: Task, policy: Policy, start_state: np.ndarray) -> Episode:
         if not active.any():
             obs_trace[:, t + 2 :] = obs[:, None, :]
             break
-    return Episode(return_=return_, steps=steps, obs=obs_trace, actions=actions, rewards=rewards)
+    return Episode(
+        return_=return_, steps=steps, obs=obs_trace, actions=actions, rewards=rewards, terminated=~active
+    )
