@@ -180,6 +180,20 @@ class OverBudget:
     "how many of its runs a smaller cohort could train in the time left (0: not even one)"
 
 
+def partly_done_line(run_keys: Sequence[str], checkpoint_dir: Path) -> str:
+    """What ``work`` says of the queued runs that learned some steps (``Store.partly_done``'s keys). A
+    checkpoint lives on the machine that wrote it: a work elsewhere starts those runs over (with the same
+    numbers; stored tests are upserted by index), so it says which the next work here resumes."""
+    partly = len(run_keys)
+    resumable = sum(checkpoint_path(checkpoint_dir, key).is_file() for key in run_keys)
+    if resumable == partly:
+        return f"{partly} of the queued runs are partly done (the next work here resumes them)"
+    return (
+        f"{partly} of the queued runs are partly done, {resumable} with a checkpoint in {checkpoint_dir} "
+        "(the next work here resumes those; the others start over)"
+    )
+
+
 def budget_fit(
     cohorts: Sequence[ClaimableCohort],
     rates: Mapping[sweep.CostKey, sweep.Rate],

@@ -131,7 +131,7 @@ def test_work_for_stops_within_its_budget_then_the_next_work_resumes(tmp_path: P
     assert len(list(ckpt.glob("*.pt"))) == 2
     first = runs.set_index("run_id")["learning_steps"].fillna(0)
     if (first > 0).all():
-        assert "2 of the queued runs are partly done (the next work resumes them)" in last
+        assert "2 of the queued runs are partly done (the next work here resumes them)" in last
 
     log, _ = _work_for(url, tmp_path, "second", budget)
     assert "(resuming [1, 2] from checkpoints)" in log and "released [1, 2] back to the queue" in log, log
@@ -217,3 +217,16 @@ def test_a_cohort_with_no_rate_here_is_priced_by_a_calibration_and_not_claimed_i
     assert res.output.count("not claiming DQN pendulum seeds 0-1: about ") == 1, res.output
     with Store.open(url) as store:
         assert store.attempts() == [], "never claimed"
+
+
+def test_the_end_line_says_which_partly_done_runs_resume_here(tmp_path: Path) -> None:
+    """A checkpoint lives on the machine that wrote it: runs partly done elsewhere start over here."""
+    from lqrrepro.paths import checkpoint_path
+    from lqrrepro.work import partly_done_line
+
+    checkpoint_path(tmp_path, "aaa").write_bytes(b"x")
+    both = partly_done_line(["aaa"], tmp_path)
+    assert both == "1 of the queued runs are partly done (the next work here resumes them)"
+    one = partly_done_line(["aaa", "bbb", "ccc"], tmp_path)
+    assert one.startswith(f"3 of the queued runs are partly done, 1 with a checkpoint in {tmp_path} ")
+    assert one.endswith("(the next work here resumes those; the others start over)")

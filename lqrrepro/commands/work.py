@@ -23,6 +23,7 @@ from lqrrepro.work import (
     WorkError,
     WorkOptions,
     budget_deadline,
+    partly_done_line,
 )
 
 
@@ -184,14 +185,14 @@ def work(
             with Store.open(opts.url, create=False) as store:
                 partly = store.partly_done()
         except StoreError:
-            partly = 0
+            partly = []
         if state["time_up"]:
             line = f"Time is up ({budget}): {line}"
         elif state["over"]:
             left = format_duration(max(deadline - time.time(), 0))
             line = f"Stopped with {left} of {budget} left: {line}; the queued runs would not finish in it"
         if partly:
-            line += f"; {partly} of the queued runs are partly done (the next work resumes them)"
+            line += "; " + partly_done_line(partly, opts.checkpoint_dir)
     typer.echo(line)
     if state["stopped"]:
         raise typer.Exit(130)

@@ -800,13 +800,16 @@ class Store:
             self._close_attempts(s, ids, "cancelled", now)
         return len(ids)
 
-    def partly_done(self) -> int:
-        """Queued runs that learned some steps before they were released (a resume continues them)."""
+    def partly_done(self) -> list[str]:
+        """The run keys of queued runs that learned some steps before they were released (a resume
+        continues them where their checkpoint is on the resuming machine; elsewhere they start over)."""
         with self.session(write=False) as s:
-            n = s.execute(
-                select(func.count()).where(RunModel.state == RunState.queued, RunModel.learning_steps > 0)
-            ).scalar_one()
-        return int(n)
+            keys = s.execute(
+                select(RunModel.run_key)
+                .where(RunModel.state == RunState.queued, RunModel.learning_steps > 0)
+                .order_by(RunModel.run_id)
+            ).scalars()
+            return list(keys)
 
     # ----------------------------------------------------------------------------------------
     # Reads for frames and tests.
