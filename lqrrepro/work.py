@@ -196,14 +196,15 @@ def partly_done_line(run_keys: Sequence[str], checkpoint_dir: Path) -> str:
 
 def budget_fit(
     cohorts: Sequence[ClaimableCohort],
-    rates: Mapping[sweep.CostKey, sweep.Rate],
+    rates: Mapping[sweep.CostKey | sweep.VariantCostKey, sweep.Rate],
     seconds_left: float,
     checkpoint_dir: Path,
 ) -> tuple[list[str], list[OverBudget]]:
     """Which of ``cohorts`` (:meth:`Store.claimable_cohorts`) a worker with ``seconds_left`` may claim.
 
-    A cohort's estimate is :func:`sweep.cohort_seconds` at the rate of its cost key in ``rates`` (what
-    ``queue --dry-run`` uses: :func:`sweep.measured_rates` of the database's finished cohorts) for the
+    A cohort's estimate is :func:`sweep.cohort_seconds` at its rate in ``rates`` (:func:`sweep.rate_for`
+    of what ``queue --dry-run`` uses: :func:`sweep.measured_rates` of the database's finished cohorts,
+    its variant's own where measured, else its algorithm's) for the
     steps its furthest-behind run has left (a run with a checkpoint on disk resumes from its stored
     progress, any other from the start). A cohort with no measured rate is claimed: the stop at the
     deadline checkpoints it anyway. -> (the cohort keys to claim from, the cohorts that do not fit)."""
@@ -215,7 +216,7 @@ def budget_fit(
             if c.recipe_content not in recipes:
                 recipes[c.recipe_content] = recipe_from_content(c.recipe_content)
             recipe = recipes[c.recipe_content]
-            rate = rates.get(sweep.cost_key(recipe, c.variant, c.env))
+            rate = sweep.rate_for(rates, recipe, c.variant, c.env)
             whole = run_length(recipe.task(c.env)).expected_steps
         except (LqrreproError, KeyError, ValueError):
             rate = None  # a recipe or variant this lqrrepro cannot price: claim it, the learner says why
@@ -390,7 +391,9 @@ class _Worker:
         return budget_fit(cohorts, rates, left, self.opts.checkpoint_dir)
 
     def calibrations(
-        self, cohorts: Sequence[ClaimableCohort], rates: Mapping[sweep.CostKey, sweep.Rate]
+        self,
+        cohorts: Sequence[ClaimableCohort],
+        rates: Mapping[sweep.CostKey | sweep.VariantCostKey, sweep.Rate],
     ) -> dict[sweep.CostKey, sweep.Rate]:
         """Rates for the cost keys of ``cohorts`` that ``rates`` lacks, each measured once by this worker
         (``queue --dry-run``'s calibration of the plain algorithm at the cohort's size): on a fresh

@@ -51,6 +51,26 @@ def _cohort(host: str, finished: float, steps: int, wall: float, size: int = 2) 
                       json.dumps(content))  # fmt: skip
 
 
+def test_a_variants_own_measured_rate_prices_its_runs_before_its_algorithms_pooled_one() -> None:
+    import dataclasses
+
+    slow = _cohort("vm", 1000.0, 600, 10.0)  # DQN: 60 seed-steps/s
+    fast = dataclasses.replace(_cohort("vm", 1100.0, 1800, 10.0), variant="DQN-LQR")  # capture: 180/s
+    rates = sweep.measured_rates([slow, fast])
+    smoke = load_recipe("smoke")
+    pooled = sweep.cost_key(smoke, "DQN", "pendulum")
+    assert rates[pooled].seed_steps_per_s == pytest.approx(2400 / 20.0)
+    assert sweep.rate_for(rates, smoke, "DQN", "pendulum").seed_steps_per_s == pytest.approx(60.0)
+    assert sweep.rate_for(rates, smoke, "DQN-LQR", "pendulum").seed_steps_per_s == pytest.approx(180.0)
+    # a variant work has not measured yet: its algorithm's cohorts pooled
+    assert sweep.rate_for(rates, smoke, "DQN-LQR-IA", "pendulum") is rates[pooled]
+    runs = [(smoke, v, "pendulum", 2) for v in ("DQN", "DQN-LQR", "DQN-LQR-IA")]
+    est = sweep.wall_estimate(runs, rates, jobs=1, cohort_size=2)
+    assert [round(c.rate.seed_steps_per_s) for c in est.cohorts] == [60, 180, 120]
+    dqn, capture, pooled_ia = (c.seconds for c in est.cohorts)  # the same seed-steps at each rate
+    assert dqn == pytest.approx(3 * capture) and dqn == pytest.approx(2 * pooled_ia)
+
+
 def test_measured_rates_are_the_last_work_of_a_cost() -> None:
     cohorts = [
         _cohort("old-host", 1000.0, 600, 60.0),  # another host's older sweep

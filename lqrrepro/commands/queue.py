@@ -159,6 +159,12 @@ def _echo_wall_time(
                 f"  {sweep.describe_cost_key(key)}: {rate.seed_steps_per_s:,.1f} "
                 f"at cohort {rate.cohort_size}, {rate.source}"
             )
+        for variant in selection.variants:  # a variant's own rate prices its runs (sweep.rate_for)
+            own = rates.get((key, variant))
+            if own is not None:
+                typer.echo(
+                    f"    {variant}: {own.seed_steps_per_s:,.1f} at cohort {own.cohort_size}, {own.source}"
+                )
     if not est.cohorts:
         typer.echo(
             "Wall time: no estimate (no rate; pass --calibrate-s SECONDS or run work on a sample first)"

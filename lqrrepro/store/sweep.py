@@ -353,6 +353,21 @@ def cost_key(recipe: Recipe, variant: str, env: str) -> CostKey:
     )
 
 
+VariantCostKey = tuple[CostKey, str]
+"""(cost key, variant): one variant's own measured rate. An embedding changes a step's cost (a seed in
+its capture region takes the LQR's action, not the network's; -LD fits a local model), so a variant's
+rate, once work has measured it, prices its runs before the rate its algorithm's variants pool."""
+
+
+def rate_for(
+    rates: Mapping[CostKey | VariantCostKey, Rate], recipe: Recipe, variant: str, env: str
+) -> Rate | None:
+    """The rate that prices (variant, env) under ``recipe``: the variant's own measured one, else the
+    rate of its cost key (its algorithm's cohorts pooled, or a calibration of the plain algorithm)."""
+    key = cost_key(recipe, variant, env)
+    return rates.get((key, variant)) or rates.get(key)
+
+
 def describe_cost_key(key: CostKey) -> str:
     algorithm, env, hidden, precision, batch, updates = key
     return f"{algorithm} {env} ({'x'.join(map(str, hidden))}, {precision}, {updates} x {batch} per step)"
@@ -368,13 +383,14 @@ class Rate:
     "where the number comes from (the work on the database, or a calibration), for the output"
 
 
-def measured_rates(cohorts: Iterable[Any]) -> dict[CostKey, Rate]:
-    """Rates per cost key from :meth:`Store.cohort_rates`: the cohorts of the last ``work`` there.
+def measured_rates(cohorts: Iterable[Any]) -> dict[CostKey | VariantCostKey, Rate]:
+    """Rates from :meth:`Store.cohort_rates`, the cohorts of the last ``work`` there: per cost key (all
+    of its variants' cohorts) and per (cost key, variant) (:data:`VariantCostKey`; :func:`rate_for`).
 
-    The "last work" of a cost key is its cohorts that finished on the host of its latest cohort, within
-    the day before it; their seed-steps over their summed wall seconds, at their most common size.
+    The "last work" of a key is its cohorts that finished on the host of its latest cohort, within the
+    day before it; their seed-steps over their summed wall seconds, at their most common size.
     """
-    by_key: dict[CostKey, list[Any]] = {}
+    by_key: dict[CostKey | VariantCostKey, list[Any]] = {}
     recipes: dict[str, Recipe] = {}
     for c in cohorts:
         try:
@@ -384,7 +400,8 @@ def measured_rates(cohorts: Iterable[Any]) -> dict[CostKey, Rate]:
         except (LqrreproError, ValueError, TypeError):
             continue  # a recipe or variant this lqrrepro cannot read (another version): no rate from it
         by_key.setdefault(key, []).append(c)
-    rates = {}
+        by_key.setdefault((key, c.variant), []).append(c)
+    rates: dict[CostKey | VariantCostKey, Rate] = {}
     for key, group in by_key.items():
         last = max(group, key=lambda c: c.finished_at)
         recent = [c for c in group if c.host == last.host and c.finished_at >= last.finished_at - 86400.0]
@@ -428,7 +445,7 @@ def cohort_seconds(rate: Rate, seeds: int, steps: int) -> float:
 
 def wall_estimate(
     runs: Sequence[tuple[Recipe, str, str, int]],
-    rates: Mapping[CostKey, Rate],
+    rates: Mapping[CostKey | VariantCostKey, Rate],
     jobs: int,
     cohort_size: int,
 ) -> WallEstimate:
@@ -436,7 +453,7 @@ def wall_estimate(
     seeds) in queue order, one entry per (variant, task, grid point).
 
     Each entry becomes ceil(seeds / cohort_size) cohorts as equal as the claim makes them (full ones
-    first); a cohort takes its seeds x learning steps per run / the rate of its cost key (the measured
+    first); a cohort takes its seeds x learning steps per run / its rate (:func:`rate_for`: the measured
     seed-steps per second of one worker, taken as independent of the cohort size: the rate's own cohort
     size is printed beside it); cohorts go in order to the first free worker.
     """
@@ -444,7 +461,7 @@ def wall_estimate(
     missing: list[CostKey] = []
     for recipe, variant, env, n_seeds in runs:
         key = cost_key(recipe, variant, env)
-        rate = rates.get(key)
+        rate = rate_for(rates, recipe, variant, env)
         if rate is None or not rate.seed_steps_per_s > 0:
             if key not in missing:
                 missing.append(key)
@@ -509,7 +526,7 @@ def sweep_wall_time(
     cohort_size: int,
     calibrate_s: float,
     on_calibrate: Callable[[CostKey, int], None] | None = None,
-) -> tuple[WallEstimate, dict[CostKey, Rate], list[CostKey]]:
+) -> tuple[WallEstimate, dict[CostKey | VariantCostKey, Rate], list[CostKey]]:
     """``queue --dry-run``'s wall time: the selection at every grid point, in queue order, priced by the
     rates of ``cohorts`` (:meth:`Store.cohort_rates`) and, for a cost key they lack, by a calibration of
     ``calibrate_s`` seconds of its plain algorithm at the cohort size the selection gives (none if 0).
