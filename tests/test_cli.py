@@ -134,6 +134,7 @@ def _one_line_error(args: list[str], message: str) -> None:
         (["--out", "/dev/null/x.jsonl"], "--out /dev/null/x.jsonl: /dev/null is a file, not a directory"),
         (["--out", "."], "--out .: is a directory; give a file for the records"),
         (["--checkpoint-dir", "/dev/null/c"], "--checkpoint-dir /dev/null/c: cannot make the directory"),
+        (["--device", "tpu"], "--device 'tpu' is not a torch device; use cpu, cuda or cuda:N"),
     ],
 )
 def test_run_refuses_a_bad_length_or_path_before_it_starts(args, message):

@@ -29,7 +29,7 @@ def run(
     checkpoint_dir: Path | None = typer.Option(  # noqa: B008
         None, "--checkpoint-dir", help="resume from and write checkpoints here (one .pt per run)"
     ),
-    device: str = typer.Option("cpu", "--device", help="cpu or cuda"),
+    device: str = typer.Option("cpu", "--device", help="torch device: cpu, cuda or cuda:N"),
     overrides: SetOption = [],  # noqa: B006 - never mutated
     recipe: RecipeOption = "paper",
     quiet: bool = typer.Option(False, "--quiet", help="no progress bar"),
@@ -50,16 +50,14 @@ def run(
     from lqrrepro.analysis.run_summary import seed_summaries
     from lqrrepro.analysis.stats import rise_rule
     from lqrrepro.learn.cohort import CohortProgress, train_cohort
+    from lqrrepro.work import check_device
 
     v = parse_variant(variant)
     from lqrrepro.envs.registry import require_env
 
     require_env(load_recipe(recipe, overrides), env)  # before the run length is set on its section
     length = run_length_overrides(env, episodes=episodes, steps=steps)
-    if device not in ("cpu", "cuda"):
-        raise LqrreproError(f"unknown --device {device!r}; valid: cpu, cuda")
-    if device == "cuda" and not torch.cuda.is_available():
-        raise LqrreproError("--device cuda: no CUDA device is available; use --device cpu")
+    check_device(device)  # the same check and words as work's
     rec = load_recipe(recipe, [*overrides, *length])
     seed_list = list(parse_seeds(seeds))
     if out is not None:
