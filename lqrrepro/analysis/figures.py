@@ -31,6 +31,7 @@ from matplotlib.patches import Patch, Rectangle
 from lqrrepro.analysis.stats import PAPER_VARIANTS, AnalysisError, column_mean_ci, family
 from lqrrepro.analysis.table import ENV_TITLES
 from lqrrepro.envs.registry import order_envs
+from lqrrepro.recipe import FlyerConfig, Recipe
 
 MOVING_AVERAGE = 10
 "test episodes in the moving-average window of the learning curves (the paper's Figure 3)"
@@ -379,6 +380,19 @@ class FlyerGeometry:
     steps_per_episode: int
     "an episode with fewer steps ended by leaving the area"
     goal: tuple[float, float] = (0.0, 0.0)
+
+    @classmethod
+    def from_recipe(cls, recipe: Recipe) -> FlyerGeometry:
+        """The geometry of the recipe's ``[flyer]`` section."""
+        cfg = recipe.task("flyer")
+        if not isinstance(cfg, FlyerConfig):
+            raise AnalysisError(f"recipe {recipe.name}: its 'flyer' section is not the 2d flyer's")
+        return cls(
+            area=cfg.area, obstacle=cfg.obstacle, obstacle_low=tuple(cfg.obstacle_low),
+            obstacle_high=tuple(cfg.obstacle_high), start=(cfg.start[0], cfg.start[1]),
+            capture_half_width=(cfg.capture.half_width[0], cfg.capture.half_width[1]),
+            control_step=cfg.control_step, steps_per_episode=cfg.steps_per_episode,
+        )  # fmt: skip
 
 
 def _episode_note(xy: np.ndarray, geometry: FlyerGeometry) -> str:

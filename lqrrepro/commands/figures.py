@@ -10,12 +10,11 @@ import typer
 from lqrrepro.commands._context import results
 from lqrrepro.commands._options import FromExportOption, RecipeOption
 from lqrrepro.paths import make_dir
-from lqrrepro.recipe import FlyerConfig, Recipe, load_recipe
+from lqrrepro.recipe import Recipe, load_recipe
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
 
-    from lqrrepro.analysis.figures import FlyerGeometry
     from lqrrepro.store.frames import Results
 
 STATE_FIGURES = {
@@ -25,24 +24,10 @@ STATE_FIGURES = {
 "Figures 1 and 2 of the paper: file stem -> the two variants side by side"
 
 
-def flyer_geometry(recipe: Recipe) -> FlyerGeometry:
-    """The flight-path figure's geometry from the recipe's ``[flyer]`` section."""
-    from lqrrepro.analysis.figures import FlyerGeometry
-
-    cfg = recipe.task("flyer")
-    assert isinstance(cfg, FlyerConfig)
-    return FlyerGeometry(
-        area=cfg.area, obstacle=cfg.obstacle, obstacle_low=tuple(cfg.obstacle_low),
-        obstacle_high=tuple(cfg.obstacle_high), start=(cfg.start[0], cfg.start[1]),
-        capture_half_width=(cfg.capture.half_width[0], cfg.capture.half_width[1]),
-        control_step=cfg.control_step, steps_per_episode=cfg.steps_per_episode,
-    )  # fmt: skip
-
-
 def _flight_paths(source: Results, recipe: Recipe, run_ids: set[int], variants: list[str], seed: int,
                   out: Path) -> list[Path]:  # fmt: skip
     """flyer_path.pdf/.png from the last test episode of every finished flyer run of ``variants``."""
-    from lqrrepro.analysis.figures import figure_flight_paths, last_test_paths
+    from lqrrepro.analysis.figures import FlyerGeometry, figure_flight_paths, last_test_paths
 
     if not variants:
         return []
@@ -59,7 +44,7 @@ def _flight_paths(source: Results, recipe: Recipe, run_ids: set[int], variants: 
             f"skipped flyer_path: no finished flyer run with a trace for {', '.join(variants)}", err=True
         )
         return []
-    return save_figure(figure_flight_paths(paths, flyer_geometry(recipe), seed), out, "flyer_path")
+    return save_figure(figure_flight_paths(paths, FlyerGeometry.from_recipe(recipe), seed), out, "flyer_path")
 
 
 def save_figure(fig: Figure, directory: Path, stem: str) -> list[Path]:
