@@ -235,3 +235,14 @@ def test_figures_command_files_and_the_report_that_includes_them(tmp_path: Path)
         app, ["--db", url, "figures", "--recipe", str(recipe), "--out", str(tmp_path / "f7"), "--seed", "7"]
     )
     assert res.exit_code == 0 and "skipped flyer_state_dqn: no finished flyer run with a trace" in res.output
+
+
+def test_the_flight_path_geometry_is_the_recipes_flyer_section() -> None:
+    from lqrrepro.analysis.figures import FlyerGeometry
+    from lqrrepro.recipe import load_recipe
+
+    recipe = load_recipe("paper", ["flyer.area=2.0", "flyer.capture.half_width=[0.3,0.2,0.2,0.5,0.5,1.0]"])
+    g = FlyerGeometry.from_recipe(recipe)
+    cfg = recipe.task("flyer")
+    assert g.area == 2.0 and g.capture_half_width == (0.3, 0.2) and g.obstacle == cfg.obstacle
+    assert g.start == (cfg.start[0], cfg.start[1]) and g.steps_per_episode == cfg.steps_per_episode
