@@ -20,6 +20,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -36,8 +37,6 @@ from lqrrepro.recipe import FlyerConfig, Recipe
 MOVING_AVERAGE = 10
 "test episodes in the moving-average window of the learning curves (the paper's Figure 3)"
 
-COLUMN_WIDTH_IN = 3.5
-"one column of a two-column paper, inches"
 TEXT_WIDTH_IN = 7.0
 "the full text width of a two-column paper, inches"
 
@@ -495,8 +494,78 @@ def last_test_paths(traces: pd.DataFrame, variant: str, env: str = "flyer") -> d
 
 
 # --------------------------------------------------------------------------------------------
-# Output.
+# The figures of ``lqrrepro figures``, and output.
 # --------------------------------------------------------------------------------------------
+
+STATE_FIGURES: dict[str, tuple[str, str]] = {
+    "flyer_state_dqn": FLIGHT_PAIRS[0],
+    "flyer_state_ddpg": FLIGHT_PAIRS[1],
+}
+"Figures 1 and 2 of the paper: file stem -> the two variants side by side"
+
+
+@dataclass(frozen=True)
+class PaperFigures:
+    """What ``lqrrepro figures`` writes: figures by file stem, in writing order, and why any was left out."""
+
+    figures: dict[str, Figure]
+    skipped: list[str]
+    "one line per figure not drawn, naming what it lacks"
+
+
+def paper_figures(
+    test_episodes: pd.DataFrame,
+    state_traces: pd.DataFrame,
+    flight_traces: pd.DataFrame,
+    recipe: Recipe,
+    variants: Sequence[str],
+    envs: Sequence[str],
+    thresholds: Mapping[str, float],
+    seed: int,
+) -> PaperFigures:
+    """Figure 3 (``learning_curves``), Figures 1-2 (``flyer_state_dqn``, ``flyer_state_ddpg``) and the flight
+    paths (``flyer_path``) from the recipe's finished runs.
+
+    ``test_episodes``: their test episodes (``recipe_test_episodes``); ``state_traces``: the stored flyer
+    traces of ``seed`` of those runs; ``flight_traces``: each finished flyer run's last stored trace. The
+    flyer figures are drawn when ``envs`` has the flyer and their variants a trace; a pair's missing trace
+    is a line in ``skipped``, not an error.
+    """
+    curves = learning_curves(test_episodes)
+    out = {"learning_curves": figure_learning_curves(curves, thresholds, envs, variants)}
+    skipped: list[str] = []
+    if "flyer" not in envs:
+        return PaperFigures(out, skipped)
+    control_step = recipe.task("flyer").control_step
+    for stem, pair in STATE_FIGURES.items():
+        if not set(pair) <= set(variants):
+            continue
+        if not set(pair) <= set(state_traces["variant"]):
+            both = " and ".join(pair)
+            skipped.append(f"skipped {stem}: no finished flyer run with a trace for {both}, seed {seed}")
+            continue
+        arrays = {v: trace_arrays(last_test_trace(state_traces, v, "flyer", seed)) for v in pair}
+        out[stem] = figure_state_evolution(arrays, control_step)
+    flown = [v for p in FLIGHT_PAIRS for v in p if v in variants]
+    paths = {}
+    for v in flown:
+        by_seed = last_test_paths(flight_traces, v)
+        if by_seed:
+            paths[v] = by_seed
+    if paths:
+        out["flyer_path"] = figure_flight_paths(paths, FlyerGeometry.from_recipe(recipe), seed)
+    elif flown:
+        skipped.append(f"skipped flyer_path: no finished flyer run with a trace for {', '.join(flown)}")
+    return PaperFigures(out, skipped)
+
+
+def save_figure(fig: Figure, directory: Path, stem: str) -> list[Path]:
+    """Write ``stem.pdf`` and ``stem.png`` (200 dpi) into the existing ``directory``; return both paths."""
+    paths = [directory / f"{stem}.pdf", directory / f"{stem}.png"]
+    with style():
+        fig.savefig(paths[0])
+        fig.savefig(paths[1], dpi=200)
+    return paths
 
 
 class style:
