@@ -213,6 +213,20 @@ campaign-export: setup
 	$(CAMPAIGN_L) export --traces last $(CAMPAIGN_EXPORT)
 	$(call export_provenance,$(CAMPAIGN_EXPORT),paper)
 
+# While a part runs, from the same checkout in a second shell: export every SNAPSHOT_MIN minutes and commit
+# the export on this checkout's branch, so a machine lost mid-part (a preempted cloud machine; session 7's
+# part 2 here) loses at most that much of the finished runs. Commits only when runs or tests changed; stops
+# when the part's workers have.
+#     nohup make campaign-snapshots > snapshots.log 2>&1 &
+SNAPSHOT_MIN ?= 20
+.PHONY: campaign-snapshots
+campaign-snapshots: setup
+	while pgrep -f "[l]qrrepro --db $(CAMPAIGN_DB) work" > /dev/null; do sleep $$(( $(SNAPSHOT_MIN) * 60 )); \
+	  nice -n 19 $(MAKE) -s campaign-export || continue; \
+	  git diff --quiet -- $(CAMPAIGN_EXPORT)/runs.csv $(CAMPAIGN_EXPORT)/test_episodes.csv && continue; \
+	  git add $(CAMPAIGN_EXPORT) && git commit -q -m "campaign: snapshot export at $$(date -u +%H:%M) UTC" \
+	  -- $(CAMPAIGN_EXPORT) && echo "$$(date -u +%H:%M) committed"; done
+
 # ---- the acrobot study (issue 23, item 5; docs/tasks.md) ---------------------------------------------
 # The example plug-in task: DQN against DQN-LQR-IA and DDPG against DDPG-LQR-IA, seeds 0-2, at the
 # example recipe's length (500 episodes), in its own database beside the campaign's, in parts as the
