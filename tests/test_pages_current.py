@@ -1,0 +1,59 @@
+"""The generated blocks of the docs pages are what their generators print from the committed files now.
+
+A page's block is data (an export under results/ and a hand-written file such as docs/disagreements.toml);
+a commit that changes the data without rerunning the page's make target leaves the page saying something
+the data no longer say. Each test reruns the generator the Makefile runs and compares it with the block.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _block(page: str, name: str) -> str:
+    """The text between ``<!-- begin name -->`` and ``<!-- end name -->`` of ``docs/page``, stripped."""
+    text = (ROOT / "docs" / page).read_text()
+    return text.split(f"<!-- begin {name} -->")[1].split(f"<!-- end {name} -->")[0].strip()
+
+
+def _run(*args: str | Path) -> str:
+    out = subprocess.run([str(a) for a in args], cwd=ROOT, capture_output=True, text=True, check=False)
+    assert out.returncode == 0, out.stderr
+    return out.stdout.strip()
+
+
+def test_reproduction_page_is_generated_from_the_committed_export_and_disagreements(tmp_path: Path) -> None:
+    # the arguments of `make reproduction-page`; the figures go to tmp_path, the links stay the page's
+    printed = _run(sys.executable, "bench/reproduction_page.py", "results/paper-seeds0-4", "--seeds", "0-4",
+                   "--figures", tmp_path, "--link", "figures/reproduction",
+                   "--explanations", "docs/disagreements.toml")  # fmt: skip
+    assert printed == _block("reproduction.md", "reproduction"), (
+        "docs/reproduction.md is not what results/paper-seeds0-4 and docs/disagreements.toml give: "
+        "run make reproduction-page"
+    )
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(
+        p.name for p in (ROOT / "docs/figures/reproduction").iterdir()
+    ), "docs/figures/reproduction/ does not hold the page's figures: run make reproduction-page"
+
+
+def test_acrobot_table_is_the_committed_study_or_says_it_has_not_run() -> None:
+    block = _block("tasks.md", "acrobot-study")
+    export = ROOT / "results/acrobot"
+    if not (export / "manifest.json").exists():
+        assert block.startswith("Not yet run"), "docs/tasks.md shows a study that results/acrobot/ lacks"
+        return
+    lqrrepro = Path(sys.executable).with_name("lqrrepro")
+    printed = _run(lqrrepro, "table", "--from-export", export, "--recipe", export / "recipe.json",
+                   "--format", "markdown", "--allow-partial")  # fmt: skip
+    assert printed == block, "docs/tasks.md's study table is not results/acrobot/'s: run make acrobot-table"
+
+
+def test_bf16_tables_are_the_committed_export() -> None:
+    printed = _run("make", "-s", "bf16-tables")
+    assert printed == _block("bf16.md", "bf16-tables"), (
+        "docs/bf16.md is not results/bf16-pendulum/'s: make bf16-page"
+    )
