@@ -411,7 +411,9 @@ class _Worker:
                 continue
             self.emit("calibrating", variant=c.variant, env=c.env, seconds=self.opts.calibrate_s)
             try:
-                measured = calibrate(recipe, key[0], c.env, len(c.runs), self.opts.calibrate_s)
+                measured = calibrate(
+                    recipe, key[0], c.env, len(c.runs), self.opts.calibrate_s, self.opts.device
+                )
             except ValueError:
                 continue  # runs too short to calibrate on: cheap anyway, claimed unpriced
             self.calibrated[key] = sweep.Rate(

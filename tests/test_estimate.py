@@ -140,3 +140,14 @@ def test_dry_run_bad_estimate_options_are_one_line_errors(
     res = CliRunner().invoke(app, args)
     assert res.exit_code == 2 and message in res.output and "Traceback" not in res.output, res.output
     assert not db.exists()
+
+
+@pytest.mark.skipif(__import__("torch").cuda.is_available(), reason="needs a machine without CUDA")
+def test_calibration_trains_on_the_device_it_prices() -> None:
+    # work --device cuda --for prices its cohorts by a calibration; one made on the CPU would misprice them
+    from lqrrepro.learn.calibrate import calibrate
+
+    recipe = load_recipe("smoke")
+    assert calibrate(recipe, "DQN", "pendulum", 1, 0.1, device="cpu") > 0
+    with pytest.raises((AssertionError, RuntimeError), match="CUDA"):
+        calibrate(recipe, "DQN", "pendulum", 1, 0.1, device="cuda")

@@ -47,7 +47,7 @@ def calibrate(
     try:
         train_cohort(
             timed, variant, env, list(range(seeds)), NullSink(), on_progress=on_progress,
-            should_stop=should_stop, checkpoint_interval_s=float("inf"),
+            should_stop=should_stop, checkpoint_interval_s=float("inf"), device=device,
         )  # fmt: skip
     finally:
         torch.set_num_threads(threads)
