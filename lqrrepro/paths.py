@@ -23,6 +23,10 @@ def make_dir(path: Path, given: str) -> Path:
     return path
 
 
+DEFAULT_CHECKPOINT_DIR = Path("checkpoints")
+"where ``work``, ``submit`` and the worker pool keep per-run checkpoints unless told otherwise"
+
+
 def checkpoint_path(directory: str | Path, run_key: str) -> Path:
     """Where a run's checkpoint lives: one file per run, named by its run key, so any cohort resumes it."""
     return Path(directory) / f"{run_key}.pt"

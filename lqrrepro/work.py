@@ -48,7 +48,7 @@ from typing import Any
 from lqrrepro import provenance
 from lqrrepro.duration import parse_duration
 from lqrrepro.errors import LqrreproError
-from lqrrepro.paths import checkpoint_path, make_dir
+from lqrrepro.paths import DEFAULT_CHECKPOINT_DIR, checkpoint_path, make_dir
 from lqrrepro.recipe import Recipe, recipe_from_content, run_length
 from lqrrepro.records import LearnerWarning
 from lqrrepro.store import Claim, ClaimableCohort, Store, sweep
@@ -101,7 +101,7 @@ class WorkOptions:
     jobs: int = 1
     cohort_size: int = DEFAULT_COHORT
     device: str = "cpu"
-    checkpoint_dir: Path = Path("checkpoints")
+    checkpoint_dir: Path = DEFAULT_CHECKPOINT_DIR
     forever: bool = False
     lease_s: float = DEFAULT_LEASE_S
     "a run whose worker has not heartbeated for this long may be claimed by another"

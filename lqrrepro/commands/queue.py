@@ -13,9 +13,6 @@ from lqrrepro.errors import LqrreproError
 from lqrrepro.recipe import Recipe, load_recipe
 from lqrrepro.store import Store, sweep
 
-DEFAULT_CALIBRATE_S = 3.0
-"``queue --dry-run --calibrate-s``'s default: seconds of training per cost key without a stored rate"
-
 
 def queue(
     ctx: typer.Context,
@@ -36,8 +33,8 @@ def queue(
     calibrate_s: float | None = typer.Option(
         None,
         "--calibrate-s",
-        help="--dry-run: seconds of training per algorithm and task to measure a rate the database "
-        f"has none for (default {DEFAULT_CALIBRATE_S:g}; 0: none, those runs are left out of the estimate)",
+        help="--dry-run: seconds of training per algorithm and task to measure a rate the database has "
+        f"none for (default {sweep.DEFAULT_CALIBRATE_S:g}; 0: none, those runs are left out of the estimate)",
     ),  # fmt: skip
     set_: SetOption = [],  # noqa: B006
     grid: list[str] = typer.Option(  # noqa: B008
@@ -95,7 +92,7 @@ def queue(
         steps = sum(e.learning_steps for e in ests)
         updates = sum(e.updates for e in ests)
         typer.echo(f"Compute: {steps:,} learning steps, {updates:,} minibatch updates")
-        calibrate = DEFAULT_CALIBRATE_S if calibrate_s is None else calibrate_s
+        calibrate = sweep.DEFAULT_CALIBRATE_S if calibrate_s is None else calibrate_s
         _echo_wall_time(ctx, r, points, selection, jobs, cohort, calibrate)
         return
     from lqrrepro.envs import make_task

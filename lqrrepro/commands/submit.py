@@ -9,7 +9,7 @@ import typer
 from sqlalchemy import make_url
 
 from lqrrepro.commands._context import db_url
-from lqrrepro.paths import make_dir
+from lqrrepro.paths import DEFAULT_CHECKPOINT_DIR, make_dir
 from lqrrepro.slurm import DEFAULT_GRACE_S, SlurmError, SlurmJob, batch_script, submit
 
 submit_app = typer.Typer(no_args_is_help=True, help="Work the queue on a cluster's batch scheduler.")
@@ -34,7 +34,7 @@ def slurm(
     qos: str = typer.Option(None, "--qos", help="sbatch --qos"),
     mem: str = typer.Option(None, "--mem", help="memory per task, e.g. 16G (sbatch --mem)"),
     checkpoint_dir: Path = typer.Option(  # noqa: B008
-        Path("checkpoints"), "--checkpoint-dir", help="checkpoints, on a file system every node sees"
+        DEFAULT_CHECKPOINT_DIR, "--checkpoint-dir", help="checkpoints, on a file system every node sees"
     ),
     log_dir: Path = typer.Option(Path("slurm-logs"), "--log-dir", help="task logs and a copy of the script"),  # noqa: B008
     max_running: int = typer.Option(None, "--max-running", help="most tasks at once (--array %M)"),

@@ -14,6 +14,7 @@ from rich.text import Text
 
 from lqrrepro.commands._context import db_url
 from lqrrepro.duration import format_compact, format_duration
+from lqrrepro.paths import DEFAULT_CHECKPOINT_DIR
 from lqrrepro.store import Store, StoreError, sweep
 from lqrrepro.work import (
     DEFAULT_COHORT,
@@ -80,7 +81,7 @@ def work(
     ),
     device: str = typer.Option("cpu", "--device", help="torch device of the workers, e.g. cpu, cuda"),
     checkpoint_dir: Path = typer.Option(  # noqa: B008
-        Path("checkpoints"), "--checkpoint-dir", help="per-run checkpoints; shared by all hosts of a queue"
+        DEFAULT_CHECKPOINT_DIR, "--checkpoint-dir", help="per-run checkpoints; shared by all hosts of a queue"
     ),
     forever: bool = typer.Option(False, "--forever", help="wait for new runs instead of exiting when done"),
     lease: float = typer.Option(
@@ -98,7 +99,7 @@ def work(
         None, "--until", help="as --for, up to a time: HH:MM (the next one), HH:MM:SS or an ISO date-time"
     ),
     calibrate_s: float = typer.Option(
-        3.0,
+        sweep.DEFAULT_CALIBRATE_S,
         "--calibrate-s",
         help="with --for/--until: seconds of training (queue --dry-run's calibration) that price a cohort "
         "with no measured rate on this database (0: such a cohort is claimed unpriced)",

@@ -513,6 +513,9 @@ def parse_until(text: str, now: float, option: str = "--until") -> float:
     return at.timestamp()
 
 
+DEFAULT_CALIBRATE_S = 3.0
+"seconds of training that price a cost key with no measured rate (``queue --dry-run``, ``work --for``)"
+
 CALIBRATION_SOURCE = "calibration here, {seconds:g} s of training (no tests, database, checkpoints)"
 
 
