@@ -504,6 +504,11 @@ STATE_FIGURES: dict[str, tuple[str, str]] = {
 "Figures 1 and 2 of the paper: file stem -> the two variants side by side"
 
 
+def flight_path_variants(variants: Sequence[str]) -> list[str]:
+    """The variants of ``variants`` that the flight-path figure draws (:data:`FLIGHT_PAIRS`), in its order."""
+    return [v for pair in FLIGHT_PAIRS for v in pair if v in variants]
+
+
 @dataclass(frozen=True)
 class PaperFigures:
     """What ``lqrrepro figures`` writes: figures by file stem, in writing order, and why any was left out."""
@@ -527,7 +532,7 @@ def paper_figures(
     paths (``flyer_path``) from the recipe's finished runs.
 
     ``test_episodes``: their test episodes (``recipe_test_episodes``); ``state_traces``: the stored flyer
-    traces of ``seed`` of those runs; ``flight_traces``: each finished flyer run's last stored trace. The
+    traces of ``seed`` of those runs; ``flight_traces``: their flyer traces (each run's last is drawn). The
     flyer figures are drawn when ``envs`` has the flyer and their variants a trace; a pair's missing trace
     is a line in ``skipped``, not an error.
     """
@@ -546,7 +551,7 @@ def paper_figures(
             continue
         arrays = {v: trace_arrays(last_test_trace(state_traces, v, "flyer", seed)) for v in pair}
         out[stem] = figure_state_evolution(arrays, control_step)
-    flown = [v for p in FLIGHT_PAIRS for v in p if v in variants]
+    flown = flight_path_variants(variants)
     paths = {}
     for v in flown:
         by_seed = last_test_paths(flight_traces, v)

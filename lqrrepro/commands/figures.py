@@ -35,28 +35,16 @@ def figures(
     lqrrepro figures --recipe demo --out demo/figures --seed 1
     lqrrepro figures --from-export results/paper-seeds0-4 --recipe results/paper-seeds0-4/recipe.json
     """
-    import pandas as pd
-
-    from lqrrepro.analysis.figures import FLIGHT_PAIRS, paper_figures, save_figure
+    from lqrrepro.analysis.figures import flight_path_variants, paper_figures, save_figure
     from lqrrepro.analysis.table import table_spec
+    from lqrrepro.store.frames import figure_frames
 
     r = load_recipe(recipe)
     make_dir(out, f"--out {out}")  # before the analysis, not after it
-    source = results(ctx, from_export)
     spec = table_spec(r)
-    episodes = source.recipe_test_episodes(r, spec.variants, spec.envs, spec.seeds)
-    state_traces = flight_traces = pd.DataFrame(columns=["run_id", "variant", "env", "seed", "test_index"])
-    if "flyer" in spec.envs:
-        run_ids = set(source.recipe_runs(r, spec.variants, spec.envs, spec.seeds)["run_id"])
-        state_traces = source.traces(recipe=r.name, variants=spec.variants, envs=("flyer",), seeds=(seed,))
-        state_traces = state_traces[state_traces["run_id"].isin(run_ids)]
-        flown = [v for p in FLIGHT_PAIRS for v in p if v in spec.variants]
-        runs = source.runs_frame(recipe=r.name, variants=flown, envs=("flyer",), states=("done",))
-        runs = runs[runs["run_id"].isin(run_ids)]
-        lasts = [source.traces(run_id=int(x.run_id), test_index=int(x.test_index)) for x in runs.itertuples()]
-        flight_traces = pd.concat(lasts, ignore_index=True) if lasts else flight_traces
-    drawn = paper_figures(episodes, state_traces, flight_traces, r, spec.variants, spec.envs,
-                          spec.thresholds, seed)  # fmt: skip
+    frames = figure_frames(results(ctx, from_export), r, spec.variants, spec.envs, spec.seeds, seed,
+                           flight_path_variants(spec.variants))  # fmt: skip
+    drawn = paper_figures(*frames, r, spec.variants, spec.envs, spec.thresholds, seed)
     for line in drawn.skipped:
         typer.echo(line, err=True)
     for stem, fig in drawn.figures.items():

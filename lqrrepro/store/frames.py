@@ -14,7 +14,7 @@ round-trips) and orders them as the database does; ``run_id`` is the source data
 from __future__ import annotations
 
 import json
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -442,3 +442,22 @@ class ExportResults:
 def open_results(url: str, export: Path | None = None) -> Results:
     """The results a command reads: the export directory when given (``--from-export``), else the database."""
     return DatabaseResults(url) if export is None else ExportResults(export)
+
+
+def figure_frames(
+    source: Results, recipe: Recipe, variants: Sequence[str], envs: Sequence[str], seeds: int, seed: int,
+    path_variants: Sequence[str],
+) -> tuple[pd.DataFrame, pd.DataFrame, pd.DataFrame]:  # fmt: skip
+    """What ``analysis.figures.paper_figures`` draws from: the test episodes of the recipe's finished runs,
+    their stored flyer traces of ``seed`` (Figures 1-2), and those of every seed of ``path_variants`` (the
+    flight paths; each run's last stored trace is what they draw). The traces are empty without the flyer."""
+    episodes = source.recipe_test_episodes(recipe, variants, envs, seeds)
+    empty = pd.DataFrame(columns=["run_id", "variant", "env", "seed", "test_index", "step"])
+    if "flyer" not in envs:
+        return episodes, empty, empty
+    run_ids = set(source.recipe_runs(recipe, variants, envs, seeds)["run_id"])
+    states = source.traces(recipe=recipe.name, variants=variants, envs=("flyer",), seeds=(seed,))
+    paths = (
+        source.traces(recipe=recipe.name, variants=path_variants, envs=("flyer",)) if path_variants else empty
+    )
+    return episodes, states[states["run_id"].isin(run_ids)], paths[paths["run_id"].isin(run_ids)]
