@@ -64,6 +64,16 @@ def test_sqlite_path_is_made_absolute_for_the_tasks(tmp_path: Path, monkeypatch:
     assert f"export LQRREPRO_DB=sqlite:///{tmp_path / 'rel.db'}" in r.stdout
 
 
+def test_absolute_url_expands_home_and_leaves_other_databases_alone(monkeypatch: pytest.MonkeyPatch,
+                                                                    tmp_path: Path) -> None:  # fmt: skip
+    from lqrrepro.store.engine import absolute_url
+
+    monkeypatch.setenv("HOME", str(tmp_path))
+    assert absolute_url("sqlite:///~/q.db") == f"sqlite:///{tmp_path / 'q.db'}"
+    pg = "postgresql+psycopg://u:secret@db.example:5432/queue"
+    assert absolute_url(pg) == pg
+
+
 @pytest.mark.parametrize(
     ("args", "message"),
     [

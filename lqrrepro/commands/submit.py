@@ -6,21 +6,13 @@ import time
 from pathlib import Path
 
 import typer
-from sqlalchemy import make_url
 
 from lqrrepro.commands._context import db_url
 from lqrrepro.paths import DEFAULT_CHECKPOINT_DIR, make_dir
 from lqrrepro.slurm import DEFAULT_GRACE_S, SlurmError, SlurmJob, batch_script, submit
+from lqrrepro.store.engine import absolute_url
 
 submit_app = typer.Typer(no_args_is_help=True, help="Work the queue on a cluster's batch scheduler.")
-
-
-def absolute_db_url(url: str) -> str:
-    """``url`` with a relative SQLite path made absolute (a batch task may start in another directory)."""
-    u = make_url(url)
-    if u.get_backend_name() == "sqlite" and u.database and u.database != ":memory:":
-        return u.set(database=str(Path(u.database).resolve())).render_as_string(hide_password=False)
-    return url
 
 
 @submit_app.command("slurm")
@@ -63,7 +55,7 @@ def slurm(
             --tasks 8 -j 16 --time 12:00:00 -p cpu --checkpoint-dir /shared/lqrrepro-ckpt
         lqrrepro submit slurm --tasks 1 -j 4 --time 1:00:00 --dry-run
     """
-    url = absolute_db_url(db_url(ctx))
+    url = absolute_url(db_url(ctx))
     job = SlurmJob(
         db_url=url, tasks=tasks, jobs=jobs, time=time_limit, checkpoint_dir=checkpoint_dir.resolve(),
         log_dir=log_dir.resolve(), workdir=Path.cwd(), partition=partition, account=account, qos=qos,

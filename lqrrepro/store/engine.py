@@ -249,3 +249,13 @@ def session_scope(factory: sessionmaker[Session], where: str) -> Iterator[Sessio
 
 def sqlite_path(u: URL) -> Path | None:
     return Path(u.database).expanduser() if u.get_backend_name() == "sqlite" and u.database else None
+
+
+def absolute_url(url: str) -> str:
+    """``url`` with a relative (or ``~``) SQLite path made absolute: a batch task or another process may start
+    in another directory. Any other URL is returned as it is."""
+    u = make_url(url)
+    path = sqlite_path(u)
+    if path is None or u.database == ":memory:":
+        return url
+    return u.set(database=str(path.resolve())).render_as_string(hide_password=False)
