@@ -611,6 +611,10 @@ class Pool:
             raise WorkError(f"--lease {opts.lease_s:g}: a lease must last some seconds (default 60)")
         if opts.cohort_size < 1:
             raise WorkError(f"--cohort {opts.cohort_size}: need at least one run per cohort")
+        if opts.calibrate_s < 0:
+            raise WorkError(
+                f"--calibrate-s {opts.calibrate_s:g}: give 0 (claim unpriced cohorts) or more seconds"
+            )
         self.opts = opts
         # Refuse a bad database before any worker starts; only --forever may wait on an empty one.
         self.store = Store.open(opts.url, create=opts.forever)

@@ -21,7 +21,6 @@ from lqrrepro.work import (
     DEFAULT_LEASE_S,
     Pool,
     PoolEvent,
-    WorkError,
     WorkOptions,
     budget_deadline,
     partly_done_line,
@@ -114,8 +113,6 @@ def work(
         lqrrepro work -j 2 --for 2h30m    # stops by then; the next work resumes from the checkpoints
         lqrrepro --db postgresql+psycopg://lab@db/lqrrepro work -j 16 --checkpoint-dir /shared/ckpt
     """
-    if calibrate_s < 0:
-        raise WorkError(f"--calibrate-s {calibrate_s:g}: give 0 (claim unpriced cohorts) or more seconds")
     deadline = budget_deadline(for_, until, time.time())
     budget = f"--for {for_}" if for_ is not None else f"--until {until}"
     opts = WorkOptions(
