@@ -78,9 +78,11 @@ from lqrrepro.analysis.stats import (
     censored_rise_test,
     family,
     higher_is_better,
+    variant_order,
     welch_p,
 )
 from lqrrepro.analysis.table import ENV_TITLES, format_mean_ci, tex_minus
+from lqrrepro.envs.registry import env_order
 
 ALPHA = 0.05
 "the significance level of every claim test (95 %)"
@@ -203,15 +205,13 @@ def _cell_verdict(r: Any) -> tuple[CellVerdict, str]:
 
 
 def _paper_order(frame: pd.DataFrame) -> pd.DataFrame:
-    vo = {v: i for i, v in enumerate(PAPER_VARIANTS)}
-    eo = {e: i for i, e in enumerate(PAPER_ENVS)}
     mo = {m: i for i, m in enumerate(METRICS)}
-    key = (
-        frame["env"].map(eo).fillna(99) * 10_000
-        + frame["variant"].map(vo).fillna(99) * 10
-        + frame["metric"].map(mo).fillna(9)
-    )
-    return frame.assign(_k=key).sort_values("_k", kind="stable").drop(columns="_k")
+    key = [
+        (env_order(e), variant_order(v), mo.get(m, len(mo)))
+        for e, v, m in zip(frame["env"], frame["variant"], frame["metric"], strict=True)
+    ]
+    order = sorted(range(len(key)), key=key.__getitem__)  # stable: ties keep the frame's order
+    return frame.iloc[order]
 
 
 # --------------------------------------------------------------------------------------------

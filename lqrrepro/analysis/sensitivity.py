@@ -33,15 +33,15 @@ import pandas as pd
 
 from lqrrepro.analysis.stats import (
     METRIC_TITLES,
-    PAPER_ENVS,
-    PAPER_VARIANTS,
     AnalysisError,
     cell_summaries,
     censored_rise_test,
     rank_permutation_p,
     run_summaries,
+    variant_order,
 )
 from lqrrepro.analysis.table import ENV_TITLES, format_mean_ci, run_length_s, table_spec
+from lqrrepro.envs.registry import env_order
 from lqrrepro.recipe import Recipe, RecipeError, get_path
 
 SENSITIVITY_FORMATS = ("markdown", "csv", "latex")
@@ -172,10 +172,8 @@ def sensitivity_table(
     values = out.groupby(["variant", "env"])["value"].transform("nunique")
     if (values > 1).any():
         out = out[values > 1]
-    v_order = {v: i for i, v in enumerate(PAPER_VARIANTS)}
-    e_order = {e: i for i, e in enumerate(PAPER_ENVS)}
-    out["_v"] = out["variant"].map(lambda v: v_order.get(v, len(v_order)))
-    out["_e"] = out["env"].map(lambda e: e_order.get(e, len(e_order)))
+    out["_v"] = out["variant"].map(variant_order)
+    out["_e"] = out["env"].map(env_order)
     out["_s"] = out["_sort"].map(_sortable)
     out = out.sort_values(["_v", "_e", "_s"], kind="stable")
     return out.drop(columns=["_sort", "_v", "_e", "_s"]).reset_index(drop=True)

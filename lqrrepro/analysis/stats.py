@@ -89,6 +89,14 @@ class AnalysisError(LqrreproError):
     """The data cannot give the statistic asked for (missing runs, too few seeds, bad columns)."""
 
 
+def variant_order(variant: str) -> tuple[int, str]:
+    """Sort key of a variant name: Table 1's row order, any other after them by name."""
+    return (_VARIANT_ROW.get(variant, len(_VARIANT_ROW)), variant)
+
+
+_VARIANT_ROW = {v: i for i, v in enumerate(PAPER_VARIANTS)}
+
+
 def family(variant: str) -> str:
     """The algorithm family of a variant name: ``"DQN-LQR-IA"`` -> ``"DQN"``."""
     return variant.split("-", 1)[0]

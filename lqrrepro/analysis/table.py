@@ -24,7 +24,6 @@ from lqrrepro.analysis.stats import (
     CONSECUTIVE,
     END_FRACTION,
     METRIC_TITLES,
-    PAPER_VARIANTS,
     AnalysisError,
     BoldRule,
     RiseRule,
@@ -33,6 +32,7 @@ from lqrrepro.analysis.stats import (
     family,
     rise_rule,
     run_summaries,
+    variant_order,
 )
 from lqrrepro.envs.registry import order_envs, task_classes, task_names
 from lqrrepro.recipe import Recipe, run_length
@@ -114,8 +114,7 @@ def table_spec(
 
     ``rise_at`` and ``thresholds`` (per env) are analysis-only overrides of the recipe's rise rule.
     """
-    order = {v: i for i, v in enumerate(PAPER_VARIANTS)}
-    variants = tuple(sorted(recipe.sweep.variants, key=lambda v: (order.get(v, len(order)), v)))
+    variants = tuple(sorted(recipe.sweep.variants, key=variant_order))
     envs = order_envs(recipe.sweep.envs)
     thresholds = thresholds or {}
     for e in thresholds:

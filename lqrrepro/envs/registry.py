@@ -111,8 +111,9 @@ def load_entry_point(ep: EntryPoint) -> type[Task]:
     return cls
 
 
-def _order(name: str) -> tuple[int, str]:
-    # The paper's tasks first, in Table 1's column order; any other after them, by name.
+def env_order(name: str) -> tuple[int, str]:
+    """Sort key of a task name: the paper's tasks first, in Table 1's column order; any other after them, by
+    name."""
     return (PAPER_TASKS.index(name), "") if name in PAPER_TASKS else (len(PAPER_TASKS), name)
 
 
@@ -142,7 +143,7 @@ def task_classes() -> dict[str, type[Task]]:
             f"no task is registered under the entry-point group {ENTRY_POINT_GROUP!r}: is lqrrepro installed "
             "(pip install -e .)?"
         )
-    return {name: load_entry_point(by_name[name]) for name in sorted(by_name, key=_order)}
+    return {name: load_entry_point(by_name[name]) for name in sorted(by_name, key=env_order)}
 
 
 def task_names() -> tuple[str, ...]:
@@ -152,7 +153,7 @@ def task_names() -> tuple[str, ...]:
 
 def order_envs(envs: typing.Iterable[str]) -> tuple[str, ...]:
     """``envs`` without repeats in the tasks' order (the paper's first; unregistered names last)."""
-    return tuple(sorted(dict.fromkeys(envs), key=_order))
+    return tuple(sorted(dict.fromkeys(envs), key=env_order))
 
 
 def _expect(task: Task, what: str, array: object, shape: tuple[int, ...]) -> None:
