@@ -7,6 +7,7 @@ from pathlib import Path
 import typer
 
 from lqrrepro.commands._context import db_url
+from lqrrepro.store import export_files as f
 
 
 def export(
@@ -34,7 +35,7 @@ def export(
     report = export_dir(db_url(ctx), directory, traces=traces)
     c = report.counts
     typer.echo(
-        f"Wrote {directory / 'runs.csv'} ({c['runs.csv']} runs) and {directory / 'test_episodes.csv'} "
-        f"({c['test_episodes.csv']} test episodes), with {c['attempts.csv']} attempts, {c['traces.jsonl']} "
-        f"traces and {c['diagnostics.jsonl']} diagnostics for lqrrepro import"
+        f"Wrote {directory / f.RUNS} ({c[f.RUNS]} runs) and {directory / f.TEST_EPISODES} "
+        f"({c[f.TEST_EPISODES]} test episodes), with {c[f.ATTEMPTS]} attempts, {c[f.TRACES]} "
+        f"traces and {c[f.DIAGNOSTICS]} diagnostics for lqrrepro import"
     )

@@ -23,6 +23,7 @@ from sqlalchemy import ColumnElement, and_, select
 
 from lqrrepro.recipe import Recipe
 from lqrrepro.records import RECORD_FIELDS, column_name
+from lqrrepro.store import export_files
 from lqrrepro.store.errors import BadExport
 from lqrrepro.store.models import DiagnosticModel, RunModel, RunState, TestEpisodeModel, TraceModel
 from lqrrepro.store.store import RunFilter, Store
@@ -273,7 +274,7 @@ def diagnostics(url: str, *, run_id: int | None = None) -> pd.DataFrame:
 # The same frames from an export directory (``lqrrepro export``: runs.csv, test_episodes.csv,
 # traces.jsonl), with no database.
 
-_EXPORT_FILES = ("runs.csv", "test_episodes.csv")
+_EXPORT_FILES = (export_files.RUNS, export_files.TEST_EPISODES)
 _EXACT: dict[str, Any] = {} if int(pd.__version__.split(".")[0]) >= 3 else {"float_precision": "round_trip"}
 "read_csv's exact float parser: the default from pandas 3 on (where the argument is deprecated)"
 _FLOATS = {"return": float, "jerk": float, "wall_time": float}
@@ -300,12 +301,12 @@ def read_export(directory: Path) -> tuple[pd.DataFrame, pd.DataFrame]:
     try:
         read = {"keep_default_na": False, "na_values": [""], **_EXACT}  # only an empty field is NULL
         text = {"grid_point": "string", "last_error": "string"}
-        runs = pd.read_csv(directory / "runs.csv", dtype=text, **read)
-        episodes = pd.read_csv(directory / "test_episodes.csv", **read)
+        runs = pd.read_csv(directory / export_files.RUNS, dtype=text, **read)
+        episodes = pd.read_csv(directory / export_files.TEST_EPISODES, **read)
     except (pd.errors.ParserError, UnicodeDecodeError, ValueError) as e:
         raise BadExport(f"--from-export {directory}: unreadable CSV ({str(e).splitlines()[0]})") from None
-    for frame, name, columns in ((runs, "runs.csv", RUN_FRAME_COLUMNS),
-                                 (episodes, "test_episodes.csv", EPISODE_FRAME_COLUMNS)):  # fmt: skip
+    for frame, name, columns in ((runs, export_files.RUNS, RUN_FRAME_COLUMNS),
+                                 (episodes, export_files.TEST_EPISODES, EPISODE_FRAME_COLUMNS)):  # fmt: skip
         missing = [c for c in columns if c not in frame.columns]
         if missing:
             raise BadExport(
@@ -418,7 +419,7 @@ class ExportResults:
     def traces(self, *, run_id: int | None = None, test_index: int | None = None, **where: Any
                ) -> pd.DataFrame:  # fmt: skip
         """The stored traces of the selected runs (none when the export has no ``traces.jsonl``)."""
-        path = self.directory / "traces.jsonl"
+        path = self.directory / export_files.TRACES
         runs = _select(self.runs, **where)
         if run_id is not None:
             runs = runs[runs["run_id"] == run_id]

@@ -55,6 +55,7 @@ from lqrrepro import __version__
 from lqrrepro.paths import make_dir
 from lqrrepro.provenance import Provenance
 from lqrrepro.provenance import collect as collect_provenance
+from lqrrepro.store import export_files
 from lqrrepro.store.errors import BadExport, StoreError
 from lqrrepro.store.frames import EPISODE_FRAME_COLUMNS, RUN_FRAME_COLUMNS
 from lqrrepro.store.models import (
@@ -222,8 +223,8 @@ def export_dir(url: str, directory: Path, *, traces: str = "all") -> ExportRepor
                 values = dict(r, recipe=r["recipe_name"], recipe_sha=sha)
                 yield [values[n] for n in header]
 
-        counts["runs.csv"] = _write_csv(directory / "runs.csv", header, run_rows())
-        counts["recipes.jsonl"] = _write_jsonl(directory / "recipes.jsonl", recipes.values())
+        counts[export_files.RUNS] = _write_csv(directory / export_files.RUNS, header, run_rows())
+        counts[export_files.RECIPES] = _write_jsonl(directory / export_files.RECIPES, recipes.values())
 
         t = TestEpisodeModel.__table__
         run_cols = {r["run_id"]: r for r in runs}
@@ -236,14 +237,14 @@ def export_dir(url: str, directory: Path, *, traces: str = "all") -> ExportRepor
                               state=r["state"], run_key=r["run_key"])  # fmt: skip
                 yield [values[n] for n in episode_header]
 
-        counts["test_episodes.csv"] = _write_csv(
-            directory / "test_episodes.csv", episode_header, episode_rows()
+        counts[export_files.TEST_EPISODES] = _write_csv(
+            directory / export_files.TEST_EPISODES, episode_header, episode_rows()
         )
 
         a = AttemptModel.__table__
         attempt_header = ["run_key"] + [c.name for c in a.columns if c.name not in _ATTEMPT_SKIP]
-        counts["attempts.csv"] = _write_csv(
-            directory / "attempts.csv",
+        counts[export_files.ATTEMPTS] = _write_csv(
+            directory / export_files.ATTEMPTS,
             attempt_header,
             ([key_of[row["run_id"]]] + [row[n] for n in attempt_header[1:]]
              for row in s.execute(select(a).order_by(a.c.attempt_id)).mappings()),
@@ -255,14 +256,14 @@ def export_dir(url: str, directory: Path, *, traces: str = "all") -> ExportRepor
                 select(tr.c.run_id, func.max(tr.c.test_index).label("last")).group_by(tr.c.run_id).subquery()
             )
             chosen = chosen.join(last, (tr.c.run_id == last.c.run_id) & (tr.c.test_index == last.c.last))
-        counts["traces.jsonl"] = _write_jsonl(
-            directory / "traces.jsonl",
+        counts[export_files.TRACES] = _write_jsonl(
+            directory / export_files.TRACES,
             ({"run_key": key_of[row.run_id], "test_index": row.test_index, "data": row.data}
              for row in s.execute(chosen.order_by(tr.c.run_id, tr.c.test_index))),
         )  # fmt: skip
         d = DiagnosticModel.__table__
-        counts["diagnostics.jsonl"] = _write_jsonl(
-            directory / "diagnostics.jsonl",
+        counts[export_files.DIAGNOSTICS] = _write_jsonl(
+            directory / export_files.DIAGNOSTICS,
             ({"run_key": key_of[row.run_id], "attempt": row.attempt, "written_at": row.written_at,
               "data": row.data} for row in s.execute(select(d).order_by(d.c.run_id))),
         )  # fmt: skip
@@ -282,7 +283,7 @@ def export_dir(url: str, directory: Path, *, traces: str = "all") -> ExportRepor
         "traces": traces,
         "files": counts,
     }
-    (directory / "manifest.json").write_text(json.dumps(manifest, indent=2) + "\n")
+    (directory / export_files.MANIFEST).write_text(json.dumps(manifest, indent=2) + "\n")
     return ExportReport(directory, counts)
 
 
@@ -322,7 +323,7 @@ def read_manifest(directory: Path) -> dict[str, Any]:
     """The export's manifest.json, checked; one-line errors for what is not an importable export."""
     if not directory.is_dir():
         raise BadExport(f"{directory} is not a directory (give the directory lqrrepro export wrote)")
-    path = directory / "manifest.json"
+    path = directory / export_files.MANIFEST
     if not path.exists():
         raise BadExport(f"{directory} has no manifest.json: not written by lqrrepro export (or unfinished)")
     try:
@@ -342,10 +343,10 @@ def read_manifest(directory: Path) -> dict[str, Any]:
 def read_export(directory: Path) -> tuple[dict[str, Any], dict[str, _SourceRun]]:
     """The manifest and the export's runs by run key, with their records."""
     manifest = read_manifest(directory)
-    recipes = {r["recipe_sha"]: r["content"] for r in _read_jsonl(directory / "recipes.jsonl")}
+    recipes = {r["recipe_sha"]: r["content"] for r in _read_jsonl(directory / export_files.RECIPES)}
     columns = {c.name: c for c in _run_columns()}
     runs: dict[str, _SourceRun] = {}
-    for line, row in _read_csv(directory / "runs.csv"):
+    for line, row in _read_csv(directory / export_files.RUNS):
         where = f"{directory / 'runs.csv'}:{line}"
         values: dict[str, Any] = {}
         for name, text in row.items():
@@ -371,23 +372,23 @@ def read_export(directory: Path) -> tuple[dict[str, Any], dict[str, _SourceRun]]
         return runs[key]
 
     t = TestEpisodeModel.__table__.columns
-    for line, row in _read_csv(directory / "test_episodes.csv"):
+    for line, row in _read_csv(directory / export_files.TEST_EPISODES):
         where = f"{directory / 'test_episodes.csv'}:{line}"
         owner(row["run_key"], where).episodes.append(
             {n: _value(t[n], row[n], where) for n in _EPISODE_FIELDS}
         )  # fmt: skip
     a = AttemptModel.__table__.columns
-    for line, row in _read_csv(directory / "attempts.csv"):
+    for line, row in _read_csv(directory / export_files.ATTEMPTS):
         where = f"{directory / 'attempts.csv'}:{line}"
         owner(row["run_key"], where).attempts.append(
             {n: _value(a[n], v, where) for n, v in row.items() if n != "run_key" and n in a}
         )
-    for row in _read_jsonl(directory / "traces.jsonl"):
-        owner(row["run_key"], "traces.jsonl").traces.append(
+    for row in _read_jsonl(directory / export_files.TRACES):
+        owner(row["run_key"], export_files.TRACES).traces.append(
             {"test_index": int(row["test_index"]), "data": row["data"]}
         )
-    for row in _read_jsonl(directory / "diagnostics.jsonl"):
-        owner(row["run_key"], "diagnostics.jsonl").diagnostics.append(
+    for row in _read_jsonl(directory / export_files.DIAGNOSTICS):
+        owner(row["run_key"], export_files.DIAGNOSTICS).diagnostics.append(
             {"attempt": int(row["attempt"]), "written_at": float(row["written_at"]), "data": row["data"]}
         )
     return manifest, runs

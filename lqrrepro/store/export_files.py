@@ -1,0 +1,17 @@
+"""The files of an export directory: what ``lqrrepro export`` writes and ``import``, ``--from-export`` and
+``verify`` read (the format itself: ``store.transfer``'s module docstring)."""
+
+RUNS = "runs.csv"
+"one row per run"
+TEST_EPISODES = "test_episodes.csv"
+"one row per test episode"
+ATTEMPTS = "attempts.csv"
+"one row per attempt: who ran it, where, with which code and libraries"
+RECIPES = "recipes.jsonl"
+"each run's recipe content, by its hash"
+TRACES = "traces.jsonl"
+"the kept traces of test episodes"
+DIAGNOSTICS = "diagnostics.jsonl"
+"the learner's diagnostics per attempt"
+MANIFEST = "manifest.json"
+"what the export holds, its schema and the exporting host"
