@@ -46,7 +46,7 @@ from pathlib import Path
 from typing import Any
 
 from lqrrepro import provenance
-from lqrrepro.duration import parse_duration
+from lqrrepro.duration import parse_duration, parse_until
 from lqrrepro.errors import LqrreproError
 from lqrrepro.paths import DEFAULT_CHECKPOINT_DIR, checkpoint_path, make_dir
 from lqrrepro.recipe import Recipe, recipe_from_content, run_length
@@ -157,13 +157,13 @@ class WorkerView:
 def budget_deadline(for_: str | None, until: str | None, now: float) -> float | None:
     """The Unix time ``work --for DURATION`` or ``--until TIME`` stops at, from ``now``; None for neither.
     A bad value, or both, is a :class:`WorkError` naming it (:func:`lqrrepro.duration.parse_duration`,
-    :func:`sweep.parse_until`)."""
+    :func:`duration.parse_until`)."""
     if for_ is not None and until is not None:
         raise WorkError(f"--for {for_} --until {until}: give one of them (a duration or a time to stop at)")
     if for_ is not None:
         return now + parse_duration(for_, "--for")
     if until is not None:
-        return sweep.parse_until(until, now, "--until")
+        return parse_until(until, now, "--until")
     return None
 
 

@@ -19,7 +19,7 @@ import pytest
 from typer.testing import CliRunner
 
 from lqrrepro.cli import app
-from lqrrepro.duration import parse_duration
+from lqrrepro.duration import parse_duration, parse_until
 from lqrrepro.errors import LqrreproError
 from lqrrepro.recipe import Recipe, load_recipe
 from lqrrepro.store import ClaimableCohort, ClaimableRun, Store, sweep
@@ -39,11 +39,11 @@ def test_durations(text: str, seconds: float) -> None:
 
 def test_until_is_the_next_such_time_or_a_future_date_time() -> None:
     now = dt.datetime(2026, 12, 22, 7, 0).timestamp()
-    assert sweep.parse_until("06:45", now) == dt.datetime(2026, 12, 23, 6, 45).timestamp()  # tomorrow
-    assert sweep.parse_until("07:00:30", now) == now + 30
-    assert sweep.parse_until("2026-12-24T06:45", now) == dt.datetime(2026, 12, 24, 6, 45).timestamp()
+    assert parse_until("06:45", now) == dt.datetime(2026, 12, 23, 6, 45).timestamp()  # tomorrow
+    assert parse_until("07:00:30", now) == now + 30
+    assert parse_until("2026-12-24T06:45", now) == dt.datetime(2026, 12, 24, 6, 45).timestamp()
     with pytest.raises(LqrreproError, match="--until 2026-12-21T06:45: that time has passed"):
-        sweep.parse_until("2026-12-21T06:45", now)
+        parse_until("2026-12-21T06:45", now)
 
 
 @pytest.mark.parametrize(

@@ -478,41 +478,6 @@ def wall_estimate(
     return WallEstimate(max(free), math.fsum(c.seconds for c in cohorts), tuple(cohorts), tuple(missing))
 
 
-UNTIL_FORMS = (
-    "HH:MM or HH:MM:SS (the next such local time, e.g. 06:45), or an ISO date-time (2026-12-24T06:45)"
-)
-
-
-def parse_until(text: str, now: float, option: str = "--until") -> float:
-    """The Unix time ``text`` names, after ``now`` (a Unix time): ``HH:MM`` or ``HH:MM:SS`` is the next
-    such local time (today, or tomorrow if it has passed); an ISO date-time is local time unless it
-    carries an offset and must lie after ``now``. Otherwise an :class:`LqrreproError` naming the value."""
-    import datetime as dt
-
-    value = text.strip()
-    clock = re.fullmatch(r"(\d{1,2}):(\d{2})(?::(\d{2}))?", value)
-    if clock:
-        hour, minute, second = int(clock.group(1)), int(clock.group(2)), int(clock.group(3) or 0)
-        if hour > 23 or minute > 59 or second > 59:
-            raise LqrreproError(f"{option} {text}: not a time of day; use {UNTIL_FORMS}")
-        today = dt.datetime.fromtimestamp(now)
-        for day in (today, today + dt.timedelta(days=1)):
-            at = day.replace(hour=hour, minute=minute, second=second, microsecond=0)
-            if at.timestamp() > now:
-                break
-        return at.timestamp()
-    try:
-        at = dt.datetime.fromisoformat(value)
-    except ValueError:
-        raise LqrreproError(f"{option} {text}: not a time; use {UNTIL_FORMS}") from None
-    if at.timestamp() <= now:
-        raise LqrreproError(
-            f"{option} {text}: that time has passed (it is {dt.datetime.fromtimestamp(now):%Y-%m-%d %H:%M} "
-            f"here); use {UNTIL_FORMS}"
-        )
-    return at.timestamp()
-
-
 DEFAULT_CALIBRATE_S = 3.0
 "seconds of training that price a cost key with no measured rate (``queue --dry-run``, ``work --for``)"
 
