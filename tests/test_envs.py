@@ -451,10 +451,15 @@ def test_task_constants_come_from_the_recipe(pendulum, cartpole, flyer):
         flyer.action_high[0] = 1.0  # shared constants are read-only
 
 
-def test_normalize_action_and_capture(flyer, pendulum):
-    action = np.array([[0.05, -0.1]])
-    np.testing.assert_allclose(flyer.normalize_action(action, signed=True), [[0.5, -1.0]])
-    np.testing.assert_allclose(flyer.normalize_action(action, signed=False), [[0.75, 0.0]])
+def test_the_learners_action_encoders_on_a_task_and_capture(flyer, pendulum):
+    import torch
+
+    from lqrrepro.learn.ddpg import signed_encoder
+    from lqrrepro.learn.dqn import unsigned_encoder
+
+    action = torch.tensor([[0.05, -0.1]], dtype=torch.float64)
+    np.testing.assert_allclose(signed_encoder(flyer.action_high)(action), [[0.5, -1.0]])
+    np.testing.assert_allclose(unsigned_encoder(flyer.action_low, flyer.action_high)(action), [[0.75, 0.0]])
     obs = np.array([[PI + 0.05, 1.0], [PI + 0.2, 0.0], [PI, -PI - 0.1]])
     np.testing.assert_array_equal(pendulum.in_capture(obs), [True, False, False])
 

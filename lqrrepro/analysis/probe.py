@@ -31,6 +31,8 @@ import torch
 from lqrrepro.control.lqr import lqr_action
 from lqrrepro.envs import Task, make_task
 from lqrrepro.envs.episode import run_episode
+from lqrrepro.learn.ddpg import signed_encoder
+from lqrrepro.learn.dqn import unsigned_encoder
 from lqrrepro.learn.nets import Params, critic, mlp, q_values
 from lqrrepro.learn.value import bootstrapped
 from lqrrepro.learn.variants import parse_variant
@@ -79,11 +81,13 @@ def _lqr(learner: dict[str, torch.Tensor], task: Task, obs: np.ndarray) -> np.nd
 
 
 def _dqn_encode(task: Task, action: np.ndarray) -> torch.Tensor:
-    return torch.as_tensor(task.normalize_action(action, signed=False), dtype=torch.float32)
+    """The network's action input as the DQN learner encodes it (``dqn.unsigned_encoder``)."""
+    return unsigned_encoder(task.action_low, task.action_high)(torch.tensor(np.asarray(action, np.float64)))
 
 
 def _ddpg_encode(task: Task, action: np.ndarray) -> torch.Tensor:
-    return torch.as_tensor(task.normalize_action(action, signed=True), dtype=torch.float32)
+    """The critic's action input as the DDPG learner encodes it (``ddpg.signed_encoder``)."""
+    return signed_encoder(task.action_high)(torch.tensor(np.asarray(action, np.float64)))
 
 
 def _features(task: Task, obs: np.ndarray) -> torch.Tensor:

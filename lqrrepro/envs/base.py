@@ -272,13 +272,6 @@ class Task(ABC):
         """(S, n) the known model in observation coordinates: observe(step(state_from_obs(obs), a))."""
         return self.observe(self.step(self.state_from_obs(obs), action).next_state)
 
-    def normalize_action(self, action: np.ndarray, signed: bool) -> np.ndarray:
-        """(S, m) signed: a / action_high in [-1, 1]; unsigned: (a - low) / (high - low) in [0, 1]."""
-        action = np.asarray(action, dtype=np.float64)
-        if signed:
-            return action / self.action_high
-        return (action - self.action_low) / (self.action_high - self.action_low)
-
     def in_capture(self, obs: np.ndarray) -> np.ndarray:
         """(S,) bool: ``all(|obs - goal_obs| <= capture_half_width)``."""
         obs = _check_batch("obs", obs, self.obs_dim)
