@@ -53,8 +53,11 @@ from lqrrepro.recipe import Recipe, recipe_from_content, run_length
 from lqrrepro.records import LearnerWarning
 from lqrrepro.store import Claim, ClaimableCohort, Store, sweep
 from lqrrepro.store.errors import DatabaseUnavailable, StoreError
+from lqrrepro.store.progress import SweepProgress, sweep_progress
 
 DEFAULT_LEASE_S = 60.0
+PROGRESS_EVERY_S = 15.0
+"how often the pool's live display re-reads the queue's rate and ETA (a query over the running runs' tests)"
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGUSR1, signal.SIGUSR2)
 "signals that make the pool checkpoint, release its runs and exit (a second one kills the workers)"
 DB_RETRY_DELAYS_S = (1.0, 2.0, 4.0, 8.0, 15.0)
@@ -624,9 +627,10 @@ class Pool:
             self.store.close()
             raise
         self.views = [WorkerView(i) for i in range(opts.jobs)]
-        self.started = time.monotonic()
         self._counts: dict[str, int] | None = None
-        self.done_at_start = self.counts()["done"]
+        self._progress: SweepProgress | None = None
+        self._progress_at = 0.0
+        self.counts()  # a database that cannot be read fails here, before any worker starts
         self._signals = 0
 
     def counts(self) -> dict[str, int]:
@@ -638,10 +642,20 @@ class Pool:
                 raise
         return self._counts
 
-    def throughput(self, done_now: int) -> float:
-        """Runs finished per hour since the pool started."""
-        elapsed = max(time.monotonic() - self.started, 1e-9)
-        return (done_now - self.done_at_start) / elapsed * 3600.0
+    def progress(self, max_age_s: float = PROGRESS_EVERY_S) -> SweepProgress | None:
+        """The queue's seed-step rate and ETA, as ``lqrrepro status`` computes them
+        (:func:`~lqrrepro.store.progress.sweep_progress`), read at most every ``max_age_s`` or when the
+        runs' counts (:meth:`counts`) changed; while the database is unavailable, the last that could be
+        read (None before the first)."""
+        now = time.monotonic()
+        stale = self._progress is None or self._progress.counts != self._counts
+        if stale or now - self._progress_at >= max_age_s:
+            try:
+                self._progress = sweep_progress(self.store, max_failed=0)
+                self._progress_at = now
+            except DatabaseUnavailable:
+                pass
+        return self._progress
 
     def _update(self, ev: PoolEvent) -> None:
         v = self.views[ev.worker]

@@ -89,6 +89,19 @@ def test_json_has_the_same_numbers(sweep_db: str) -> None:
     assert [run["tests"] for run in dqn["runs"]] == [3, 3]
 
 
+def test_work_shows_the_rate_and_eta_status_shows(sweep_db: str, tmp_path: Path) -> None:
+    from lqrrepro.work import Pool, WorkOptions
+
+    pool = Pool(WorkOptions(url=sweep_db, checkpoint_dir=tmp_path / "ck"))
+    try:
+        progress = pool.progress()
+    finally:
+        pool.store.close()
+    assert progress is not None
+    assert progress.rate == pytest.approx(20.0) and progress.eta_s == pytest.approx(230.0)
+    assert progress.steps_left == 4600
+
+
 def test_runs_view_has_one_row_per_run_and_counts(sweep_db: str) -> None:
     r = cli(sweep_db, "--runs")
     assert r.exit_code == 0, r.output

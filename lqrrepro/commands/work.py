@@ -129,14 +129,16 @@ def work(
         counts: dict[str, int] = state["counts"]  # type: ignore[assignment]
         total = sum(n for s, n in counts.items() if s != "cancelled")
         done = counts["done"]
-        rate = pool.throughput(done)
-        left = counts["queued"] + counts["running"]
-        eta = format_compact(left / rate * 3600) if rate > 0 else "-"
+        progress = pool.progress()  # the rate and ETA lqrrepro status shows
+        rate = progress.rate if progress is not None else None
+        eta_s = progress.eta_s if progress is not None else None
+        speed = f"{rate:,.0f} seed-steps/s" if rate else "no rate yet"
+        eta = format_compact(round(eta_s), days=True) if eta_s is not None else "-"
         head = Table.grid(padding=(0, 2))
         head.add_row(
             ProgressBar(total=max(total, 1), completed=done, width=40),
             Text(f"{done}/{total} runs done, {counts['failed']} failed, {counts['running']} running, "
-                 f"{counts['queued']} queued | {rate:.1f} runs/h | ETA {eta}"),
+                 f"{counts['queued']} queued | {speed} | ETA {eta}"),
         )  # fmt: skip
         workers = Table(box=None, padding=(0, 2))
         for col in ("worker", "pid", "state", "cohort", "learning time"):
