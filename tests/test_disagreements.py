@@ -16,6 +16,7 @@ from lqrrepro.analysis.reproduction import (
     parse_explanations,
     render_page,
     reproduction,
+    seed_spread,
 )
 from lqrrepro.analysis.stats import AnalysisError
 from lqrrepro.analysis.table import table_spec
@@ -67,6 +68,27 @@ def test_an_entry_whose_cell_agrees_now_is_listed_as_no_longer_a_disagreement(sp
     assert ("DQN", "pendulum", "rise") not in set(zip(d["variant"], d["env"], d["metric"], strict=True))
     page = render_page(rep, source="`test/`")
     assert "no longer a disagreement with the runs in now: DQN on the pendulum swing-up (rise time)." in page
+
+
+def test_seed_spread_flags_a_cell_whose_seeds_scatter_more_than_the_papers(spec) -> None:
+    eps = episodes()
+    dqn = eps["variant"] == "DQN"
+    eps.loc[dqn, "return"] += 100.0 * eps.loc[dqn, "seed"]  # DQN's 3 seeds end about 100 apart
+    rep = reproduction(eps, spec, published_at(TRUE), range(5), resamples=20)
+    spread = seed_spread(rep).set_index(["variant", "env", "metric"])
+    wide = spread.loc[("DQN", "pendulum", "end")]
+    # the seeds' own offsets are 0.05 apart against DQN's 100: SD 99.95; the paper's: 3.5 x sqrt(20) / t_19
+    assert wide["sd"] == pytest.approx(99.95) and wide["sd_paper"] == pytest.approx(
+        3.5 * 20**0.5 / 2.093, 1e-3
+    )
+    assert wide["wider"] and wide["p"] < 1e-6
+    tight = spread.drop(("DQN", "pendulum", "end")).xs("end", level="metric")
+    assert len(tight) >= 3 and not tight["wider"].any(), "seeds 0.05 apart are never wider than the paper's"
+    section = render_page(rep, source="`test/`").split("## Seed spread")[1].split("## ")[0]
+    rows = [ln for ln in section.splitlines() if ln.startswith("| pendulum swing-up")]
+    assert rows[0].startswith("| pendulum swing-up | DQN | end performance | 3 | 100 | 7.48 |")
+    assert all(" | end performance | " in ln or " | rise time | " in ln for ln in rows)
+    assert f"{int(spread['wider'].sum())} of the {len(spread)} cells" in section
 
 
 GOOD = 'variant = "DQN"\nenv = "cartpole"\nmetric = "rise"\nstatus = "open"\nsuspect = "s"\nevidence = "#e"\n'

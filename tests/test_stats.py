@@ -329,3 +329,15 @@ def test_gehans_test_gives_the_direction_and_the_censored_p() -> None:
         np.full(3, 200.0), np.ones(3, bool), np.full(3, 200.0), np.ones(3, bool), 200.0
     )
     assert none_rose.p == 1.0 and none_rose.mean_rank_difference == 0
+
+
+def test_a_published_ci_gives_back_the_seeds_sd_and_the_f_test_reads_it() -> None:
+    from lqrrepro.analysis.stats import sd_from_half_width, t_half_width, wider_spread_p
+
+    assert sd_from_half_width(t_half_width(3.0, 20), 20) == pytest.approx(3.0)
+    assert math.isnan(sd_from_half_width(1.0, 1))
+    # the same spread is no evidence of a wider one; three times the SD over 5 seeds is
+    assert wider_spread_p(3.0, 5, 3.0, 20) > 0.3
+    assert wider_spread_p(9.0, 5, 3.0, 20) < 1e-3
+    assert wider_spread_p(9.0, 5, 3.0, 20) < wider_spread_p(6.0, 5, 3.0, 20)
+    assert math.isnan(wider_spread_p(9.0, 1, 3.0, 20)) and math.isnan(wider_spread_p(9.0, 5, 0.0, 20))

@@ -12,7 +12,9 @@ number comes from the analysis modules the commands use, none is computed here a
 * the threshold study (``thresholds.threshold_study``);
 * the disagreements: every cell that ``compare`` finds inconsistent with the published one (or slower
   even as a bound), joined with its entry in docs/disagreements.toml (``parse_explanations``): explained,
-  open (with what would settle it), or not yet examined.
+  open (with what would settle it), or not yet examined;
+* the seed spread (:func:`seed_spread`): where our seeds scatter more widely than the paper's 20 did (its
+  standard deviation recovered from its CI), which a consistent mean can hide.
 
 :func:`render_page` writes the Markdown; the learning-curve and threshold figures are files the caller
 writes (``bench/reproduction_page.py``) and passes in by their links. All pure.
@@ -35,9 +37,13 @@ from lqrrepro.analysis.stats import (
     cell_summaries,
     family,
     run_summaries,
+    sd_from_half_width,
+    variant_order,
+    wider_spread_p,
 )
 from lqrrepro.analysis.table import ENV_TITLES, TableSpec, build_table, format_mean_ci
 from lqrrepro.analysis.thresholds import NEAR, Check, ThresholdFit, cells_at, threshold_study
+from lqrrepro.envs.registry import env_order
 
 NOT_RUN = "not yet run"
 NOT_EXAMINED = "not yet examined"
@@ -180,6 +186,61 @@ def disagreements(rep: Reproduction) -> pd.DataFrame:
         "variant", "env", "metric", "n", "mean", "ci", "n_censored", "paper_mean", "paper_ci", "verdict",
         "direction", "at_inferred", "status", "suspect", "evidence", "note",
     ])  # fmt: skip
+
+
+SPREAD_ALPHA = 0.05
+"the one-sided F test's level at which our seeds count as more widely spread than the paper's"
+
+
+def seed_spread(rep: Reproduction) -> pd.DataFrame:
+    """Per cell of ours with 2 or more seeds and no censored run, beside its published cell: the seeds'
+    standard deviation, ours (from our CI) and the paper's (from its CI over its n runs,
+    :func:`~lqrrepro.analysis.stats.sd_from_half_width`), their ratio and the one-sided F test's p that
+    ours are no wider (:func:`~lqrrepro.analysis.stats.wider_spread_p`); ``wider`` where p < SPREAD_ALPHA.
+    In the paper's order."""
+    cols = ["variant", "env", "metric", "n", "sd", "sd_paper", "ratio", "p", "wider"]
+    paper = rep.published.set_index(["variant", "env", "metric"])
+    rows = []
+    for c in rep.cells.itertuples():
+        key = (c.variant, c.env, c.metric)
+        if c.n < 2 or c.n_censored or key not in paper.index:
+            continue
+        p_cell = paper.loc[key]
+        sd = sd_from_half_width(float(c.ci), int(c.n))
+        sd_paper = sd_from_half_width(float(p_cell["ci"]), int(p_cell["n"]))
+        p = wider_spread_p(sd, int(c.n), sd_paper, int(p_cell["n"]))
+        ratio = sd / sd_paper if sd_paper > 0 else float("nan")
+        rows.append([c.variant, c.env, c.metric, int(c.n), sd, sd_paper, ratio, p, bool(p < SPREAD_ALPHA)])
+    rows.sort(key=lambda r: (env_order(r[1]), variant_order(r[0]), METRICS.index(r[2])))
+    return pd.DataFrame(rows, columns=cols)
+
+
+def render_spread(rep: Reproduction) -> list[str]:
+    """The cells whose seeds scatter more widely than the paper's, and how many were tested."""
+    spread = seed_spread(rep)
+    if spread.empty:
+        return ["No cell has 2 or more uncensored seeds yet."]
+    wide = spread[spread["wider"]]
+    out = []
+    if len(wide):
+        rows = [
+            [_title(r.env), r.variant, METRIC_TITLES[r.metric].name, str(r.n), _sd(r.sd, r.metric),
+             _sd(r.sd_paper, r.metric), f"{r.ratio:.1f}", f"{r.p:.2g}"]
+            for r in wide.itertuples()
+        ]  # fmt: skip
+        head = ["task", "variant", "metric", "n", "seed SD: ours", "seed SD: paper", "ratio", "p"]
+        out += _table(head, rows, "lll" + "r" * 5) + [""]
+    out.append(
+        f"{len(wide)} of the {len(spread)} cells with 2 or more uncensored seeds scatter more widely than "
+        f"the paper's 20 runs did (one-sided F test on the variance ratio, p < {SPREAD_ALPHA:g}). The "
+        "paper's seed SD is its CI x sqrt(20) / t_19. A cell can be consistent in its mean (our wide CI "
+        "covers the paper's) while its seeds are not: some of ours end or rise where few of the paper's did."
+    )
+    return out
+
+
+def _sd(x: float, metric: str) -> str:
+    return f"{x:.0f} s" if metric == "rise" else f"{x:.3g}"
 
 
 def _at_inferred(rep: Reproduction, variant: str, env: str) -> str:
@@ -473,7 +534,8 @@ def render_page(
     out += render_side_by_side(rep) + ["", "## The paper's claims", ""]
     out += render_claims(rep) + ["", "## Rank agreement", ""]
     out += render_ranks(rep) + ["", "## Disagreements, explained or open", ""]
-    out += render_disagreements(rep) + ["", "## Learning curves (Figure 3)", ""]
+    out += render_disagreements(rep) + ["", "## Seed spread", ""]
+    out += render_spread(rep) + ["", "## Learning curves (Figure 3)", ""]
     if curve_figures:
         for env, link in curve_figures.items():
             out += [f"![{_title(env)}: learning curves]({link})", ""]

@@ -286,6 +286,23 @@ def t_half_width(sd: float, n: int, confidence: float = CONFIDENCE) -> float:
     return t_quantile(n, confidence) * sd / math.sqrt(n)
 
 
+def sd_from_half_width(ci: float, n: int, confidence: float = CONFIDENCE) -> float:
+    """The sample standard deviation whose :func:`t_half_width` over ``n`` values is ``ci`` (how a
+    published mean +- CI gives its seeds' spread); NaN for ``n < 2``."""
+    if n < 2:
+        return math.nan
+    return ci * math.sqrt(n) / t_quantile(n, confidence)
+
+
+def wider_spread_p(sd: float, n: int, sd_ref: float, n_ref: int) -> float:
+    """One-sided F test: the p-value that ``n`` values of sample SD ``sd`` come from a distribution no
+    wider than the one ``n_ref`` values of SD ``sd_ref`` came from (variance ratio, ``(n - 1, n_ref - 1)``
+    degrees of freedom). NaN where undefined (fewer than 2 values, or ``sd_ref`` 0)."""
+    if n < 2 or n_ref < 2 or not sd_ref > 0 or math.isnan(sd):
+        return math.nan
+    return float(sps.f.sf((sd / sd_ref) ** 2, n - 1, n_ref - 1))
+
+
 def mean_ci(values: np.ndarray, confidence: float = CONFIDENCE) -> MeanCi:
     """Mean and Student-t half-width ``t_{n-1} * s / sqrt(n)`` (``s`` with ddof 1) of ``values``."""
     v = np.asarray(values, dtype=float)
