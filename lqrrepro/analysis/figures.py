@@ -4,8 +4,8 @@ episode around the slab, drawn to scale).
 
 The curve statistics (:func:`learning_curves`) are pure frame functions; the ``figure_*`` functions build
 matplotlib ``Figure`` objects (Agg, no pyplot state) and return them, so tests can inspect panels and
-lines; :func:`save_figure` writes PDF and PNG. Every variant has one colour (:data:`VARIANT_COLORS`) in
-every figure.
+lines; the commands write them (``commands/figures.py``: PDF and PNG). Every variant has one colour
+(:data:`VARIANT_COLORS`) in every figure.
 
 Learning curves
     Per run, the test returns in test order are smoothed by a trailing moving average over 10 test
@@ -20,7 +20,6 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -562,15 +561,6 @@ def paper_figures(
     elif flown:
         skipped.append(f"skipped flyer_path: no finished flyer run with a trace for {', '.join(flown)}")
     return PaperFigures(out, skipped)
-
-
-def save_figure(fig: Figure, directory: Path, stem: str) -> list[Path]:
-    """Write ``stem.pdf`` and ``stem.png`` (200 dpi) into the existing ``directory``; return both paths."""
-    paths = [directory / f"{stem}.pdf", directory / f"{stem}.png"]
-    with style():
-        fig.savefig(paths[0])
-        fig.savefig(paths[1], dpi=200)
-    return paths
 
 
 class style:

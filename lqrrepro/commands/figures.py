@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import typer
 
@@ -10,6 +11,20 @@ from lqrrepro.commands._context import results
 from lqrrepro.commands._options import FromExportOption, RecipeOption
 from lqrrepro.paths import make_dir
 from lqrrepro.recipe import load_recipe
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
+
+
+def save_figure(fig: Figure, directory: Path, stem: str) -> list[Path]:
+    """Write ``stem.pdf`` and ``stem.png`` (200 dpi) into the existing ``directory``; return both paths."""
+    paths = [directory / f"{stem}.pdf", directory / f"{stem}.png"]
+    from lqrrepro.analysis.figures import style
+
+    with style():
+        fig.savefig(paths[0])
+        fig.savefig(paths[1], dpi=200)
+    return paths
 
 
 def figures(
@@ -35,7 +50,7 @@ def figures(
     lqrrepro figures --recipe demo --out demo/figures --seed 1
     lqrrepro figures --from-export results/paper-seeds0-4 --recipe results/paper-seeds0-4/recipe.json
     """
-    from lqrrepro.analysis.figures import flight_path_variants, paper_figures, save_figure
+    from lqrrepro.analysis.figures import flight_path_variants, paper_figures
     from lqrrepro.analysis.table import table_spec
     from lqrrepro.store.frames import figure_frames
 
