@@ -350,7 +350,14 @@ class EmbeddingConfig:
 @dataclass(frozen=True)
 class LearnedDynamicsConfig:
     memory: int = 10_000
-    "most recent learning transitions kept for the LLR"
+    "learning transitions kept for the LLR (which ones: memory_rule)"
+    memory_rule: Literal["relevance", "recent"] = "relevance"
+    """relevance: GRL's sample store (a transition within sqrt(min_relevance) of its nearest stored one is
+    dropped; a full memory keeps the ``memory`` most relevant, relevance = squared distance to the nearest
+    stored input when it arrived); recent: a ring buffer of the ``memory`` most recent (lqrrepro before
+    7d26217)"""
+    min_relevance: float = 1e-6
+    "relevance: a transition whose squared distance to its nearest stored one is at most this is dropped"
     neighbors: int = 64
     locality: float = 0.5
     "w_i = sqrt(exp(-locality * d_i^2 / h^2))"
@@ -358,6 +365,10 @@ class LearnedDynamicsConfig:
     "Tikhonov regularisation"
     intercept: bool = True
     "true: the paper's equation (intercept column fitted with the slope); false: GRL's Jacobian"
+    zero_gain_random: bool = True
+    """true: an all-zero gain counts as no gain, so the LQR action stays uniformly random (GRL's
+    state_feedback tests the gains' values); false: a refit whose gain is zero is applied (lqrrepro
+    before 7d26217, under which the LQR never leaves u = u_ff when every neighbour has the query's action)"""
 
 
 @dataclass(frozen=True)
@@ -451,10 +462,13 @@ class Recipe:
         content["protocol"] = {k: v for k, v in d["protocol"].items() if k != "checkpoint_interval_s"}
         content["task"] = d[env]
         algorithm = variant.split("-", 1)[0].lower()
+        kinds = {algorithm, f"{algorithm}-ld"} if variant.upper().endswith("-LD") else {algorithm}
         for path in ANALYSIS_ONLY_FIELDS:
             _drop_path(content, path)
+        legacy_memory = get_path(content, "learned_dynamics.memory_rule") == "recent"
         for path, (legacy, algorithms) in LATER_FIELDS.items():
-            if algorithm not in algorithms or get_path(content, path) == legacy:
+            unused = path == "learned_dynamics.min_relevance" and legacy_memory
+            if kinds.isdisjoint(algorithms) or get_path(content, path) == legacy or unused:
                 _drop_path(content, path)
         content["variant"] = variant
         content["env"] = env
@@ -497,12 +511,17 @@ LATER_FIELDS: dict[str, tuple[Any, tuple[str, ...]]] = {
     "task.exit_absorbing": (False, ("dqn", "ddpg")),
     "network.matmul_precision": ("fp32", ("dqn", "ddpg")),
     "task.feature_scaling": ("signed", ("dqn", "ddpg")),
+    "learned_dynamics.zero_gain_random": (False, ("dqn-ld", "ddpg-ld")),
+    "learned_dynamics.memory_rule": ("recent", ("dqn-ld", "ddpg-ld")),
+    "learned_dynamics.min_relevance": (None, ("dqn-ld", "ddpg-ld")),
 }
 """run-content path -> (the value that behaves as before the field existed, the algorithms it changes).
 
 A field added to the recipe after run keys were first issued (lqrrepro 0.1.0) enters a run's key only
-for those algorithms and only when its value differs from the old behaviour: a DQN run's key ignores
-``ddpg.target_init``, and a DDPG run with ``target_init = "copy"`` keeps the key it had before. Every
+for those algorithms (``dqn-ld``: DQN's learned-dynamics variants only) and only when its value differs
+from the old behaviour: a DQN run's key ignores ``ddpg.target_init``, and a DDPG run with
+``target_init = "copy"`` keeps the key it had before. ``learned_dynamics.min_relevance`` (legacy None: it
+did not exist) enters only with the relevance memory, which reads it. Every
 new training field must be listed here (tests/test_recipe.py checks the paper recipe's DQN keys)."""
 
 

@@ -18,11 +18,12 @@ from pathlib import Path
 
 PINNED = Path(__file__).parent / "data" / "pinned_returns.json"
 
-RUNS = (  # (variant, task): every algorithm x embedding of the paper, and the learned dynamics once
+RUNS = (  # (variant, task): every algorithm x embedding of the paper; the learned dynamics with capture, IA
     ("DQN", "pendulum"),
     ("DQN-LQR", "pendulum"),
     ("DQN-LQR-A", "pendulum"),
     ("DQN-LQR-IA", "pendulum"),
+    ("DQN-LQR-LD", "pendulum"),
     ("DQN-LQR-IA-LD", "pendulum"),
     ("DDPG", "pendulum"),
     ("DDPG-LQR", "pendulum"),

@@ -374,6 +374,82 @@ def test_llr_memory_keeps_the_most_recent_transitions():
                                                                        wrapping))  # fmt: skip
 
 
+def test_relevance_memory_drops_near_copies_and_keeps_the_most_relevant():
+    """GRL's sample store: a transition within sqrt(min_relevance) of a stored one is not added; a full memory
+    evicts its least relevant sample for a more relevant one and drops a less relevant one."""
+    wrapping = np.array([2 * np.pi, 0.0])
+    llr = embed.llr_tensors(1, 2, 1, capacity=3, rule="relevance")
+
+    def offer(x: float) -> None:
+        obs = np.array([[0.0, x]])
+        embed.llr_add(llr, np.array([True]), obs, np.zeros((1, 1)), obs + 0.5, wrapping, min_relevance=1e-6)
+
+    offer(0.0)  # the first sample's relevance is 1
+    offer(0.0005)  # squared distance 2.5e-7 <= 1e-6: a near-copy, dropped
+    offer(2.0)  # relevance 4
+    offer(2.5)  # relevance 0.25: the memory is full now
+    assert llr["count"].tolist() == [3] and llr["total"].tolist() == [4]
+    assert sorted(llr["inputs"][0, :, 1].tolist()) == [0.0, 2.0, 2.5]
+    offer(2.6)  # relevance 0.01, less than every stored one: dropped
+    assert sorted(llr["inputs"][0, :, 1].tolist()) == [0.0, 2.0, 2.5]
+    offer(-3.0)  # relevance 9 replaces the least relevant (2.5, relevance 0.25)
+    assert sorted(llr["inputs"][0, :, 1].tolist()) == [-3.0, 0.0, 2.0]
+    assert sorted(llr["relevance"][0].tolist()) == [1.0, 4.0, 9.0]
+    assert llr["count"].tolist() == [3] and llr["total"].tolist() == [6]
+
+
+def test_a_memory_held_at_the_goal_keeps_its_spread_under_the_relevance_rule():
+    """The failure the rule prevents: transitions at a goal the LQR holds flood a ring buffer and push out
+    the spread ones the LLR fit needs (the fit then sees near-copies of one state, whose slope the ridge
+    decides); GRL's store drops the near-copies and keeps the spread."""
+    recipe = load_recipe("paper")
+    task = make_task(recipe, "pendulum")
+    rng = np.random.default_rng(5)
+    wide = _pendulum_transitions(task, 200, rng)
+    held_obs = task.goal_obs + 1e-5 * rng.standard_normal((1000, 2))
+    held_act = 1e-4 * rng.standard_normal((1000, 1))
+    held = held_obs, held_act, task.obs_step(held_obs, held_act)
+    spread = {}
+    for rule in ("recent", "relevance"):
+        llr = embed.llr_tensors(1, 2, 1, 300, rule)
+        for obs, act, nxt in (wide, held):
+            for i in range(len(obs)):
+                embed.llr_add(llr, np.array([True]), obs[i : i + 1], act[i : i + 1], nxt[i : i + 1],
+                              task.obs_wrapping)  # fmt: skip
+        kept = llr["inputs"][0, : int(llr["count"][0]), :2].numpy()
+        spread[rule] = (len(kept), float(np.abs(kept - task.goal_obs).max(axis=0)[0]))
+    assert spread["recent"][0] == 300 and spread["recent"][1] < 1e-3  # only the held goal is left
+    # the 200 spread transitions and the first of the held ones (its near-copies are dropped)
+    assert spread["relevance"][0] == 201 and spread["relevance"][1] > 1.0
+
+
+@pytest.mark.parametrize("zero_gain_random", [True, False])
+def test_a_zero_gain_leaves_the_lqr_action_random(zero_gain_random):
+    """Every neighbour of the goal query took the query's action (DQN's 0 among its discrete actions), so B
+    and the solved gain are zero. GRL's state_feedback reads all-zero gains as no gain and acts at random;
+    applying the zero gain instead holds u = u_ff, and the memory never sees another action near the goal."""
+    recipe = load_recipe("paper", [f"learned_dynamics.zero_gain_random={str(zero_gain_random).lower()}"])
+    task = make_task(recipe, "pendulum")
+    known = known_model_lqr(task)
+    lqr = embed.LqrState(**embed.lqr_tensors(1, 2, 1, None))
+    llr = embed.llr_tensors(1, 2, 1, 1000, "relevance")
+    rng = np.random.default_rng(2)
+    obs = task.goal_obs + np.array([0.3, 2.0]) * rng.uniform(-1, 1, (200, 2))
+    act = np.zeros((200, 1))
+    for i in range(200):
+        embed.llr_add(llr, np.array([True]), obs[i : i + 1], act[i : i + 1], task.obs_step(obs[i : i + 1],
+                      act[i : i + 1]), task.obs_wrapping)  # fmt: skip
+    res = embed.refit_lqr(lqr, llr, np.array([0]), task, recipe.learned_dynamics, known)
+    assert res[0].ok and np.all(res[0].K == 0)  # the solve succeeded, with a zero gain
+    assert bool(lqr.solved[0]) is not zero_gain_random
+    u = embed.lqr_actions(lqr, torch.as_tensor(obs[None]), embed.lqr_space(task), [np.random.default_rng(0)],
+                          np.array([True]))  # fmt: skip
+    if zero_gain_random:
+        assert u.std() > 1.0 and u.min() >= -3 and u.max() <= 3  # uniform over [-3, 3]
+    else:
+        assert (u == 0).all()
+
+
 def test_failed_refit_keeps_the_previous_gains_and_is_counted():
     recipe = load_recipe("paper")
     task = make_task(recipe, "pendulum")

@@ -220,3 +220,29 @@ def test_sensitivity_rows_per_value_from_real_runs(tmp_path: Path) -> None:
     assert last.loc[last["value"] == 0.001, "end_mean"].item() == pytest.approx(expected, abs=1e-9)
     res = CliRunner().invoke(app, [*sens, "--end-tests", "0"])
     assert res.exit_code == 2 and "--end-tests 0: must be at least 1" in res.output
+
+
+def test_the_learned_dynamics_fix_changes_the_keys_of_the_ld_runs_only() -> None:
+    """The zero-gain rule and GRL's relevance memory (learned_dynamics.zero_gain_random, memory_rule) change
+    what an -LD run computes, so its key; every other done run of the campaign's export keeps its key, and
+    the legacy settings give back the keys the -LD runs had."""
+
+    runs = pd.read_csv(Path(__file__).parents[1] / "results" / "paper-seeds0-4" / "runs.csv")
+    done = runs[(runs.state == "done") & runs.grid_point.isna()]
+    paper = load_recipe("paper")
+    legacy = paper.replace(
+        {"learned_dynamics.zero_gain_random": False, "learned_dynamics.memory_rule": "recent"}
+    )
+    learned = done.variant.str.endswith("-LD")
+    assert learned.sum() >= 3 and (~learned).sum() >= 3
+    for row in done.itertuples():
+        now, before = (r.run_key(row.variant, row.env, row.seed) for r in (paper, legacy))
+        assert before == row.run_key, row
+        assert (now != row.run_key) if row.variant.endswith("-LD") else (now == row.run_key), row
+    # the relevance threshold is part of an -LD key only where the relevance memory reads it
+    assert legacy.replace({"learned_dynamics.min_relevance": 1e-3}).run_key("DQN-LQR-LD", "pendulum", 0) == (
+        legacy.run_key("DQN-LQR-LD", "pendulum", 0)
+    )
+    assert paper.replace({"learned_dynamics.min_relevance": 1e-3}).run_key("DQN-LQR-LD", "pendulum", 0) != (
+        paper.run_key("DQN-LQR-LD", "pendulum", 0)
+    )

@@ -27,11 +27,13 @@ Integrated action (``-LQR-IA``)
     OU noise; the target is ``max(Q'(s', mu'(s')), Q'(s', LQR(s')))``.
 
 Learned dynamics (``-LD``)
-    Each seed keeps an LLR memory of its most recent learning transitions (applied action, every primitive
-    step, the LQR's included). At every learning-episode start it refits A, B at the goal
-    (:func:`lqrrepro.control.llr.llr_jacobian`) and re-solves the LQR; a failed fit or solve keeps the
-    previous gains and is counted; until the first success the LQR action is uniformly random (GRL's
-    ``state_feedback``). Known dynamics solve once from the known model.
+    Each seed keeps an LLR memory of its learning transitions (applied action, every primitive step, the
+    LQR's included): GRL's sample store by default, which drops near-duplicates and keeps the most relevant
+    (``learned_dynamics.memory_rule``; :func:`llr_add`). At every learning-episode start it refits A, B at
+    the goal (:func:`lqrrepro.control.llr.llr_jacobian`) and re-solves the LQR; a failed fit or solve keeps
+    the previous gains and is counted; while the gains are all zero (no success yet, or a solve that
+    returned zero gains) the LQR action is uniformly random (GRL's ``state_feedback``;
+    ``learned_dynamics.zero_gain_random``). Known dynamics solve once from the known model.
 
 State kept per seed lives in the learner (so the engine's checkpoints, resumes and masked-seed snapshots
 cover it with no extra code): ``learner.lqr`` (:class:`LqrState` tensors), ``learner.llr`` (the LLR memory,
@@ -153,32 +155,65 @@ def lqr_actions(
 # ------------------------------------------------------------------------------------------------
 
 
-def llr_tensors(S: int, n: int, m: int, capacity: int) -> dict[str, Tensor]:
-    """Fresh ``learner.llr``: a ring buffer of ``capacity`` transitions per seed."""
-    return {
+def llr_tensors(S: int, n: int, m: int, capacity: int, rule: str = "recent") -> dict[str, Tensor]:
+    """Fresh ``learner.llr``: ``capacity`` transitions per seed, a ring buffer (``rule="recent"``) or GRL's
+    sample store with each sample's ``relevance`` (``rule="relevance"``)."""
+    llr = {
         "inputs": torch.zeros((S, capacity, n + m), dtype=torch.float64),  # [obs, applied action]
         "targets": torch.zeros((S, capacity, n), dtype=torch.float64),  # wrapped next_obs - obs
         "count": torch.zeros(S, dtype=torch.int64),
-        "total": torch.zeros(S, dtype=torch.int64),
+        "total": torch.zeros(S, dtype=torch.int64),  # transitions offered (kept or not)
     }
+    if rule == "relevance":
+        llr["relevance"] = torch.zeros((S, capacity), dtype=torch.float64)
+    return llr
 
 
 def llr_add(
     llr: dict[str, Tensor], mask: np.ndarray, obs: np.ndarray, action: np.ndarray, next_obs: np.ndarray,
-    wrapping: np.ndarray,
+    wrapping: np.ndarray, min_relevance: float = 1e-6,
 ) -> None:  # fmt: skip
-    """Append one transition per seed with ``mask`` (S,) true, overwriting that seed's oldest when full."""
+    """Offer one transition per seed with ``mask`` (S,) true to its memory.
+
+    Ring buffer (no ``relevance`` tensor): overwrite that seed's oldest when full. GRL's sample store
+    (``addons/llr/src/llr.cpp``, ``base/include/grl/projections/sample.h`` at c883b9e6): the transition's
+    relevance is the squared distance of its input to the nearest stored input (1 for the first); at most
+    ``min_relevance`` it is dropped (GRL: "don't add identical samples"); a full memory keeps the most
+    relevant, so the new transition replaces the least relevant stored one if it is more relevant, else is
+    dropped. Without it, a goal held by the LQR floods the memory with near-copies of one state, and the
+    ridge term then shrinks the fitted A - I and B towards zero.
+    """
     seeds = np.flatnonzero(mask)
     if seeds.size == 0:
         return
     capacity = llr["inputs"].shape[1]
-    total = llr["total"].numpy()
-    pos = total[seeds] % capacity
-    z = np.concatenate([obs[seeds], action[seeds]], axis=1)  # (S', n+m)
-    llr["inputs"][seeds, pos] = torch.as_tensor(z, dtype=torch.float64)
-    llr["targets"][seeds, pos] = torch.as_tensor(state_change(obs[seeds], next_obs[seeds], wrapping))
+    z = torch.as_tensor(np.concatenate([obs[seeds], action[seeds]], axis=1), dtype=torch.float64)  # (S', p)
+    dz = torch.as_tensor(state_change(obs[seeds], next_obs[seeds], wrapping), dtype=torch.float64)
     llr["total"][seeds] += 1
-    llr["count"][seeds] = torch.clamp(llr["count"][seeds] + 1, max=capacity)
+    if "relevance" not in llr:
+        pos = (llr["total"][seeds] - 1) % capacity
+        llr["inputs"][seeds, pos] = z
+        llr["targets"][seeds, pos] = dz
+        llr["count"][seeds] = torch.clamp(llr["count"][seeds] + 1, max=capacity)
+        return
+    count = llr["count"][seeds]  # (S',)
+    valid = torch.arange(capacity)[None, :] < count[:, None]  # (S', N)
+    d2 = ((llr["inputs"][seeds] - z[:, None, :]) ** 2).sum(-1)  # (S', N)
+    nearest = torch.where(valid, d2, torch.inf).min(dim=1).values
+    relevance = torch.where(count > 0, nearest, torch.ones_like(nearest))
+    full = count >= capacity
+    stored_rel = llr["relevance"][seeds]  # (S', N)
+    weakest = stored_rel.argmin(dim=1)
+    pos = torch.where(full, weakest, torch.clamp(count, max=capacity - 1))
+    keep = (relevance > min_relevance) & (~full | (relevance > stored_rel.gather(1, weakest[:, None])[:, 0]))
+    kept = torch.as_tensor(seeds)[keep]
+    if kept.numel() == 0:
+        return
+    pos = pos[keep]
+    llr["inputs"][kept, pos] = z[keep]
+    llr["targets"][kept, pos] = dz[keep]
+    llr["relevance"][kept, pos] = relevance[keep]
+    llr["count"][kept] = torch.clamp(llr["count"][kept] + 1, max=capacity)
 
 
 class Refit(NamedTuple):
@@ -234,7 +269,10 @@ def refit_lqr(
             continue
         lqr.K[s] = torch.as_tensor(K)
         lqr.u_ff[s] = torch.as_tensor(u_ff)
-        lqr.solved[s] = True
+        # GRL's state_feedback reads all-zero gains as "undefined" and acts at random. A zero gain is what the
+        # solve returns when every neighbour took the query's action (B = 0): the discrete actions of DQN
+        # near the goal. Applying it would hold u = u_ff, feed the memory no other action, and never escape.
+        lqr.solved[s] = bool(np.any(K != 0)) or not cfg.zero_gain_random
         out[int(s)] = Refit(True, K, float(np.linalg.norm(K - known.K)))
     return out
 
@@ -645,7 +683,8 @@ class LqrHooks:
         if (
             self._learned
         ):  # every primitive learning step, with the action applied (GRL's sMDP master predictor)
-            llr_add(learner.llr, step.active, step.obs, step.action, step.next_obs, self._wrapping)
+            llr_add(learner.llr, step.active, step.obs, step.action, step.next_obs, self._wrapping,
+                    self._ld_cfg.min_relevance)  # fmt: skip
         lqr_acted = captured if self._capture else step.choice == self._lqr_index
         for s in np.flatnonzero(step.active):
             diag = state.diagnostics[s]
@@ -671,6 +710,7 @@ class WithLqrState(Wrapper):
         self._learned = variant.learned_dynamics
         self._known = None if self._learned else known  # -LD: unsolved until its first refit
         self._llr_memory = cx.recipe.learned_dynamics.memory
+        self._llr_rule = cx.recipe.learned_dynamics.memory_rule
         self._capture = variant.embedding == "capture"
         self._dims = task.obs_dim, task.action_dim, task.feature_dim
 
@@ -680,7 +720,7 @@ class WithLqrState(Wrapper):
         return self._learner_class(
             **{fl.name: getattr(inner, fl.name) for fl in dataclasses.fields(inner)},
             lqr=lqr_tensors(S, n, m, self._known),
-            llr=llr_tensors(S, n, m, self._llr_memory) if self._learned else {},
+            llr=llr_tensors(S, n, m, self._llr_memory, self._llr_rule) if self._learned else {},
             smdp=smdp_tensors(S, n, f, m) if self._capture else {},
         )
 
