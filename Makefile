@@ -139,6 +139,27 @@ bf16-tables: setup
 bf16-page: setup
 	$(BIN)/python bench/fill_page.py docs/bf16.md bf16-tables -- $(MAKE) -s bf16-tables
 
+# The learned-dynamics rules study (issue 21, item 5): recipes/ld-rules.toml, DQN-LQR-LD on the pendulum at
+# 300 learning episodes, 3 seeds, with and without GRL's zero-gain rule and sample store; exported with the
+# recipe and the commit under results/ld-rules/ (about 15 minutes of 2 cores). Its page: docs/ld-rules.md.
+LD_DB ?= sqlite:///ld-rules.db
+LD_DIR := results/ld-rules
+LD_KEY := learned_dynamics.zero_gain_random:learned_dynamics.memory_rule
+
+.PHONY: ld-rules ld-rules-tables ld-rules-page
+ld-rules: setup
+	$(BIN)/lqrrepro --db $(LD_DB) queue --recipe ld-rules --all
+	$(BIN)/lqrrepro --db $(LD_DB) queue --recipe ld-rules --all \
+	  --grid $(LD_KEY)=false:recent,true:recent,false:relevance
+	$(call work_and_export,$(LD_DB),ld-rules,$(LD_DIR),ld-rules-checkpoints)
+
+ld-rules-tables: setup
+	@$(BIN)/lqrrepro sensitivity --from-export $(LD_DIR) --recipe $(LD_DIR)/recipe.json --key $(LD_KEY)
+	@echo; $(BIN)/python -m lqrrepro.analysis.run_summary gains $(LD_DIR)
+
+ld-rules-page: setup
+	$(BIN)/python bench/fill_page.py docs/ld-rules.md ld-rules-tables -- $(MAKE) -s ld-rules-tables
+
 # ---- Table 1 reproduced (issue 21): docs/reproduction.md -----------------------------------------
 # Its generated block (progress, Table 1 beside the published cells, claims, Kendall tau, Figure 3, the
 # threshold study) and its figures (docs/figures/reproduction/), from the committed campaign export
