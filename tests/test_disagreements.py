@@ -70,6 +70,19 @@ def test_an_entry_whose_cell_agrees_now_is_listed_as_no_longer_a_disagreement(sp
     assert "no longer a disagreement with the runs in now: DQN on the pendulum swing-up (rise time)." in page
 
 
+def test_an_entry_whose_runs_were_withdrawn_is_listed_as_without_runs(spec) -> None:
+    # the entry's cell has no runs in the export (DQN-LQR-LD's runs withdrawn after the -LD fix): it is not
+    # "no longer a disagreement", which would say the redone runs agree
+    eps = episodes()
+    assert "DQN-LQR-LD" not in set(eps["variant"])
+    note = Explanation("DQN-LQR-LD", "pendulum", "rise", "explained", "a fixed bug", "#x")
+    rep = reproduction(eps, spec, published_at(-1000.0), range(5), resamples=20, explanations=[note])
+    page = render_page(rep, source="`test/`")
+    assert "without runs in now (withdrawn or not yet redone" in page
+    assert "DQN-LQR-LD on the pendulum swing-up (rise time)." in page
+    assert "no longer a disagreement with the runs in now" not in page
+
+
 def test_seed_spread_flags_a_cell_whose_seeds_scatter_more_than_the_papers(spec) -> None:
     eps = episodes()
     dqn = eps["variant"] == "DQN"

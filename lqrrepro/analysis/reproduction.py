@@ -501,12 +501,21 @@ def render_disagreements(rep: Reproduction) -> list[str]:
             f"{count.get(NOT_EXAMINED, 0)} {NOT_EXAMINED}.",
         ]
     now = set(zip(d["variant"], d["env"], d["metric"], strict=True))
+    done = rep.comparison.cells
+    done = done[done["n"] > 0]
+    with_runs = set(zip(done["variant"], done["env"], done["metric"], strict=True))
     back = [e for e in rep.explanations if (e.variant, e.env, e.metric) not in now]
-    if back:
-        listed = "; ".join(
-            f"{e.variant} on the {_title(e.env)} ({METRIC_TITLES[e.metric].name})" for e in back
-        )
-        out += ["", f"Explained or open before, and no longer a disagreement with the runs in now: {listed}."]
+    for title, group in (
+        ("no longer a disagreement with the runs in now", [e for e in back if (e.variant, e.env, e.metric)
+                                                            in with_runs]),
+        ("without runs in now (withdrawn or not yet redone; see the entry in docs/disagreements.toml)",
+         [e for e in back if (e.variant, e.env, e.metric) not in with_runs]),
+    ):  # fmt: skip
+        if group:
+            listed = "; ".join(
+                f"{e.variant} on the {_title(e.env)} ({METRIC_TITLES[e.metric].name})" for e in group
+            )
+            out += ["", f"Explained or open before, and {title}: {listed}."]
     return out + [
         "",
         "A disagreement: `compare`'s verdict no (|ours - paper| > sqrt(ci_ours² + ci_paper²)), or slower "
