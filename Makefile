@@ -155,7 +155,7 @@ ld-rules: setup
 
 ld-rules-tables: setup
 	@$(BIN)/lqrrepro sensitivity --from-export $(LD_DIR) --recipe $(LD_DIR)/recipe.json --key $(LD_KEY)
-	@echo; $(BIN)/python -m lqrrepro.analysis.run_summary gains $(LD_DIR)
+	@echo; $(BIN)/python bench/ld_gains_table.py $(LD_DIR)
 
 ld-rules-page: setup
 	$(BIN)/python bench/fill_page.py docs/ld-rules.md ld-rules-tables -- $(MAKE) -s ld-rules-tables
