@@ -196,24 +196,24 @@ def llr_add(
         llr["targets"][seeds, pos] = dz
         llr["count"][seeds] = torch.clamp(llr["count"][seeds] + 1, max=capacity)
         return
-    count = llr["count"][seeds]  # (S',)
-    valid = torch.arange(capacity)[None, :] < count[:, None]  # (S', N)
-    d2 = ((llr["inputs"][seeds] - z[:, None, :]) ** 2).sum(-1)  # (S', N)
-    nearest = torch.where(valid, d2, torch.inf).min(dim=1).values
-    relevance = torch.where(count > 0, nearest, torch.ones_like(nearest))
-    full = count >= capacity
-    stored_rel = llr["relevance"][seeds]  # (S', N)
-    weakest = stored_rel.argmin(dim=1)
-    pos = torch.where(full, weakest, torch.clamp(count, max=capacity - 1))
-    keep = (relevance > min_relevance) & (~full | (relevance > stored_rel.gather(1, weakest[:, None])[:, 0]))
-    kept = torch.as_tensor(seeds)[keep]
-    if kept.numel() == 0:
-        return
-    pos = pos[keep]
-    llr["inputs"][kept, pos] = z[keep]
-    llr["targets"][kept, pos] = dz[keep]
-    llr["relevance"][kept, pos] = relevance[keep]
-    llr["count"][kept] = torch.clamp(llr["count"][kept] + 1, max=capacity)
+    # Seed by seed on views, without copying every memory: the same bits as the batched scan of 304ca0f
+    # (tests/test_pinned_returns.py).
+    inputs, targets, relevance, count = llr["inputs"], llr["targets"], llr["relevance"], llr["count"]
+    for j, s in enumerate(seeds.tolist()):
+        c = int(count[s])
+        rel = float(((inputs[s, :c] - z[j]) ** 2).sum(-1).min()) if c else 1.0
+        if rel <= min_relevance:
+            continue  # a near-copy of a stored input
+        if c < capacity:
+            pos = c
+            count[s] = c + 1
+        else:
+            pos = int(relevance[s].argmin())  # the first of the least relevant
+            if not rel > float(relevance[s, pos]):
+                continue
+        inputs[s, pos] = z[j]
+        targets[s, pos] = dz[j]
+        relevance[s, pos] = rel
 
 
 class Refit(NamedTuple):
