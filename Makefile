@@ -188,9 +188,10 @@ cpu-check: setup
 	$(BIN)/python bench/bench_learn.py --sizes 1,3 --paths real --rounds 3 --kernels avx2,native
 
 # ---- the Table 1 campaign (issue 21): seeds 0-4 of all 36 cells, in parts ------------------------
-# One part: import the committed export into a local database (idempotent), queue seeds 0-2 of every
-# cell and then seeds 3-4 (idempotent; queue order is claim order: the cart-pole first, then the flyer,
-# then the pendulum; then the DDPG target-interval grid below), work niced within HOURS (work --for: no
+# One part: queue seeds 0-2 of every cell and then seeds 3-4 into a local database (idempotent; queue
+# order is claim order: the cart-pole first, then the flyer, then the pendulum; then the DDPG
+# target-interval grid below), import the committed export (idempotent; its runs fill their queued rows
+# in place, so a run queued anew, e.g. after a fix re-keyed it, keeps its place), work niced within HOURS (work --for: no
 # cohort is claimed that the measured rates say cannot finish; at the end the running ones checkpoint),
 # and export again with each run's last
 # trace, the resolved recipe and the commits that ran the runs. The database and the checkpoints live in
@@ -211,11 +212,12 @@ CAMPAIGN_L = $(BIN)/lqrrepro --db $(CAMPAIGN_DB)
 .PHONY: campaign campaign-export
 campaign: setup
 	mkdir -p $(CAMPAIGN_DIR)
-	if [ -f $(CAMPAIGN_EXPORT)/manifest.json ]; then $(CAMPAIGN_L) import $(CAMPAIGN_EXPORT); fi
 	for seeds in 0-2 3-4; do for env in cartpole flyer pendulum; do \
 	  $(CAMPAIGN_L) queue --all --env $$env --seeds $$seeds || exit 1; done; done
 	for env in cartpole flyer; do $(CAMPAIGN_L) queue --variant DDPG --env $$env --seeds 0-2 \
 	  --grid $$env.protocol.ddpg_target_interval=$(CAMPAIGN_TARGET_INTERVAL) || exit 1; done
+	# after the queue, so that its order holds: the export's runs fill the queued rows in place
+	if [ -f $(CAMPAIGN_EXPORT)/manifest.json ]; then $(CAMPAIGN_L) import $(CAMPAIGN_EXPORT); fi
 	nice -n 19 $(CAMPAIGN_L) work -j $(JOBS) --cohort $(CAMPAIGN_COHORT) --for $(HOURS)h \
 	  --checkpoint-dir $(CAMPAIGN_DIR)/checkpoints
 	$(MAKE) campaign-export

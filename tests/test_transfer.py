@@ -137,7 +137,9 @@ def test_round_trip_sqlite_postgresql_sqlite_keeps_every_row(tmp_path: Path, pg_
     assert r.exit_code == 0 and "(8 runs)" in r.stdout, r.output
     r = cli(pg_url, "import", str(tmp_path / "one"))
     assert r.exit_code == 0, r.output
-    assert r.stdout.startswith("Imported 8 new runs and replaced 0"), r.stdout
+    assert r.stdout.startswith(
+        "Imported 8 new runs, filled in 0 queued here but never started, and replaced 0"
+    ), r.stdout
     assert cli(pg_url, "export", str(tmp_path / "two")).exit_code == 0
     assert cli(c, "import", str(tmp_path / "two")).exit_code == 0
     after = snapshot(c)
@@ -159,22 +161,58 @@ def test_import_is_idempotent_and_leaves_live_runs_alone(tmp_path: Path) -> None
     a, b = f"sqlite:///{tmp_path / 'a.db'}", f"sqlite:///{tmp_path / 'b.db'}"
     fill(a)
     assert cli(a, "export", str(tmp_path / "x")).exit_code == 0
-    # b already has the two DDPG pendulum runs queued (and one of them is being worked)
+    # b already has the two DDPG pendulum runs queued (and one of them is being worked); the export has
+    # neither started, so there is nothing to fill in
     assert cli(b, "queue", "--recipe", "smoke", "--variant", "DDPG", "--env", "pendulum").exit_code == 0
     with Store.open(b) as store:
         claim(store, size=1)
     live_before = {k: r for k, r in snapshot(b)["runs"].items()}
     r = cli(b, "import", str(tmp_path / "x"))
     assert r.exit_code == 0, r.output
-    assert "Imported 6 new runs" in r.stdout and "2 queued or running here" in r.stdout, r.stdout
+    assert "Imported 6 new runs, filled in 0" in r.stdout and "2 queued or running here" in r.stdout, r.stdout
     first = snapshot(b)
     for k, row in live_before.items():
         assert first["runs"][k] == row, "a queued or running run is never overwritten"
     assert not [e for e in first["test_episodes"] if e[0] in live_before]
     r = cli(b, "import", str(tmp_path / "x"))
     assert r.exit_code == 0, r.output
-    assert "Imported 0 new runs and replaced 0" in r.stdout and "skipped 2 identical" in r.stdout, r.stdout
+    assert "Imported 0 new runs, filled in 0 queued here but never started, and replaced 0" in r.stdout
+    assert "skipped 2 identical" in r.stdout, r.stdout
     assert snapshot(b) == first, "a second import changes nothing"
+
+
+def test_a_queued_sweep_keeps_its_order_when_the_done_runs_come_in(tmp_path: Path) -> None:
+    """Queue first, import second (make campaign): the done runs of the export fill the queued rows in place,
+    so the queue's order holds for what is left, and nothing is run twice."""
+    a, b = f"sqlite:///{tmp_path / 'a.db'}", f"sqlite:///{tmp_path / 'b.db'}"
+    fill(a)
+    assert cli(a, "export", str(tmp_path / "x")).exit_code == 0
+    args = ["queue", "--recipe", "smoke", "--variant", "DDPG", "--variant", "DQN", "--env", "flyer", "--env",
+            "pendulum"]  # fmt: skip
+    assert cli(b, *args).exit_code == 0
+    order = [r["run_key"] for r in _run_ids(b)]
+    r = cli(b, "import", str(tmp_path / "x"))
+    assert r.exit_code == 0 and "Imported 0 new runs, filled in 3 queued here" in r.stdout, r.output
+    assert [r["run_key"] for r in _run_ids(b)] == order
+    snap, src = snapshot(b), snapshot(a)
+    # the 2 done runs and the running one with its tests so far came in (as queued, with those tests); the
+    # failed, cancelled and never-started ones of the export leave b's queued rows as they were
+    state = {k: v["state"].value for k, v in snap["runs"].items()}
+    assert sorted(state[k] for k, v in src["runs"].items() if v["state"].value == "done") == ["done", "done"]
+    assert list(state.values()).count("queued") == 6
+    running = next(k for k, v in src["runs"].items() if v["state"].value == "running")
+    assert state[running] == "queued"
+    assert [e for e in snap["test_episodes"] if e[0] == running] == [
+        e for e in src["test_episodes"] if e[0] == running
+    ]
+    for k, v in src["runs"].items():
+        if v["state"].value in ("failed", "cancelled") or not [e for e in src["test_episodes"] if e[0] == k]:
+            assert state[k] == "queued" and not [e for e in snap["test_episodes"] if e[0] == k]
+
+
+def _run_ids(url: str) -> list[dict[str, Any]]:
+    with Store.open(url, create=False) as store, store.session(write=False) as s:
+        return list(s.execute(select(RunModel.run_id, RunModel.run_key).order_by(RunModel.run_id)).mappings())
 
 
 def test_failed_run_is_replaced_by_a_done_one(tmp_path: Path) -> None:

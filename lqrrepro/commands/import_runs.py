@@ -32,7 +32,8 @@ def import_runs(
     r = import_dir(db_url(ctx), directory)
     states = ", ".join(f"{n} {s}" for s, n in sorted(r.by_state.items()))
     typer.echo(
-        f"Imported {r.inserted} new runs and replaced {r.replaced} failed or cancelled ones"
+        f"Imported {r.inserted} new runs, filled in {r.filled} queued here but never started, and replaced "
+        f"{r.replaced} failed or cancelled ones"
         + (f" ({states})" if states else "")
         + f", {r.test_episodes} test episodes; skipped {r.identical} identical, {r.live} queued or running "
         f"here, {r.kept} not done in the export"

@@ -26,7 +26,10 @@ value bit for bit; an empty CSV field is NULL.
 * a run done in both with identical test episodes is skipped, so importing twice changes nothing;
 * a run done in both with different test episodes is a **conflict**: the whole import is refused
   with a one-line error and nothing is written;
-* a run that is queued or running in the database is never touched (a worker may hold it);
+* a run that is queued in the database and was never started there (no attempt, no test episode) takes
+  the export's records where the export has done it or has part of it (its tests so far), keeping its
+  place in the queue: queueing a sweep and then importing what is done of it gives the queue's order;
+* any other run that is queued or running in the database is never touched (a worker may hold it);
 * a run that failed or was cancelled in the database is replaced by a done run of the export (its
   partial test episodes, traces and diagnostics give way; its attempts stay, as history);
 * otherwise (the export's run is not done and the database has the run) it is skipped.
@@ -101,6 +104,8 @@ class ImportReport:
     "failed or cancelled runs of the database replaced by done runs of the export"
     identical: int = 0
     "runs done in both with identical test episodes (skipped)"
+    filled: int = 0
+    "runs queued but never started in the database that took the export's records"
     live: int = 0
     "runs queued or running in the database (never touched)"
     kept: int = 0
@@ -423,17 +428,21 @@ def import_dir(url: str, directory: Path, *, provenance: Provenance | None = Non
                 select(RunModel.run_id, RunModel.run_key, RunModel.state).where(sel)
             ):
                 target[key] = (run_id, state)
+        fresh = _never_started(s, [run_id for run_id, state in target.values() if state is RunState.queued])
         t = TestEpisodeModel.__table__
         # Decide every run before writing anything: a conflict refuses the whole import.
         insert_keys: list[str] = []
         replace: list[tuple[str, int]] = []
+        fill: list[tuple[str, int]] = []
         for key, run in source.items():
             done = run.values["state"] is RunState.done
             if key not in target:
                 insert_keys.append(key)
                 continue
             run_id, state = target[key]
-            if state in live:
+            if run_id in fresh and (done or (run.values["state"] in live and run.episodes)):
+                fill.append((key, run_id))
+            elif state in live:
                 report.live += 1
             elif state is RunState.done and done:
                 rows = s.execute(select(t).where(t.c.run_id == run_id).order_by(t.c.test_index)).mappings()
@@ -473,13 +482,8 @@ def import_dir(url: str, directory: Path, *, provenance: Provenance | None = Non
                       f"({manifest.get('git_commit') or 'no git commit'})"),
         }  # fmt: skip
         for key in insert_keys:
-            values = dict(source[key].values)
             run = source[key]
-            if values["state"] is RunState.running:  # the lease is the source database's
-                values.update(state=RunState.queued, worker=None, host=None, heartbeat_at=None)
-                run.attempts = [
-                    dict(a, outcome="lost") if a["outcome"] == "running" else a for a in run.attempts
-                ]
+            values = _arriving(run)
             run_id = s.execute(
                 insert(RunModel.__table__).values(**values).returning(RunModel.run_id)
             ).scalar_one()
@@ -496,7 +500,38 @@ def import_dir(url: str, directory: Path, *, provenance: Provenance | None = Non
             report.replaced += 1
             report.test_episodes += _write_records(s, run_id, run, RunState.done, mark)
             report.by_state["done"] = report.by_state.get("done", 0) + 1
+        for key, run_id in fill:
+            run = source[key]
+            values = {k: v for k, v in _arriving(run).items() if k != "run_key"}
+            values.update(lease_token=None, lease_expires=None)
+            s.execute(update(RunModel.__table__).where(RunModel.run_id == run_id).values(**values))
+            report.filled += 1
+            report.test_episodes += _write_records(s, run_id, run, values["state"], mark)
+            report.by_state[values["state"].value] = report.by_state.get(values["state"].value, 0) + 1
     return report
+
+
+def _arriving(run: _SourceRun) -> dict[str, Any]:
+    """The run's values as they arrive here: a run running in the source comes in queued (its lease is the
+    source database's), its running attempt marked lost (in place on ``run``)."""
+    values = dict(run.values)
+    if values["state"] is RunState.running:
+        values.update(state=RunState.queued, worker=None, host=None, heartbeat_at=None)
+        run.attempts = [dict(a, outcome="lost") if a["outcome"] == "running" else a for a in run.attempts]
+    return values
+
+
+def _never_started(s: Any, run_ids: list[int]) -> set[int]:
+    """Of ``run_ids``, those with no attempt row and no test episode (queued here, never claimed)."""
+    out: set[int] = set()
+    for i in range(0, len(run_ids), _CHUNK):
+        chunk = run_ids[i : i + _CHUNK]
+        started = set(s.execute(
+            select(AttemptModel.run_id).where(AttemptModel.run_id.in_(chunk)).union(
+                select(TestEpisodeModel.run_id).where(TestEpisodeModel.run_id.in_(chunk)))
+        ).scalars())  # fmt: skip
+        out.update(r for r in chunk if r not in started)
+    return out
 
 
 def _write_records(s: Any, run_id: int, run: _SourceRun, state: RunState, mark: dict[str, Any]) -> int:
