@@ -225,9 +225,12 @@ def test_sensitivity_rows_per_value_from_real_runs(tmp_path: Path) -> None:
 def test_the_learned_dynamics_fix_changes_the_keys_of_the_ld_runs_only() -> None:
     """The zero-gain rule and GRL's relevance memory (learned_dynamics.zero_gain_random, memory_rule) change
     what an -LD run computes, so its key; every other done run of the campaign's export keeps its key, and
-    the legacy settings give back the keys the -LD runs had."""
+    the legacy settings give back the keys the -LD runs moved out of it had."""
 
-    runs = pd.read_csv(Path(__file__).parents[1] / "results" / "paper-seeds0-4" / "runs.csv")
+    results = Path(__file__).parents[1] / "results"
+    runs = pd.concat(
+        [pd.read_csv(results / d / "runs.csv") for d in ("paper-seeds0-4", "paper-seeds0-4-ld-legacy")]
+    )
     done = runs[(runs.state == "done") & runs.grid_point.isna()]
     paper = load_recipe("paper")
     legacy = paper.replace(
