@@ -57,3 +57,10 @@ def test_bf16_tables_are_the_committed_export() -> None:
     assert printed == _block("bf16.md", "bf16-tables"), (
         "docs/bf16.md is not results/bf16-pendulum/'s: make bf16-page"
     )
+
+
+def test_ld_rules_tables_are_the_committed_export() -> None:
+    printed = _run("make", "-s", "ld-rules-tables")
+    assert printed == _block("ld-rules.md", "ld-rules-tables"), (
+        "docs/ld-rules.md is not results/ld-rules/'s: make ld-rules-page"
+    )
