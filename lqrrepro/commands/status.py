@@ -15,7 +15,7 @@ from lqrrepro.commands._context import db_url
 from lqrrepro.commands._options import EnvFilter, RecipeFilter, VariantFilter
 from lqrrepro.duration import format_compact
 from lqrrepro.store import FailedRun, RunState, StatusReport, Store, sweep
-from lqrrepro.store.progress import CohortProgress, SweepProgress, sweep_progress
+from lqrrepro.store.progress import RunningCohort, SweepProgress, sweep_progress
 
 STATES = [s.value for s in RunState]
 
@@ -85,7 +85,7 @@ def render_summary(p: SweepProgress) -> Text:
     return line
 
 
-def _progress_text(c: CohortProgress) -> str:
+def _progress_text(c: RunningCohort) -> str:
     slow = c.slowest
     total = c.length.learning_time
     return f"{slow.learning_time:,.0f}/{total:,.0f} s {c.fraction:4.0%}"

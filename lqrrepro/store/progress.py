@@ -55,7 +55,7 @@ class RunProgress:
 
 
 @dataclass(frozen=True)
-class CohortProgress:
+class RunningCohort:
     recipe_name: str
     variant: str
     env: str
@@ -109,7 +109,7 @@ class SweepProgress:
     where: str
     counts: dict[str, int]
     "runs by state"
-    cohorts: list[CohortProgress]
+    cohorts: list[RunningCohort]
     failed: list[FailedRun]
     queued_steps: int
     "seed-steps of the queued runs"
@@ -250,7 +250,7 @@ def sweep_progress(store: Store, flt: RunFilter | None = None, *, window_s: floa
     for rows in groups.values():
         first = rows[0]
         cohorts.append(
-            CohortProgress(
+            RunningCohort(
                 recipe_name=first.recipe_name, variant=first.variant, env=first.env,
                 seeds=tuple(sorted(r.seed for r in rows)), worker=first.worker or "?", host=first.host or "?",
                 length=length_of_cohort[first.cohort_key],
