@@ -264,8 +264,8 @@ ACRO_L = $(BIN)/lqrrepro --db $(ACRO_DB)
 .PHONY: acrobot-study acrobot-table
 acrobot-study: setup
 	mkdir -p $(CAMPAIGN_DIR)
-	if [ -f $(ACRO_EXPORT)/manifest.json ]; then $(ACRO_L) import $(ACRO_EXPORT); fi
 	$(ACRO_L) queue --all --recipe $(ACRO_RECIPE) --seeds 0-2
+	if [ -f $(ACRO_EXPORT)/manifest.json ]; then $(ACRO_L) import $(ACRO_EXPORT); fi
 	nice -n 19 $(ACRO_L) work -j $(JOBS) --cohort 3 --for $(HOURS)h \
 	  --checkpoint-dir $(CAMPAIGN_DIR)/acrobot-checkpoints
 	$(ACRO_L) export --traces last $(ACRO_EXPORT)
