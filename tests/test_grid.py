@@ -228,20 +228,19 @@ def test_the_learned_dynamics_fix_changes_the_keys_of_the_ld_runs_only() -> None
     the legacy settings give back the keys the -LD runs moved out of it had."""
 
     results = Path(__file__).parents[1] / "results"
-    runs = pd.concat(
-        [pd.read_csv(results / d / "runs.csv") for d in ("paper-seeds0-4", "paper-seeds0-4-ld-legacy")]
-    )
-    done = runs[(runs.state == "done") & runs.grid_point.isna()]
     paper = load_recipe("paper")
     legacy = paper.replace(
         {"learned_dynamics.zero_gain_random": False, "learned_dynamics.memory_rule": "recent"}
     )
-    learned = done.variant.str.endswith("-LD")
-    assert learned.sum() >= 3 and (~learned).sum() >= 3
-    for row in done.itertuples():
-        now, before = (r.run_key(row.variant, row.env, row.seed) for r in (paper, legacy))
-        assert before == row.run_key, row
-        assert (now != row.run_key) if row.variant.endswith("-LD") else (now == row.run_key), row
+    for export, ran_under in (("paper-seeds0-4", paper), ("paper-seeds0-4-ld-legacy", legacy)):
+        runs = pd.read_csv(results / export / "runs.csv")
+        done = runs[(runs.state == "done") & runs.grid_point.isna()]
+        learned = done.variant.str.endswith("-LD")
+        assert learned.sum() >= 3
+        for row in done.itertuples():
+            now, before = (r.run_key(row.variant, row.env, row.seed) for r in (paper, legacy))
+            assert ran_under.run_key(row.variant, row.env, row.seed) == row.run_key, row
+            assert (now != before) if row.variant.endswith("-LD") else (now == before), row
     # the relevance threshold is part of an -LD key only where the relevance memory reads it
     assert legacy.replace({"learned_dynamics.min_relevance": 1e-3}).run_key("DQN-LQR-LD", "pendulum", 0) == (
         legacy.run_key("DQN-LQR-LD", "pendulum", 0)
