@@ -25,7 +25,7 @@ from lqrrepro.analysis.stats import (
     rise_rule,
     rise_time,
     run_summaries,
-    std_from_ci,
+    sd_from_half_width,
     welch_p,
 )
 
@@ -159,7 +159,7 @@ def test_welch_from_summary_stats_equals_ttest_on_the_raw_values() -> None:
     ma, mb = mean_ci(a), mean_ci(b)
     p = welch_p(ma.mean, ma.ci, ma.n, mb.mean, mb.ci, mb.n)
     assert p == pytest.approx(sps.ttest_ind(a, b, equal_var=False).pvalue, rel=1e-9)
-    assert std_from_ci(ma.ci, ma.n) == pytest.approx(a.std(ddof=1))
+    assert sd_from_half_width(ma.ci, ma.n) == pytest.approx(a.std(ddof=1))
 
 
 # ---------------------------------------------------------------------------------------------

@@ -336,22 +336,17 @@ def column_mean_ci(values: np.ndarray, confidence: float = CONFIDENCE) -> Column
     return ColumnMeanCi(mean, ci, n)
 
 
-def std_from_ci(ci: float, n: int, confidence: float = CONFIDENCE) -> float:
-    """Invert :func:`mean_ci`: the sample standard deviation giving half-width ``ci`` over ``n`` values."""
-    return ci * math.sqrt(n) / t_quantile(n, confidence)
-
-
 def welch_p(mean1: float, ci1: float, n1: int, mean2: float, ci2: float, n2: int) -> float:
     """Two-sided Welch t-test p-value from summary statistics (mean, 95 % half-width, n) of two cells.
 
-    The standard deviations are recovered from the half-widths (:func:`std_from_ci`), so this is exactly
-    ``scipy.stats.ttest_ind(a, b, equal_var=False)`` on the raw values, and it works on a published
-    table that only gives mean +- CI. Two zero-variance cells give p = 1 when their means are equal and
-    p = 0 otherwise; a cell with n < 2 gives NaN.
+    The standard deviations are recovered from the half-widths (:func:`sd_from_half_width`), so this is
+    exactly ``scipy.stats.ttest_ind(a, b, equal_var=False)`` on the raw values, and it works on a
+    published table that only gives mean +- CI. Two zero-variance cells give p = 1 when their means are
+    equal and p = 0 otherwise; a cell with n < 2 gives NaN.
     """
     if n1 < 2 or n2 < 2 or any(map(math.isnan, (mean1, ci1, mean2, ci2))):
         return math.nan
-    s1, s2 = std_from_ci(ci1, n1), std_from_ci(ci2, n2)
+    s1, s2 = sd_from_half_width(ci1, n1), sd_from_half_width(ci2, n2)
     if s1 == 0 and s2 == 0:
         return 1.0 if mean1 == mean2 else 0.0
     res = sps.ttest_ind_from_stats(mean1, s1, n1, mean2, s2, n2, equal_var=False)
