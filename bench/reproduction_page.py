@@ -95,10 +95,37 @@ def page(export: Path, recipe: str | None, seeds: str, figures: Path | None, lin
                 marks = {"recipe's": fit.recipe_threshold, "inferred": fit.best}
                 fig = figure_rise_vs_threshold(rise, published, env, marks)
                 threshold_links[env] = _save(fig, figures, base, f"rise_threshold_{env}.png", style)
+    gains = _gain_lines(export, r, set(campaign))
     commits = (export / "commit.txt").read_text().split() if (export / "commit.txt").is_file() else []
     ran = f", runs by commit {', '.join(c[:10] for c in commits)}" if commits else ""
     src = f"`{export}/` (recipe {r.name}, seeds {seeds_text(campaign)}{ran})"
-    return render_page(rep, source=src, curve_figures=curve_links, threshold_figures=threshold_links)
+    return render_page(
+        rep, source=src, curve_figures=curve_links, threshold_figures=threshold_links, gains=gains
+    )
+
+
+def _gain_lines(export: Path, recipe, seeds: set[int]) -> list[str]:  # noqa: ANN001
+    """The learned-gain table of the export's done -LD runs of the recipe's own point and the campaign's
+    seeds, from runs.csv and diagnostics.jsonl (none if the export has no diagnostics)."""
+    import json
+
+    import numpy as np
+    import pandas as pd
+
+    from lqrrepro.analysis.learned_gains import cell_gains, gain_summary, render_cell_gains
+    from lqrrepro.control.lqr import known_model_lqr
+    from lqrrepro.envs import make_task
+
+    if not (export / "diagnostics.jsonl").is_file():
+        return []
+    runs = pd.read_csv(export / "runs.csv", dtype={"grid_point": str})
+    own = runs["grid_point"].isna() | (runs["grid_point"] == "")
+    runs = runs[own & (runs["state"] == "done") & runs["seed"].isin(seeds) & (runs["recipe"] == recipe.name)]
+    diagnostics = [json.loads(line) for line in (export / "diagnostics.jsonl").read_text().splitlines()]
+    ld_envs = set(runs.loc[runs["variant"].str.endswith("-LD"), "env"])
+    norms = {e: float(np.linalg.norm(known_model_lqr(make_task(recipe, e)).K)) for e in ld_envs}
+    summary = gain_summary(runs, diagnostics, norms)
+    return render_cell_gains(cell_gains(summary), norms) if len(summary) else []
 
 
 def _save(fig, directory: Path, link: str, name: str, style) -> str:  # noqa: ANN001

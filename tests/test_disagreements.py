@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 from test_thresholds import TRUE, episodes, published_at
 
@@ -13,6 +14,7 @@ from lqrrepro.analysis.reproduction import (
     NOT_EXAMINED,
     Explanation,
     disagreements,
+    end_tests,
     parse_explanations,
     render_page,
     reproduction,
@@ -102,6 +104,31 @@ def test_seed_spread_flags_a_cell_whose_seeds_scatter_more_than_the_papers(spec)
     assert rows[0].startswith("| pendulum swing-up | DQN | end performance | 3 | 100 | 7.48 |")
     assert all(" | end performance | " in ln or " | rise time | " in ln for ln in rows)
     assert f"{int(spread['wider'].sum())} of the {len(spread)} cells" in section
+
+
+def test_end_tests_pool_each_runs_last_tenth_and_show_a_tail_the_mean_hides(spec) -> None:
+    eps = episodes()  # 60 tests a run: the last 6 make its end performance
+    failed = (eps["variant"] == "DQN") & (eps["test_index"] == 57)
+    eps.loc[failed, "return"] = -5000.0  # one failed greedy test in each DQN run's last tenth
+    pub = published_at(TRUE)
+    sel = (pub["variant"] == "DQN") & (pub["env"] == "pendulum") & (pub["metric"] == "end")
+    pub.loc[sel, "mean"] = -900.0
+    rep = reproduction(eps, spec, pub, range(5), resamples=20)
+    row = end_tests(eps, pub).set_index(["variant", "env"]).loc[("DQN", "pendulum")]
+    dqn = eps[eps["variant"] == "DQN"]
+    tail = dqn[dqn["test_index"] >= 54]["return"].to_numpy()  # 3 runs x their last 6 tests
+    assert (row["runs"], row["tests"]) == (3, 18)
+    cell = rep.cells.set_index(["variant", "env", "metric"]).loc[("DQN", "pendulum", "end")]
+    assert row["mean"] == pytest.approx(cell["mean"]) == pytest.approx(tail.mean())
+    assert row["median"] == pytest.approx(float(np.median(tail))) and row["median"] > row["mean"] + 300
+    assert (row["worst"], row["best"]) == (-5000.0, tail.max())
+    assert row["share_at_paper"] == pytest.approx(np.mean(tail >= -900.0)) and 0 < row["share_at_paper"] < 1
+    assert list(end_tests(eps.iloc[:0], pub).columns) == list(rep.end.columns)  # no runs: an empty frame
+    section = render_page(rep, source="`test/`").split("## End tests")[1].split("## ")[0]
+    line = next(ln for ln in section.splitlines() if ln.startswith("| pendulum swing-up | DQN |"))
+    head = f"| pendulum swing-up | DQN | 3 | 18 | {tail.mean():.4g} | {np.median(tail):.4g} |"
+    assert line.startswith(head)
+    assert "-5000 to" in line and line.endswith(f"| -900 | {100 * np.mean(tail >= -900.0):.0f} % |")
 
 
 GOOD = 'variant = "DQN"\nenv = "cartpole"\nmetric = "rise"\nstatus = "open"\nsuspect = "s"\nevidence = "#e"\n'

@@ -10,7 +10,7 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from lqrrepro.analysis.learned_gains import gain_summary, render_gains
+from lqrrepro.analysis.learned_gains import cell_gains, gain_summary, render_cell_gains, render_gains
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -37,6 +37,23 @@ def test_gain_summary_counts_zero_gain_refits_and_reads_the_last_tenth() -> None
     assert math.isclose(s.median_last_tenth[1], 0.15)  # the last 2 of 20 refits
     lines = render_gains(s, norm)
     assert len(lines) == 4 and "(the recipe's own)" in lines[2] and "| 19 |" in lines[2]
+
+
+def test_cell_gains_sum_the_refits_of_a_cells_runs_and_read_their_last_distances() -> None:
+    summary = pd.DataFrame({
+        "grid_point": [""] * 4, "variant": ["DQN-LQR-LD"] * 3 + ["DQN-LQR-IA-LD"],
+        "env": ["pendulum"] * 4, "seed": [0, 1, 2, 0], "refits": [10, 10, 8, 5],
+        "zero_gain_refits": [1, 0, 2, 5], "last": [0.1, 0.3, 0.2, 7.3], "median_last_tenth": [0.0] * 4,
+        "lqr_share": [0.5, 0.6, 0.7, 0.0],
+    })  # fmt: skip
+    cells = cell_gains(summary).set_index("variant")
+    ld = cells.loc["DQN-LQR-LD"]
+    assert (ld["runs"], ld["refits"], ld["zero_gain_refits"]) == (3, 28, 3)
+    assert (ld["last_median"], ld["last_max"]) == (0.2, 0.3) and math.isclose(ld["lqr_share"], 0.6)
+    lines = render_cell_gains(cell_gains(summary), {"pendulum": 7.3})
+    # one pipe-free header: a markdown table's cells must not hold the norm's bars
+    assert lines[0].count("|") == lines[1].count("|") == 10
+    assert lines[2] == "| DQN-LQR-IA-LD | pendulum | 1 | 5 | 5 | 7.3 | 7.3 | 7.3 | 0.000 |"
 
 
 @pytest.mark.parametrize("env, norm", [("pendulum", 7.308658), ("cartpole", 168.093963)])

@@ -61,12 +61,41 @@ def gain_summary(
 def render_gains(summary: pd.DataFrame, known_norm: Mapping[str, float]) -> list[str]:
     """The summary as a markdown table, one row per run, the known gain's norm beside each distance."""
     head = ["grid point", "variant", "task", "seed", "refits", "zero-gain refits", "last distance",
-            "median, last tenth", "of ||K_known||", "LQR's share of steps"]  # fmt: skip
+            "median, last tenth", "of ‖K_known‖", "LQR's share of steps"]  # fmt: skip
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in summary.itertuples(index=False):
         point = r.grid_point or "(the recipe's own)"
         lines.append(
             f"| {point} | {r.variant} | {r.env} | {r.seed} | {r.refits} | {r.zero_gain_refits} | "
             f"{r.last:.3g} | {r.median_last_tenth:.3g} | {known_norm[r.env]:.3g} | {r.lqr_share:.3f} |"
+        )
+    return lines
+
+
+CELL_GAIN_COLUMNS = ("variant", "env", "runs", "refits", "zero_gain_refits", "last_median", "last_max",
+                     "lqr_share")  # fmt: skip
+
+
+def cell_gains(summary: pd.DataFrame) -> pd.DataFrame:
+    """:func:`gain_summary` per (variant, env) of one grid point: how many runs, their refits and
+    zero-gain refits in all, the median and the largest of their last distances, and the mean share of
+    steps their LQR acted."""
+    rows = [
+        [variant, env, len(g), int(g["refits"].sum()), int(g["zero_gain_refits"].sum()),
+         float(g["last"].median()), float(g["last"].max()), float(g["lqr_share"].mean())]
+        for (variant, env), g in summary.groupby(["variant", "env"], sort=True)
+    ]  # fmt: skip
+    return pd.DataFrame(rows, columns=list(CELL_GAIN_COLUMNS))
+
+
+def render_cell_gains(cells: pd.DataFrame, known_norm: Mapping[str, float]) -> list[str]:
+    """:func:`cell_gains` as a markdown table, the known gain's norm beside the distances."""
+    head = ["variant", "task", "runs", "refits", "zero-gain refits", "last distance: median",
+            "largest", "‖K_known‖", "LQR's share of steps"]  # fmt: skip
+    lines = ["| " + " | ".join(head) + " |", "|---|---|" + "---:|" * (len(head) - 2)]
+    for r in cells.itertuples(index=False):
+        lines.append(
+            f"| {r.variant} | {r.env} | {r.runs} | {r.refits} | {r.zero_gain_refits} | {r.last_median:.3g} | "
+            f"{r.last_max:.3g} | {known_norm[r.env]:.3g} | {r.lqr_share:.3f} |"
         )
     return lines

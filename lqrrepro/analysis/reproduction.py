@@ -14,7 +14,10 @@ number comes from the analysis modules the commands use, none is computed here a
   even as a bound), joined with its entry in docs/disagreements.toml (``parse_explanations``): explained,
   open (with what would settle it), or not yet examined;
 * the seed spread (:func:`seed_spread`): where our seeds scatter more widely than the paper's 20 did (its
-  standard deviation recovered from its CI), which a consistent mean can hide.
+  standard deviation recovered from its CI), which a consistent mean can hide;
+* the end tests (:func:`end_tests`): the test episodes behind each end-performance cell pooled over its
+  seeds, their median beside their mean, which tells a gap carried by every test from one carried by a
+  few failed ones.
 
 :func:`render_page` writes the Markdown; the learning-curve and threshold figures are files the caller
 writes (``bench/reproduction_page.py``) and passes in by their links. All pure.
@@ -31,10 +34,12 @@ import pandas as pd
 
 from lqrrepro.analysis.compare import BOUND_UNDECIDED, INCONSISTENT, SLOWER_BOUND, Comparison, compare
 from lqrrepro.analysis.stats import (
+    END_FRACTION,
     METRIC_TITLES,
     METRICS,
     AnalysisError,
     cell_summaries,
+    end_count,
     family,
     run_summaries,
     sd_from_half_width,
@@ -124,6 +129,8 @@ class Reproduction:
     "task -> (fit, rise curves)"
     explanations: tuple[Explanation, ...] = ()
     "docs/disagreements.toml's entries"
+    end: pd.DataFrame = field(default_factory=pd.DataFrame)
+    ":func:`end_tests` of the campaign's runs"
 
 
 def reproduction(
@@ -147,8 +154,9 @@ def reproduction(
     cells = build_table(cell_summaries(run_rows), spec, allow_partial=True)
     comparison = compare(cells, published, runs=run_rows)
     study = threshold_study(eps, spec, published, resamples=resamples) if len(eps) else {}
+    end = end_tests(eps, published)
     return Reproduction(
-        spec, tuple(seeds), progress, cells, published, comparison, study, tuple(explanations)
+        spec, tuple(seeds), progress, cells, published, comparison, study, tuple(explanations), end
     )
 
 
@@ -237,6 +245,68 @@ def render_spread(rep: Reproduction) -> list[str]:
         "covers the paper's) while its seeds are not: some of ours end or rise where few of the paper's did."
     )
     return out
+
+
+END_TEST_COLUMNS = ("variant", "env", "runs", "tests", "mean", "median", "worst", "best", "paper_mean",
+                    "share_at_paper")  # fmt: skip
+
+
+def end_tests(
+    episodes: pd.DataFrame, published: pd.DataFrame, fraction: float = END_FRACTION
+) -> pd.DataFrame:
+    """Per (variant, env) with runs and a published end cell: the test episodes behind its end
+    performance, each run's last ``end_count`` (Table 1's reading, ``stats.end_performance``), pooled over
+    its seeds. ``mean`` is the cell's end performance when every run has as many tests; ``median``,
+    ``worst`` and ``best`` are of the pooled tests, ``share_at_paper`` the share of them at or above the
+    paper's cell mean. In the paper's order."""
+    paper = published[published["metric"] == "end"].set_index(["variant", "env"])["mean"]
+    rows = []
+    if len(episodes):
+        for (variant, env), g in episodes.groupby(["variant", "env"], sort=False):
+            if (variant, env) not in paper.index:
+                continue
+            tail = [
+                r["return"].to_numpy()[-end_count(len(r), fraction) :]
+                for _, r in g.sort_values("test_index").groupby("run_id", sort=True)
+            ]
+            pooled = pd.Series([x for t in tail for x in t], dtype=float)
+            p = float(paper[(variant, env)])
+            rows.append([variant, env, len(tail), len(pooled), float(pooled.mean()),
+                         float(pooled.median()), float(pooled.min()), float(pooled.max()), p,
+                         float((pooled >= p).mean())])  # fmt: skip
+    rows.sort(key=lambda r: (env_order(r[1]), variant_order(r[0])))
+    return pd.DataFrame(rows, columns=list(END_TEST_COLUMNS))
+
+
+def render_end_tests(rep: Reproduction) -> list[str]:
+    """The end tests of every cell that is in, beside the paper's cell mean."""
+    if rep.end.empty:
+        return [f"No runs are in yet ({NOT_RUN})."]
+    rows = [
+        [_title(r.env), r.variant, str(r.runs), str(r.tests), f"{r.mean:.4g}", f"{r.median:.4g}",
+         f"{r.worst:.4g} to {r.best:.4g}", f"{r.paper_mean:.4g}", f"{100 * r.share_at_paper:.0f} %"]
+        for r in rep.end.itertuples()
+    ]  # fmt: skip
+    head = ["task", "variant", "runs", "end tests", "mean", "median", "range", "paper's mean",
+            "at or above the paper's mean"]  # fmt: skip
+    return _table(head, rows, "ll" + "r" * 7) + [
+        "",
+        "A run's end performance is the mean of its last 10 % of test episodes (10 of 91 on the pendulum and "
+        "the cart-pole); here those tests are pooled over the cell's seeds. Where the median lies near the "
+        "paper's mean and the mean below it, the gap is carried by a few failed greedy tests, not by every "
+        "test: the seed spread above, at the level of single episodes.",
+    ]
+
+
+def _render_gains(gains: Sequence[str]) -> list[str]:
+    if not gains:
+        return ["No -LD run is in yet, or the export has no diagnostics."]
+    return [*gains, "",
+            "Each -LD run refits its LQR to its learned model once per episode and records the distance "
+            "‖K_learned - K_known‖ of each refit (its diagnostics, `lqrrepro.analysis.learned_gains`); a "
+            "distance equal to ‖K_known‖ is a zero gain. A small last distance says the learned LQR "
+            "became the known one, so a gap between an -LD cell and its known-model twin does not lie in "
+            "the learned model."]  # fmt: skip
 
 
 def _sd(x: float, metric: str) -> str:
@@ -534,9 +604,11 @@ def render_page(
     source: str,
     curve_figures: Mapping[str, str] | None = None,
     threshold_figures: Mapping[str, str] | None = None,
+    gains: Sequence[str] = (),
 ) -> str:
     """The generated block of docs/reproduction.md. ``source`` names the data (export and commits);
-    the figure maps give, per task, the link of its learning-curve and rise-vs-threshold PNGs."""
+    the figure maps give, per task, the link of its learning-curve and rise-vs-threshold PNGs; ``gains``
+    is the -LD runs' learned-gain table (``learned_gains.render_cell_gains``, from their diagnostics)."""
     curve_figures = curve_figures or {}
     out = [f"Generated from {source} alone (no database, no rerun).", "", "## Progress", ""]
     out += render_progress(rep) + ["", "## Table 1, side by side with the paper", ""]
@@ -544,7 +616,9 @@ def render_page(
     out += render_claims(rep) + ["", "## Rank agreement", ""]
     out += render_ranks(rep) + ["", "## Disagreements, explained or open", ""]
     out += render_disagreements(rep) + ["", "## Seed spread", ""]
-    out += render_spread(rep) + ["", "## Learning curves (Figure 3)", ""]
+    out += render_spread(rep) + ["", "## End tests", ""]
+    out += render_end_tests(rep) + ["", "## The learned LQR gains", ""]
+    out += _render_gains(gains) + ["", "## Learning curves (Figure 3)", ""]
     if curve_figures:
         for env, link in curve_figures.items():
             out += [f"![{_title(env)}: learning curves]({link})", ""]
