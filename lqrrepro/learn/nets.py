@@ -238,14 +238,10 @@ def _twice(t: Tensor) -> Tensor:
 def mlp(params: Params, x: Tensor, out: str = "linear") -> Tensor:
     """Forward pass: ReLU between layers, ``out`` = ``"linear"`` or ``"tanh"`` on the last.
 
-    x: (S, B, in) -> (S, B, out).
+    x: (S, B, in) -> (S, B, out). The layers are :func:`mlp_forward`'s (one place for them); the inputs it
+    keeps for a backward are dropped here.
     """
-    n, weights = len(params) // 2, matmul_weights(params)
-    for i in range(n):
-        x = dense(params[f"b{i}"], x, weights[f"w{i}"])  # (S, B, out_i)
-        if i < n - 1:
-            x = torch.relu_(x)
-    return torch.tanh(x) if out == "tanh" else x
+    return mlp_forward(params, x, out)[0]
 
 
 # ---- the paper's networks -------------------------------------------------------------------
@@ -315,7 +311,7 @@ def q_values(params: Params, features: Tensor, action_in: Tensor) -> Tensor:
 
 
 def mlp_forward(params: Params, x: Tensor, out: str = "linear") -> tuple[Tensor, list[Tensor]]:
-    """:func:`mlp` (same operations, same bits) that also returns each layer's input for the backward."""
+    """The forward pass of :func:`mlp`, also returning each layer's input (S, B, in_i) for the backward."""
     n, weights = len(params) // 2, matmul_weights(params)
     inputs = []
     for i in range(n):
