@@ -476,15 +476,11 @@ class Recipe:
 
     def run_key(self, variant: str, env: str, seed: int) -> str:
         """A stable hash of everything that decides a run's result (not the recipe's name)."""
-        content = self.run_content(variant, env)
-        content["seed"] = seed
-        blob = json.dumps(content, sort_keys=True, separators=(",", ":"))
-        return hashlib.sha256(blob.encode()).hexdigest()[:24]
+        return _content_key({**self.run_content(variant, env), "seed": seed})
 
     def cohort_key(self, variant: str, env: str) -> str:
         """Runs with the same cohort key may be trained together in one lockstep cohort."""
-        blob = json.dumps(self.run_content(variant, env), sort_keys=True, separators=(",", ":"))
-        return hashlib.sha256(blob.encode()).hexdigest()[:24]
+        return _content_key(self.run_content(variant, env))
 
     @classmethod
     def from_dict(cls, raw: dict[str, Any], source: str = "<dict>") -> Recipe:
@@ -542,6 +538,13 @@ def _drop_path(tree: dict[str, Any], path: str) -> None:
         node = node.get(part) if isinstance(node, dict) else None
     if isinstance(node, dict):
         node.pop(leaf, None)
+
+
+def _content_key(content: dict[str, Any]) -> str:
+    """The first 24 hex digits of the SHA-256 of ``content`` as compact, key-sorted JSON: run and cohort
+    keys (their values are pinned by tests/test_grid.py)."""
+    blob = json.dumps(content, sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(blob.encode()).hexdigest()[:24]
 
 
 # --------------------------------------------------------------------------------------------
