@@ -114,9 +114,9 @@ class WorkOptions:
     "keep a run's checkpoint after it is done (they hold the replay memory: tens of MB each)"
     deadline: float | None = None
     "Unix time to stop at (checkpoint, release, exit); no cohort is claimed that would end after it"
-    calibrate_s: float = 0.0
+    calibrate_s: float = sweep.DEFAULT_CALIBRATE_S
     """with a deadline: seconds of a calibration (``queue --dry-run``'s) that price a cohort of a cost key
-    with no measured rate (0: such a cohort is claimed unpriced)"""
+    with no measured rate (0: such a cohort is claimed unpriced); the default is ``work --calibrate-s``'s"""
 
     @property
     def heartbeat_s(self) -> float:
