@@ -89,6 +89,20 @@ def test_the_grid_spans_the_data_and_holds_the_recipes_threshold(spec) -> None:
     assert at_top.judged == 0 and at_top.cells["verdict"].isin(["slower than published (bound)"]).all()
 
 
+def test_one_far_outlier_leaves_the_default_grid_dense_where_the_rises_change(spec) -> None:
+    """With even spacing alone, one return of -10^6 spread 201 points over 10^6: the rises, which change
+    only between about -2000 and +950 here, met none between -2000 and -800, and the fit was the grid's
+    step."""
+    eps = episodes()
+    eps.loc[(eps["run_id"] == 1) & (eps["test_index"] == 0), "return"] = -1e6
+    grid = threshold_grid(eps, spec, "pendulum")
+    assert grid[0] <= -1e6 and np.sum((grid > -2000.0) & (grid < -800.0)) >= 100
+    fit = fit_threshold(run_rises(eps, spec, "pendulum", grid), published_at(TRUE, 0.03), -1000.0,
+                        resamples=20)  # fmt: skip
+    # the grid's points on the published rises' plateau reproduce them exactly, and lie within 20 of it
+    assert fit.fit_inferred.rms_log == pytest.approx(0.0, abs=1e-12) and abs(fit.best - TRUE) < 20.0
+
+
 def test_the_fit_finds_the_threshold_the_published_dqn_rises_were_made_at(spec) -> None:
     eps = episodes()
     rises = run_rises(eps, spec, "pendulum", np.arange(-1500.0, -299.0, 10.0))
@@ -165,3 +179,18 @@ def test_a_page_with_no_run_in_says_so(spec) -> None:
     page = render_page(rep, source="`none/`")
     assert "**0 of the 180 runs are in**" in page
     assert page.count(NOT_RUN) >= 72
+
+
+def test_the_threshold_figure_shows_where_the_rises_change_not_a_far_outlier(spec) -> None:
+    from lqrrepro.analysis.figures import figure_rise_vs_threshold
+
+    eps = episodes()
+    eps.loc[(eps["run_id"] == 1) & (eps["test_index"] == 0), "return"] = -1e6
+    grid = threshold_grid(eps, spec, "pendulum")
+    curves = rise_curves(run_rises(eps, spec, "pendulum", grid))
+    fig = figure_rise_vs_threshold(curves, published_at(TRUE), "pendulum", {"recipe's": -1000.0})
+    for ax in fig.axes:
+        left, right = ax.get_xlim()
+        # the rises change between about -2000 and +950 (the top of the grid); -10^6 is left out
+        assert -3000.0 < left < -1900.0 and right >= grid[-1]
+        assert any(line.get_xdata()[0] == -1000.0 for line in ax.lines)  # the recipe's mark is drawn

@@ -214,7 +214,11 @@ def figure_rise_vs_threshold(
 ) -> Figure:
     """Each cell's mean rise time against the rise threshold (``thresholds.rise_curves``), one panel per
     family; the published rise of each variant as a short horizontal tick in its colour at the right
-    edge, and a vertical line at each of ``marks`` (label -> threshold: the recipe's, the inferred)."""
+    edge, and a vertical line at each of ``marks`` (label -> threshold: the recipe's, the inferred).
+    The threshold axis starts a little below where the first curve's mean rise reaches 1.5 times its value
+    at the grid's lowest point (every run rising at its third test): below it the curves barely move, and
+    a task's lowest return can lie far out (the cart-pole's near -73 000), which would squeeze the rest
+    into a sliver."""
     c = curves[curves["env"] == env]
     variants = _ordered(list(c["variant"].unique()), PAPER_VARIANTS)
     families = list(dict.fromkeys(family(v) for v in variants))
@@ -227,6 +231,7 @@ def figure_rise_vs_threshold(
         axes = fig.subplots(1, len(families), squeeze=False, sharey=True)[0]
         shown = [float(x) for x in c["mean"] if x == x and x > 0]
         shown += [float(pub.loc[v, "mean"]) for v in variants if v in pub.index]
+        x_range = _threshold_range(c, [t for t in marks.values() if t == t])
         for ax, fam in zip(axes, families, strict=True):
             for v in variants:
                 if family(v) != fam:
@@ -243,12 +248,33 @@ def figure_rise_vs_threshold(
             ax.set_yscale("log")
             if shown:
                 ax.set_ylim(min(shown) / 1.3, max(shown) * 1.3)
+            ax.set_xlim(*x_range)
             ax.set_title(f"{ENV_TITLES.get(env, env)}, {fam}")
             ax.set_xlabel("rise threshold (test return)")
             ax.grid(True, linewidth=0.3, alpha=0.5)
             ax.legend(loc="upper left", ncol=2, frameon=False)
         axes[0].set_ylabel("mean rise time (s); ticks at the right: paper")
     return fig
+
+
+RISE_AXIS_START = 1.5
+"the threshold axis starts where the first curve's mean rise reaches this many times its floor"
+
+
+def _threshold_range(curves: pd.DataFrame, marks: Sequence[float]) -> tuple[float, float]:
+    """(left, right) of the threshold axis: from where the first curve's mean rise reaches
+    ``RISE_AXIS_START`` times its value at the grid's lowest point (and from the marks) to the grid's top,
+    with a margin of a tenth of that span on the left and a twentieth on the right."""
+    top = max([float(curves["threshold"].max()), *marks])
+    starts = []
+    for _, g in curves.groupby("variant"):
+        g = g.sort_values("threshold")
+        mean = g["mean"].to_numpy()
+        risen = g["threshold"].to_numpy()[mean >= RISE_AXIS_START * mean[0]]
+        starts.append(float(risen[0]) if risen.size else top)
+    left = min([*starts, *marks, top])
+    span = top - left if top > left else 1.0
+    return left - 0.1 * span, top + 0.05 * span
 
 
 # --------------------------------------------------------------------------------------------

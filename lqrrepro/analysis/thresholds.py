@@ -9,7 +9,11 @@ Curves
     of a grid, read with the task's own rise rule (:func:`lqrrepro.analysis.stats.rise_rule`, only the
     threshold replaced). The default grid (:func:`threshold_grid`) spans the task's data: from its lowest
     test return (below it every run rises at its third test) to the highest threshold at which some run
-    still rises (above it every run is censored), plus the recipe's threshold.
+    still rises (above it every run is censored), plus the recipe's threshold. A run's rise changes only
+    where the threshold crosses the lowest return of one of its windows of consecutive tests, so beside
+    evenly spaced points the grid holds the quantiles of those window minima: where the rises change,
+    the grid is dense. (Even spacing alone left one point between -400 and -179 on the cart-pole, whose
+    lowest test return is near -73 000, and so a plateau and bootstrap of a single point.)
 
 Fit (on the DQN cells)
     The inferred threshold minimises the root-mean-square log error of the task's DQN cells,
@@ -17,7 +21,9 @@ Fit (on the DQN cells)
     both tables (rises floored at 1 s before the log). Log, because the published rises of one task
     span up to a factor of ten, and a ratio off by 20 % weighs the same on a 100 s and a 1 000 s cell.
     ``rms`` is piecewise constant in t; where several grid points share the minimum, the inferred
-    threshold is the middle one and ``plateau`` their range.
+    threshold is the middle one and ``plateau`` their range. A run that never rises at t enters its
+    cell's mean at the run length, a lower bound of its rise, as in Table 1; the check's tables mark
+    such cells (a bound is compared as one, never judged consistent).
 
 How sharply it is determined
     ``near``: the range of grid thresholds whose rms lies within :data:`NEAR` (0.05, i.e. about 5 % in the
@@ -91,23 +97,25 @@ def threshold_grid(
 ) -> np.ndarray:
     """The default grid of :func:`rise_curves` for ``env`` (module docstring), ascending."""
     rule = spec.rise_rules[env]
-    lows, highs = [], []
+    lows, minima = [], []
     for _, r in _runs(episodes, env):
         ret = r["return"].to_numpy(float)
         if rule.full_episode_steps:
             ret = np.where(r["steps"].to_numpy() >= rule.full_episode_steps, ret, -np.inf)
         if ret.size >= rule.consecutive:
-            window = np.lib.stride_tricks.sliding_window_view(ret, rule.consecutive).min(axis=1)
-            highs.append(window.max())
+            minima.append(np.lib.stride_tricks.sliding_window_view(ret, rule.consecutive).min(axis=1))
         finite = ret[np.isfinite(ret)]
         if finite.size:
             lows.append(finite.min())
     grid = [rule.threshold]
-    highs = [h for h in highs if np.isfinite(h)]
-    if lows and highs:
-        lo, hi = min(lows), max(highs)
-        if hi > lo:  # a return must be strictly above: one step below each end
+    breaks = np.concatenate(minima) if minima else np.empty(0)
+    breaks = breaks[np.isfinite(breaks)]
+    if lows and breaks.size:
+        lo, hi = min(lows), float(breaks.max())
+        if hi > lo:  # a return must be strictly above: one step below each end, and below each break
             grid += list(np.linspace(np.nextafter(lo, -np.inf), np.nextafter(hi, -np.inf), points))
+            at = np.quantile(breaks, np.linspace(0.0, 1.0, points), method="inverted_cdf")
+            grid += list(np.nextafter(at, -np.inf))
     return np.unique(np.asarray(grid, dtype=float))
 
 
