@@ -398,6 +398,35 @@ def test_relevance_memory_drops_near_copies_and_keeps_the_most_relevant():
     assert llr["count"].tolist() == [3] and llr["total"].tolist() == [6]
 
 
+def test_a_full_relevance_memory_evicts_per_seed_as_each_seed_alone_would():
+    """The eviction path under a cohort: each seed's memory, filled far past its capacity with drops and
+    evictions, is bit for bit the memory that seed builds alone from its own offered transitions (the
+    pinned returns never fill a memory, so they do not guard this path)."""
+    rng = np.random.default_rng(11)
+    S, n, m, capacity, steps = 3, 4, 1, 16, 400
+    wrapping = np.array([0.0, 2 * np.pi, 0.0, 0.0])
+    cohort = embed.llr_tensors(S, n, m, capacity, rule="relevance")
+    alone = [embed.llr_tensors(1, n, m, capacity, rule="relevance") for _ in range(S)]
+    first_full: dict[int, torch.Tensor] = {}
+    for _ in range(steps):
+        obs = rng.standard_normal((S, n)) * rng.choice([1e-4, 1.0], size=(S, 1))  # near-copies, spread
+        action, next_obs = rng.uniform(-1, 1, (S, m)), obs + 0.1 * rng.standard_normal((S, n))
+        mask = rng.random(S) < 0.7
+        embed.llr_add(cohort, mask, obs, action, next_obs, wrapping, min_relevance=1e-6)
+        for s in np.flatnonzero(mask):
+            embed.llr_add(alone[s], np.array([True]), obs[s : s + 1], action[s : s + 1], next_obs[s : s + 1],
+                          wrapping, min_relevance=1e-6)  # fmt: skip
+        for s in range(S):
+            if int(cohort["count"][s]) == capacity and s not in first_full:
+                first_full[s] = cohort["inputs"][s].clone()
+    for s in range(S):
+        assert int(cohort["count"][s]) == capacity and int(cohort["total"][s]) > 2 * capacity
+        for key in ("inputs", "targets", "relevance", "count", "total"):
+            assert torch.equal(cohort[key][s], alone[s][key][0]), (s, key)
+        replaced = (cohort["inputs"][s] != first_full[s]).any(dim=1)
+        assert 0 < int(replaced.sum()) < capacity  # some samples evicted since it filled, not all
+
+
 def test_a_memory_held_at_the_goal_keeps_its_spread_under_the_relevance_rule():
     """The failure the rule prevents: transitions at a goal the LQR holds flood a ring buffer and push out
     the spread ones the LLR fit needs (the fit then sees near-copies of one state, whose slope the ridge
