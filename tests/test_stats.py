@@ -258,6 +258,23 @@ def test_bold_rule_end_performance_prefers_higher() -> None:
     assert bold_cells(cells).tolist() == [False, True]
 
 
+@pytest.mark.parametrize("order", [[0, 1, 2], [2, 1, 0], [1, 2, 0]])
+def test_bold_marks_of_a_tie_at_the_best_mean_do_not_depend_on_the_rows_order(order) -> None:
+    """Pendulum rises come in steps of 30 s: two rows tied at 240 s, one with the wider CI, and a third
+    row 120 s later, inside only the wider one (the campaign's DQN-LQR-IA, DQN-LQR-IA-LD and DQN)."""
+    from lqrrepro.analysis.compare import BestOrEquivalent, _Cells
+
+    cells = pd.DataFrame({
+        "variant": ["DQN-LQR-IA", "DQN-LQR-IA-LD", "DQN"], "env": ["pendulum"] * 3,
+        "metric": ["rise"] * 3, "mean": [240.0, 240.0, 360.0], "ci": [149.0, 74.5, 342.0], "n": [3] * 3,
+        "n_censored": [0] * 3,
+    }).iloc[order]  # fmt: skip
+    bold = bold_cells(cells, "ci")
+    assert bold[cells["variant"] == "DQN"].item() and bold.all()  # 120 <= 149: equivalent to a best row
+    verdict = BestOrEquivalent("DQN", "pendulum", "rise").evaluate(_Cells(cells.reset_index(drop=True)))
+    assert verdict.verdict == "holds" and "vs best DQN-LQR-IA " in verdict.detail
+
+
 def test_docstring_examples_of_the_analysis_modules() -> None:
     import doctest
 

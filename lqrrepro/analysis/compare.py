@@ -364,6 +364,11 @@ def _better(a: Cell, b: Cell, metric: str) -> bool:
     return _direction(a.mean, b.mean, metric) > 0
 
 
+def _ci_or_none(ci: float) -> float:
+    """A half-width for ordering: NaN (a one-seed cell) below every real one."""
+    return -math.inf if ci != ci else ci
+
+
 def _fmt(c: Cell) -> str:
     m, ci = format_mean_ci(c.mean, c.ci)
     return f"{m}±{ci}" + (f"†{c.n_censored}" if c.censored else "")
@@ -439,7 +444,10 @@ class BestOrEquivalent:
         a = rows.get(self.variant)
         if a is None:
             return _no_data(f"{self.variant} {self.env} {self.metric}")
-        best_name = max(rows, key=lambda v: rows[v].mean if higher_is_better(self.metric) else -rows[v].mean)
+        sign = 1.0 if higher_is_better(self.metric) else -1.0
+        # of rows tied at the best mean, the widest CI: equivalent to it is equivalent to one of them, as
+        # stats.bold_cells reads a tie, whatever the rows' order
+        best_name = max(rows, key=lambda v: (sign * rows[v].mean, _ci_or_none(rows[v].ci)))
         best = rows[best_name]
         where = f"{self.env} {self.metric}: {self.variant} {_fmt(a)}"
         if not a.censored and (best_name == self.variant or not _better(best, a, self.metric)):

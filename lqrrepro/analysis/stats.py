@@ -551,7 +551,10 @@ def bold_cells(cells: pd.DataFrame, rule: BoldRule = "ci") -> pd.Series:
 
     Within each (family, env, metric) the best mean is bold, and so is every row that is equivalent to
     it: rule ``"ci"``, ``|mean - best| <= best_ci``; rule ``"welch"``, Welch p >= 0.05 against the best
-    row (from the summary statistics, see :func:`welch_p`). A row with NaN mean is never bold.
+    row (from the summary statistics, see :func:`welch_p`). A row with NaN mean is never bold. Where
+    several rows share the best mean (rises come in steps of the test interval, so ties happen), each of
+    them is a best row and a row is bold if it is equivalent to any of them: the marks never depend on
+    the rows' order.
     """
     if rule not in ("ci", "welch"):
         raise AnalysisError(f"unknown bold rule {rule!r}; valid: ci, welch")
@@ -562,19 +565,22 @@ def bold_cells(cells: pd.DataFrame, rule: BoldRule = "ci") -> pd.Series:
         g = g[g["mean"].notna()]
         if g.empty:
             continue
-        best = g["mean"].idxmax() if higher_is_better(str(metric)) else g["mean"].idxmin()
-        b = g.loc[best]
+        top = g["mean"].max() if higher_is_better(str(metric)) else g["mean"].min()
+        best = g[g["mean"] == top]
+        if rule == "welch" and "n" not in cells.columns:
+            raise AnalysisError("the welch bold rule needs an n column (seeds per cell)")
         for idx, row in g.iterrows():
-            if idx == best:
-                bold[idx] = True
-            elif rule == "ci":
-                bold[idx] = bool(abs(row["mean"] - b["mean"]) <= b["ci"])  # NaN ci -> False
-            else:
-                if "n" not in cells.columns:
-                    raise AnalysisError("the welch bold rule needs an n column (seeds per cell)")
-                p = welch_p(row["mean"], row["ci"], int(row["n"]), b["mean"], b["ci"], int(b["n"]))
-                bold[idx] = bool(p >= 0.05)  # NaN p -> False
+            bold[idx] = idx in best.index or any(_equivalent(row, b, rule) for _, b in best.iterrows())
     return bold
+
+
+def _equivalent(row: pd.Series, best: pd.Series, rule: BoldRule) -> bool:
+    """``row`` is equivalent to the best row ``best`` under the bold ``rule`` (NaN CI or p: not)."""
+    if rule == "ci":
+        return bool(abs(row["mean"] - best["mean"]) <= best["ci"])
+    return bool(
+        welch_p(row["mean"], row["ci"], int(row["n"]), best["mean"], best["ci"], int(best["n"])) >= 0.05
+    )
 
 
 def published_cells(published: pd.DataFrame, n: int = 20) -> pd.DataFrame:
