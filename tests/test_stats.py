@@ -281,8 +281,11 @@ def test_docstring_examples_of_the_analysis_modules() -> None:
     import lqrrepro.analysis.figures
     import lqrrepro.analysis.stats
     import lqrrepro.analysis.table
+    import lqrrepro.analysis.thresholds
 
-    for module in (lqrrepro.analysis.stats, lqrrepro.analysis.table, lqrrepro.analysis.figures):
+    modules = (lqrrepro.analysis.stats, lqrrepro.analysis.table, lqrrepro.analysis.figures,
+               lqrrepro.analysis.thresholds)  # fmt: skip
+    for module in modules:
         result = doctest.testmod(module)
         assert result.attempted > 0 and result.failed == 0, module.__name__
 

@@ -77,7 +77,8 @@ def test_the_grid_spans_the_data_and_holds_the_recipes_threshold(spec) -> None:
     eps = episodes()
     grid = threshold_grid(eps, spec, "pendulum")
     assert -1000.0 in grid and np.all(np.diff(grid) > 0)
-    assert grid[0] <= eps["return"].min()
+    bottom = run_rises(eps, spec, "pendulum", grid[:1])
+    assert (bottom.rise == 60.0).all()  # at the lowest point every run rises at its third test (30 s apart)
     curves = rise_curves(run_rises(eps, spec, "pendulum", grid))
     top = curves[curves["threshold"] == grid[-1]]
     assert (top["n_censored"] < top["n"]).any()  # at the top some run still rises ...
@@ -109,7 +110,7 @@ def test_the_fit_finds_the_threshold_the_published_dqn_rises_were_made_at(spec) 
     fit = fit_threshold(rises, published_at(TRUE, ci_fraction=0.03), -1000.0, resamples=50)
     assert fit.fitted == ("DQN", "DQN-LQR", "DQN-LQR-IA")
     assert fit.plateau[0] <= TRUE <= fit.plateau[1]
-    assert fit.near[0] <= fit.plateau[0] and fit.plateau[1] <= fit.near[1]
+    assert any(lo <= fit.plateau[0] and fit.plateau[1] <= hi for lo, hi in fit.near)  # inside a near stretch
     assert fit.bootstrap[0] <= fit.best <= fit.bootstrap[1]
     assert fit.fit_inferred.rms_log == pytest.approx(0.0, abs=1e-12)
     assert fit.fit_recipe.rms_log > 0.05
@@ -194,3 +195,22 @@ def test_the_threshold_figure_shows_where_the_rises_change_not_a_far_outlier(spe
         # the rises change between about -2000 and +950 (the top of the grid); -10^6 is left out
         assert -3000.0 < left < -1900.0 and right >= grid[-1]
         assert any(line.get_xdata()[0] == -1000.0 for line in ax.lines)  # the recipe's mark is drawn
+
+
+def test_each_grid_point_holds_its_rises_up_to_the_next_point(spec) -> None:
+    """The default grid holds every break of the runs' rises: between two neighbouring points (and just
+    below the next) every run rises where it rises at the first, so the curves on the grid are exact."""
+    eps = episodes()
+    rng = np.random.default_rng(3)
+    eps["return"] += rng.normal(0.0, 40.0, len(eps))  # rough curves: many breaks, unevenly spaced
+    grid = threshold_grid(eps, spec, "pendulum")
+    at_points = run_rises(eps, spec, "pendulum", grid)
+    mid = 0.5 * (grid[:-1] + grid[1:])  # the first point is one step below the lowest break: keep it
+    between = run_rises(eps, spec, "pendulum", np.where(mid < grid[1:], mid, grid[:-1]))
+    below_next = run_rises(eps, spec, "pendulum", np.nextafter(grid[1:], -np.inf))
+    assert np.array_equal(at_points.rise[:, :-1], between.rise)
+    assert np.array_equal(at_points.rise[:, :-1], below_next.rise)
+    assert np.array_equal(at_points.censored[:, :-1], between.censored)
+    # and no point is idle: neighbouring points differ somewhere, but for the recipe's own threshold
+    same = np.all(at_points.rise[:, :-1] == at_points.rise[:, 1:], axis=0)
+    assert int(same.sum()) <= 2  # the recipe's threshold, and the step below the top break

@@ -373,6 +373,17 @@ def _span(pair: tuple[float, float]) -> str:
     return "-" if pair[0] != pair[0] else f"{_thr(pair[0])} to {_thr(pair[1])}"
 
 
+SPANS_SHOWN = 4
+"stretches of a threshold set listed on the page; more are counted"
+
+
+def _spans(pairs: Sequence[tuple[float, float]]) -> str:
+    if not pairs:
+        return "-"
+    text = ", ".join(_span(p) for p in pairs[:SPANS_SHOWN])
+    return text + (f" (+{len(pairs) - SPANS_SHOWN} more)" if len(pairs) > SPANS_SHOWN else "")
+
+
 def _table(head: Sequence[str], rows: Sequence[Sequence[str]], align: str = "") -> list[str]:
     marks = [("---:" if a == "r" else "---") for a in (align or "l" * len(head))]
     return ["| " + " | ".join(head) + " |", "|" + "|".join(marks) + "|"] + [
@@ -492,7 +503,7 @@ def render_thresholds(rep: Reproduction, figures: Mapping[str, str]) -> list[str
     for env, (fit, _curves) in rep.study.items():
         fit_rows.append([
             _title(env), _thr(fit.recipe_threshold), f"**{_thr(fit.best)}**",
-            _span(fit.plateau), _span(fit.near), _span(fit.bootstrap), ", ".join(fit.fitted) or "-",
+            _span(fit.plateau), _spans(fit.near), _span(fit.bootstrap), ", ".join(fit.fitted) or "-",
         ])  # fmt: skip
         check_rows.append([_title(env), *_check_pair(fit.fit_recipe, fit.fit_inferred),
                            *_check_pair(fit.held_out_recipe, fit.held_out_inferred)])  # fmt: skip
@@ -506,8 +517,10 @@ def render_thresholds(rep: Reproduction, figures: Mapping[str, str]) -> list[str
         "",
         "Inferred: the threshold whose DQN rise cells best match the published ones, least squares on "
         "ln(rise) (the rms of ln(ours / paper) over the task's DQN variants that are in; the middle of the "
-        "best plateau). How sharply: the thresholds within 0.05 of the best rms (about 5 % in the typical "
-        "rise ratio) and the 95 % bootstrap interval of the inferred threshold over the seeds. The DDPG "
+        "best plateau, the widest stretch of thresholds at the least rms; the rises are steps, and the grid "
+        "holds every one of them). How sharply: the stretches of thresholds within 0.05 of the best rms "
+        "(about 5 % in the typical rise ratio; they need not join) and the 95 % bootstrap interval of the "
+        "inferred threshold over the seeds. The DDPG "
         "cells were not fitted: their agreement at the inferred threshold against the recipe's is the "
         "check. Consistent: `compare`'s cell rule. The defaults are unchanged "
         "(`lqrrepro/analysis/thresholds.py`).",

@@ -209,29 +209,81 @@ def rise_time(
     >>> rise_time([0, 10, 20, 30], [1, 1, 1, 1], 0.0, 50.0, steps=[400, 9, 400, 400], full_episode_steps=400)
     RiseTime(time=50.0, censored=True)
     """
-    times = np.asarray(learning_time, dtype=float)
-    above = np.asarray(returns, dtype=float) > threshold
-    if times.shape != above.shape or times.ndim != 1:
-        raise AnalysisError(
-            f"learning_time and returns must be 1-d of equal length, found {times.shape} and {above.shape}"
-        )
+    times, censored = rise_times(
+        learning_time, returns, [threshold], run_length, consecutive, at=at, steps=steps,
+        full_episode_steps=full_episode_steps,
+    )  # fmt: skip
+    return RiseTime(float(times[0]), bool(censored[0]))
+
+
+def window_minima(
+    returns: np.ndarray,
+    consecutive: int = CONSECUTIVE,
+    *,
+    steps: np.ndarray | None = None,
+    full_episode_steps: int = 0,
+) -> np.ndarray:
+    """(T - consecutive + 1,) the lowest return of each window of ``consecutive`` test episodes in a row,
+    -inf where the window holds an episode shorter than ``full_episode_steps`` (when > 0) or a NaN return:
+    a window counts towards a rise at threshold t exactly when its minimum is above t. Empty for fewer
+    than ``consecutive`` episodes.
+
+    >>> window_minima([-5, 1, 2, -1, 3], 2).tolist()
+    [-5.0, 1.0, -1.0, -1.0]
+    """
+    r = np.asarray(returns, dtype=float)
+    if r.ndim != 1:
+        raise AnalysisError(f"returns must be 1-d, found shape {r.shape}")
     if consecutive < 1:
         raise AnalysisError(f"consecutive must be >= 1, found {consecutive}")
-    if at not in RISE_AT:
-        raise AnalysisError(f"unknown rise_at {at!r}; valid: {', '.join(RISE_AT)}")
     if full_episode_steps > 0:
         if steps is None:
             raise AnalysisError("a full-episode rise rule needs each test episode's steps")
         lengths = np.asarray(steps)
-        if lengths.shape != above.shape:
-            raise AnalysisError(f"steps must match returns, found {lengths.shape} and {above.shape}")
-        above &= lengths >= full_episode_steps
-    run = 0
-    for i, ok in enumerate(above):
-        run = run + 1 if ok else 0
-        if run == consecutive:
-            return RiseTime(float(times[i if at == "last" else i - consecutive + 1]), False)
-    return RiseTime(float(run_length), True)
+        if lengths.shape != r.shape:
+            raise AnalysisError(f"steps must match returns, found {lengths.shape} and {r.shape}")
+        r = np.where(lengths >= full_episode_steps, r, -np.inf)
+    if r.size < consecutive:
+        return np.empty(0)
+    w = np.lib.stride_tricks.sliding_window_view(r, consecutive).min(axis=1)
+    return np.where(np.isnan(w), -np.inf, w)
+
+
+def rise_times(
+    learning_time: np.ndarray,
+    returns: np.ndarray,
+    thresholds: np.ndarray,
+    run_length: float,
+    consecutive: int = CONSECUTIVE,
+    *,
+    at: str = "last",
+    steps: np.ndarray | None = None,
+    full_episode_steps: int = 0,
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`rise_time` of one run at each of ``thresholds`` (G,) at once: ``(times (G,), censored (G,))``.
+
+    The rise at t is dated by the first window of :func:`window_minima` above t, which is the first
+    index where their running maximum exceeds t: one search per threshold.
+
+    >>> rise_times([0, 10, 20, 30, 40], [-5, 1, 2, -1, 3], [-6.0, 0.0, 5.0], 50.0, 2)
+    (array([10., 20., 50.]), array([False, False,  True]))
+    """
+    times = np.asarray(learning_time, dtype=float)
+    r = np.asarray(returns, dtype=float)
+    if times.shape != r.shape or times.ndim != 1:
+        raise AnalysisError(
+            f"learning_time and returns must be 1-d of equal length, found {times.shape} and {r.shape}"
+        )
+    if at not in RISE_AT:
+        raise AnalysisError(f"unknown rise_at {at!r}; valid: {', '.join(RISE_AT)}")
+    w = window_minima(r, consecutive, steps=steps, full_episode_steps=full_episode_steps)
+    t = np.asarray(thresholds, dtype=float)
+    if w.size == 0:
+        return np.full(t.shape, float(run_length)), np.ones(t.shape, dtype=bool)
+    first = np.searchsorted(np.maximum.accumulate(w), t, side="right")  # first window above each t
+    censored = first >= w.size
+    at_test = np.minimum(first, w.size - 1) + (consecutive - 1 if at == "last" else 0)
+    return np.where(censored, float(run_length), times[at_test]), censored
 
 
 def end_count(n_tests: int, fraction: float = END_FRACTION) -> int:

@@ -7,29 +7,32 @@ threshold can be measured without a rerun. Per task:
 Curves
     :func:`rise_curves`: each cell's mean rise time (and 95 % CI, n, censored runs) at every threshold
     of a grid, read with the task's own rise rule (:func:`lqrrepro.analysis.stats.rise_rule`, only the
-    threshold replaced). The default grid (:func:`threshold_grid`) spans the task's data: from its lowest
-    test return (below it every run rises at its third test) to the highest threshold at which some run
-    still rises (above it every run is censored), plus the recipe's threshold. A run's rise changes only
-    where the threshold crosses the lowest return of one of its windows of consecutive tests, so beside
-    evenly spaced points the grid holds the quantiles of those window minima: where the rises change,
-    the grid is dense. (Even spacing alone left one point between -400 and -179 on the cart-pole, whose
-    lowest test return is near -73 000, and so a plateau and bootstrap of a single point.)
+    threshold replaced). A run's rise changes only where the threshold crosses the lowest return of one
+    of its windows of consecutive tests (:func:`lqrrepro.analysis.stats.window_minima`), so the curves are
+    steps, constant from one such break up to the next. The default grid (:func:`threshold_grid`) holds
+    every break of the task's runs: each grid point stands for the stretch from it up to the next point,
+    and so every value the curves take is on the grid, once per stretch. It spans the task's data: from
+    one step below its lowest break (below it every run rises at its third test) to the highest threshold
+    at which some run still rises (above it every run is censored), plus the recipe's threshold. (An evenly
+    spaced grid, used before, left one point between -400 and -179 on the cart-pole, whose lowest test
+    return is near -73 000.)
 
 Fit (on the DQN cells)
     The inferred threshold minimises the root-mean-square log error of the task's DQN cells,
     ``rms(t) = sqrt(mean_i (ln rise_i(t) - ln paper_i)^2)`` over the DQN variants with a rise cell in
     both tables (rises floored at 1 s before the log). Log, because the published rises of one task
     span up to a factor of ten, and a ratio off by 20 % weighs the same on a 100 s and a 1 000 s cell.
-    ``rms`` is piecewise constant in t; where several grid points share the minimum, the inferred
-    threshold is the middle one and ``plateau`` their range. A run that never rises at t enters its
-    cell's mean at the run length, a lower bound of its rise, as in Table 1; the check's tables mark
-    such cells (a bound is compared as one, never judged consistent).
+    ``rms`` is piecewise constant in t: on the default grid each point's rms holds over its stretch. The
+    ``plateau`` is the widest stretch of neighbouring points sharing the minimal rms, from its first point
+    up to the next point after it, and the inferred threshold is its middle. A run that never rises at t
+    enters its cell's mean at the run length, a lower bound of its rise, as in Table 1; the check's tables
+    mark such cells (a bound is compared as one, never judged consistent).
 
 How sharply it is determined
-    ``near``: the range of grid thresholds whose rms lies within :data:`NEAR` (0.05, i.e. about 5 % in the
-    typical rise ratio) of the best; ``bootstrap``: the 2.5 and 97.5 % points of the inferred threshold
-    over :data:`BOOTSTRAP` resamples of each cell's seeds with replacement (the published means held
-    fixed; a fixed generator, so the numbers are reproducible).
+    ``near``: the stretches of thresholds whose rms lies within :data:`NEAR` (0.05, i.e. about 5 % in the
+    typical rise ratio) of the best, as intervals (they need not join); ``bootstrap``: the 2.5 and 97.5 %
+    points of the inferred threshold over :data:`BOOTSTRAP` resamples of each cell's seeds with
+    replacement (the published means held fixed; a fixed generator, so the numbers are reproducible).
 
 Check (on the DDPG cells, held out)
     At the recipe's and at the inferred threshold, the DDPG rise cells against the published ones: how
@@ -49,7 +52,7 @@ import numpy as np
 import pandas as pd
 
 from lqrrepro.analysis.compare import compare_cells
-from lqrrepro.analysis.stats import AnalysisError, family, mean_ci, rise_time
+from lqrrepro.analysis.stats import AnalysisError, family, mean_ci, rise_times, window_minima
 from lqrrepro.analysis.table import TableSpec
 
 FIT_FAMILY = "DQN"
@@ -60,8 +63,6 @@ NEAR = 0.05
 "a threshold is near the best when its rms log error is within this of the best one's"
 BOOTSTRAP = 1000
 "resamples of the seeds for the bootstrap interval"
-GRID_POINTS = 201
-"thresholds in the default grid (before the recipe's own is added)"
 RISE_FLOOR_S = 1.0
 "rises are floored at this before the log (a rise at learning time 0 would be -inf)"
 
@@ -92,30 +93,27 @@ def _runs(episodes: pd.DataFrame, env: str) -> list[tuple[str, pd.DataFrame]]:
     ]
 
 
-def threshold_grid(
-    episodes: pd.DataFrame, spec: TableSpec, env: str, points: int = GRID_POINTS
-) -> np.ndarray:
-    """The default grid of :func:`rise_curves` for ``env`` (module docstring), ascending."""
+def threshold_grid(episodes: pd.DataFrame, spec: TableSpec, env: str) -> np.ndarray:
+    """The default grid of :func:`rise_curves` for ``env`` (module docstring), ascending: every break of
+    the task's runs' rises, i.e. each finite value the running maximum of a run's window minima takes
+    (a run rises at the first window whose minimum is above the threshold), with one step below the
+    lowest (below it every run rises at its first counting window) and one step below the highest (where
+    some run still rises) in place of it, and the recipe's threshold."""
     rule = spec.rise_rules[env]
-    lows, minima = [], []
+    breaks = []
     for _, r in _runs(episodes, env):
-        ret = r["return"].to_numpy(float)
-        if rule.full_episode_steps:
-            ret = np.where(r["steps"].to_numpy() >= rule.full_episode_steps, ret, -np.inf)
-        if ret.size >= rule.consecutive:
-            minima.append(np.lib.stride_tricks.sliding_window_view(ret, rule.consecutive).min(axis=1))
-        finite = ret[np.isfinite(ret)]
-        if finite.size:
-            lows.append(finite.min())
+        steps = r["steps"].to_numpy() if rule.full_episode_steps else None
+        w = window_minima(r["return"].to_numpy(float), rule.consecutive, steps=steps,
+                          full_episode_steps=rule.full_episode_steps)  # fmt: skip
+        breaks.append(np.maximum.accumulate(w) if w.size else w)
     grid = [rule.threshold]
-    breaks = np.concatenate(minima) if minima else np.empty(0)
-    breaks = breaks[np.isfinite(breaks)]
-    if lows and breaks.size:
-        lo, hi = min(lows), float(breaks.max())
-        if hi > lo:  # a return must be strictly above: one step below each end, and below each break
-            grid += list(np.linspace(np.nextafter(lo, -np.inf), np.nextafter(hi, -np.inf), points))
-            at = np.quantile(breaks, np.linspace(0.0, 1.0, points), method="inverted_cdf")
-            grid += list(np.nextafter(at, -np.inf))
+    b = np.concatenate(breaks) if breaks else np.empty(0)
+    b = np.unique(b[np.isfinite(b)])
+    if b.size:
+        # a return must be strictly above: at a break its window no longer counts, one step below it does
+        grid += [np.nextafter(b[0], -np.inf), *b[1:-1], np.nextafter(b[-1], -np.inf)]
+        if b.size > 1:
+            grid.append(b[0])
     return np.unique(np.asarray(grid, dtype=float))
 
 
@@ -129,12 +127,11 @@ def run_rises(episodes: pd.DataFrame, spec: TableSpec, env: str, grid: Sequence[
     rise = np.empty((len(runs), thresholds.size))
     censored = np.empty((len(runs), thresholds.size), dtype=bool)
     for i, (_, r) in enumerate(runs):
-        times, returns = r["learning_time"].to_numpy(float), r["return"].to_numpy(float)
-        steps = r["steps"].to_numpy() if "steps" in r.columns else None
-        for j, t in enumerate(thresholds):
-            rt = rise_time(times, returns, float(t), length, rule.consecutive, at=rule.at, steps=steps,
-                           full_episode_steps=rule.full_episode_steps)  # fmt: skip
-            rise[i, j], censored[i, j] = rt.time, rt.censored
+        rise[i], censored[i] = rise_times(
+            r["learning_time"].to_numpy(float), r["return"].to_numpy(float), thresholds, length,
+            rule.consecutive, at=rule.at, steps=r["steps"].to_numpy() if "steps" in r.columns else None,
+            full_episode_steps=rule.full_episode_steps,
+        )  # fmt: skip
     return RunRises(env, thresholds, tuple(v for v, _ in runs), rise, censored, float(length))
 
 
@@ -189,9 +186,9 @@ class ThresholdFit:
     best: float
     "the inferred threshold (NaN when fewer than two DQN cells have data)"
     plateau: tuple[float, float]
-    "the range of grid thresholds sharing the minimal rms"
-    near: tuple[float, float]
-    "the range of grid thresholds within NEAR of the minimal rms"
+    "the widest stretch of neighbouring grid points sharing the minimal rms: its first point, the next after"
+    near: tuple[tuple[float, float], ...]
+    "the stretches of grid points within NEAR of the minimal rms, each as (first point, the next after)"
     bootstrap: tuple[float, float]
     "2.5 and 97.5 % points of the inferred threshold over seed resamples"
     rms: pd.DataFrame
@@ -202,10 +199,33 @@ class ThresholdFit:
     held_out_inferred: Check
 
 
+def stretches(grid: np.ndarray, keep: np.ndarray) -> list[tuple[float, float]]:
+    """The runs of neighbouring ``grid`` points (ascending) where ``keep`` holds, each as (its first point,
+    the grid point after its last): the stretch its values hold over. After the grid's last point the
+    stretch ends one step above it.
+
+    >>> stretches(np.array([0.0, 1.0, 2.0, 3.0]), np.array([True, True, False, True]))
+    [(0.0, 2.0), (3.0, 3.0000000000000004)]
+    """
+    ends = np.append(grid[1:], np.nextafter(grid[-1], np.inf)) if grid.size else grid
+    out, i = [], 0
+    while i < grid.size:
+        if not keep[i]:
+            i += 1
+            continue
+        j = i
+        while j + 1 < grid.size and keep[j + 1]:
+            j += 1
+        out.append((float(grid[i]), float(ends[j])))
+        i = j + 1
+    return out
+
+
 def cells_at(curves: pd.DataFrame, threshold: float) -> pd.DataFrame:
-    """The rise cells (compare's long frame) of ``curves`` at the grid threshold nearest ``threshold``."""
-    grid = curves["threshold"].unique()
-    t = grid[np.argmin(np.abs(grid - threshold))]
+    """The rise cells (compare's long frame) of ``curves`` at ``threshold``: at the grid point whose
+    stretch holds it (the highest point at or below it; the lowest point below the grid)."""
+    grid = np.sort(curves["threshold"].unique())
+    t = grid[max(0, int(np.searchsorted(grid, threshold, side="right")) - 1)]
     c = curves[curves["threshold"] == t]
     return c.assign(metric="rise")[
         ["variant", "env", "metric", "mean", "ci", "n", "n_censored", "run_length"]
@@ -252,20 +272,22 @@ def fit_threshold(
         return _rms_log(means, target)
 
     def best_of(rms: np.ndarray) -> tuple[float, float, float]:
-        at = np.flatnonzero(rms <= rms.min() + 1e-12)
-        return float(grid[at[len(at) // 2]]), float(grid[at[0]]), float(grid[at[-1]])
+        """The middle of the widest stretch at the minimal rms (the lowest of equally wide ones), and its
+        ends."""
+        lo, hi = max(stretches(grid, rms <= rms.min() + 1e-12), key=lambda se: (se[1] - se[0], -se[0]))
+        return 0.5 * (lo + hi), lo, hi
 
     nan2 = (math.nan, math.nan)
+    near: tuple[tuple[float, float], ...] = ()
     if len(fitted) < 2:
         rms = np.full(grid.shape, np.nan)
-        best, plateau, near, boot = math.nan, nan2, nan2, nan2
+        best, plateau, boot = math.nan, nan2, nan2
     else:
         groups = [np.flatnonzero(names == v) for v in fitted]
         rms = loss(rises.rise, groups)
         best, lo, hi = best_of(rms)
         plateau = (lo, hi)
-        close = grid[rms <= rms.min() + NEAR]
-        near = (float(close.min()), float(close.max()))
+        near = tuple(stretches(grid, rms <= rms.min() + NEAR))
         rng = np.random.default_rng(seed)
         picks = []
         for _ in range(resamples):
