@@ -352,6 +352,12 @@ def _pm(mean: float, ci: float, bold: bool = False, censored: int = 0) -> str:
     return text + (f" †{censored}" if censored else "")
 
 
+def _paper_pm(mean: float, ci: float, bold: bool = False) -> str:
+    """A published cell as the paper prints it (its digits, from published-table1.csv: -802 ± 3.5)."""
+    text = f"**{mean:g}**" if bold else f"{mean:g}"
+    return text + (f" ± {ci:g}" if ci == ci else "")
+
+
 def _verdict(cell: pd.Series) -> str:
     """compare's verdict of one cell (``yes``, ``no``, ``n/a``, or a censored cell's, as a bound)."""
     return (
@@ -437,7 +443,7 @@ def render_side_by_side(rep: Reproduction) -> list[str]:
                 )
                 if (v, env, m) in pub.index:
                     pr = pub.loc[(v, env, m)]
-                    row.append(_pm(float(pr["mean"]), float(pr["ci"]), bool(pr["bold_paper"])))
+                    row.append(_paper_pm(float(pr["mean"]), float(pr["ci"]), bool(pr["bold_paper"])))
                 else:
                     row.append("-")
                 row.append(_verdict(cmp.loc[(v, env, m)]) if (v, env, m) in cmp.index else "n/a")
@@ -534,8 +540,8 @@ def render_thresholds(rep: Reproduction, figures: Mapping[str, str]) -> list[str
             checks = (fit.fit_recipe, fit.fit_inferred) if family(v) == "DQN" else (
                 fit.held_out_recipe, fit.held_out_inferred)  # fmt: skip
             p = pub[(pub["variant"] == v) & (pub["env"] == env) & (pub["metric"] == "rise")]
-            row = [v + ("" if family(v) == "DQN" else " (held out)"),
-                   _pm(float(p["mean"].iloc[0]), float(p["ci"].iloc[0])) if len(p) else "-"]  # fmt: skip
+            paper = _paper_pm(float(p["mean"].iloc[0]), float(p["ci"].iloc[0])) if len(p) else "-"
+            row = [v + ("" if family(v) == "DQN" else " (held out)"), paper]
             for chk in checks:
                 hit = chk.cells[chk.cells["variant"] == v]
                 at = cells_at(curves, chk.threshold)
@@ -570,7 +576,7 @@ def render_disagreements(rep: Reproduction) -> list[str]:
                 said += f" ([evidence]({r.evidence}))"
             rows.append([
                 _title(r.env), r.variant, METRIC_TITLES[r.metric].name, str(r.n),
-                _pm(r.mean, r.ci, censored=r.n_censored), _pm(r.paper_mean, r.paper_ci),
+                _pm(r.mean, r.ci, censored=r.n_censored), _paper_pm(r.paper_mean, r.paper_ci),
                 f"{r.direction}", inferred, f"**{r.status}**", said or "-",
             ])  # fmt: skip
         head = ["task", "variant", "metric", "n", "ours", "paper", "ours vs paper",
