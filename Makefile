@@ -160,31 +160,37 @@ ld-rules-tables: setup
 ld-rules-page: setup
 	$(BIN)/python bench/fill_page.py docs/ld-rules.md ld-rules-tables -- $(MAKE) -s ld-rules-tables
 
-# The DQN reward-scale study (issue 21, item 5: the DQN end cells' seed spread): recipes/dqn-reward-scale.toml,
-# DQN and DQN-LQR-A on the pendulum at full length, 3 seeds, with the reward scale at 1 (GRL's DQN applies
-# none) beside the recipe's 0.1, whose runs are the Table 1 campaign's. Its export holds the new runs only
-# (results/dqn-reward-scale/, about 45 min of one core beside the campaign); its table is read from that
-# export and the campaign's, imported together into a scratch database (no rerun). Page: docs/dqn-reward-scale.md.
+# The DQN reward-scale study (issue 21, item 5: the DQN end cells' seed spread). The paper's table of
+# environment parameters gives a reward scale of 0.1 on the pendulum, and decisions.md applies it to the
+# learning targets of both algorithms; GRL's DQN at c883b9e6 applies none (grl-facts.md 3.1). DQN and
+# DQN-LQR-A on the pendulum at full length, seeds 0-2, as a grid point of the paper recipe with the scale at
+# 1; the recipe's own point (0.1) is the Table 1 campaign's runs. Its export holds the new runs only
+# (results/dqn-reward-scale/, about 45 min of one core beside the campaign); its tables read that export and
+# the campaign's, imported together into a scratch database (no rerun). Page: docs/dqn-reward-scale.md.
 RS_DB ?= sqlite:///dqn-reward-scale.db
 RS_DIR := results/dqn-reward-scale
 RS_KEY := pendulum.protocol.reward_scale
+RS_SELECT := --recipe paper --variant DQN --variant DQN-LQR-A --env pendulum --seeds 0-2
 RS_JOBS ?= 1
 
 .PHONY: dqn-scale dqn-scale-tables dqn-scale-page
 dqn-scale: setup
-	$(BIN)/lqrrepro --db $(RS_DB) queue --recipe dqn-reward-scale --all --grid $(RS_KEY)=1.0
+	$(BIN)/lqrrepro --db $(RS_DB) queue $(RS_SELECT) --grid $(RS_KEY)=1.0
 	nice -n 19 $(BIN)/lqrrepro --db $(RS_DB) work -j $(RS_JOBS) --cohort 3 --checkpoint-dir dqn-scale-checkpoints
 	$(BIN)/lqrrepro --db $(RS_DB) export --traces last $(RS_DIR)
-	$(call export_provenance,$(RS_DIR),dqn-reward-scale)
+	$(call export_provenance,$(RS_DIR),paper)
 
 dqn-scale-tables: setup
 	@d=$$(mktemp -d) && $(BIN)/lqrrepro --db sqlite:///$$d/s.db import $(CAMPAIGN_EXPORT) > /dev/null && \
 	  $(BIN)/lqrrepro --db sqlite:///$$d/s.db import $(RS_DIR) > /dev/null && \
-	  $(BIN)/lqrrepro --db sqlite:///$$d/s.db sensitivity --recipe $(RS_DIR)/recipe.json --key $(RS_KEY) && \
-	  echo && $(BIN)/python bench/end_tests_table.py $$d/s.db $(RS_DIR)/recipe.json; rc=$$?; rm -rf $$d; exit $$rc
+	  $(BIN)/lqrrepro --db sqlite:///$$d/s.db sensitivity --recipe paper --variant DQN --variant DQN-LQR-A \
+	    --env pendulum --key $(RS_KEY) && \
+	  echo && $(BIN)/python bench/end_tests_table.py sqlite:///$$d/s.db $(RS_KEY); \
+	  rc=$$?; rm -rf $$d; exit $$rc
 
 dqn-scale-page: setup
 	$(BIN)/python bench/fill_page.py docs/dqn-reward-scale.md dqn-scale-tables -- $(MAKE) -s dqn-scale-tables
+
 
 # ---- Table 1 reproduced (issue 21): docs/reproduction.md -----------------------------------------
 # Its generated block (progress, Table 1 beside the published cells, claims, Kendall tau, Figure 3, the
