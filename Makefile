@@ -185,7 +185,8 @@ dqn-scale-tables: setup
 	  $(BIN)/lqrrepro --db sqlite:///$$d/s.db import $(RS_DIR) > /dev/null && \
 	  $(BIN)/lqrrepro --db sqlite:///$$d/s.db sensitivity --recipe paper --variant DQN --variant DQN-LQR-A \
 	    --env pendulum --key $(RS_KEY) && \
-	  echo && $(BIN)/python bench/end_tests_table.py sqlite:///$$d/s.db $(RS_KEY); \
+	  echo && $(BIN)/python bench/end_tests_table.py sqlite:///$$d/s.db $(RS_KEY) --variant DQN \
+	    --variant DQN-LQR-A --env pendulum --seeds 0-2; \
 	  rc=$$?; rm -rf $$d; exit $$rc
 
 dqn-scale-page: setup

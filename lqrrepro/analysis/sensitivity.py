@@ -139,7 +139,7 @@ def sensitivity_table(
                 "variant": variant,
                 "env": env,
                 "key": name,
-                "value": _fmt_value(value),
+                "value": format_grid_value(value),
                 "recipe_value": value == recipe_value,
                 "n": int(c.loc["rise", "n"]),
                 "rise_mean": float(c.loc["rise", "mean"]),
@@ -212,7 +212,9 @@ def _sortable(value: tuple[Any, ...]) -> tuple[Any, ...]:
     )
 
 
-def _fmt_value(value: tuple[Any, ...]) -> str:
+def format_grid_value(value: tuple[Any, ...]) -> str:
+    """A grid value as the tables print it: numbers with %g, strings and lists as JSON, joined by ":"."""
+
     def one(v: Any) -> str:
         return json.dumps(v) if isinstance(v, str | list) else f"{v:g}" if isinstance(v, float) else str(v)
 
