@@ -183,7 +183,7 @@ dqn-scale: setup
 dqn-scale-tables: setup
 	@d=$$(mktemp -d) && $(BIN)/lqrrepro --db sqlite:///$$d/s.db import $(CAMPAIGN_EXPORT) > /dev/null && \
 	  $(BIN)/lqrrepro --db sqlite:///$$d/s.db import $(RS_DIR) > /dev/null && \
-	  $(BIN)/lqrrepro --db sqlite:///$$d/s.db sensitivity --recipe paper --variant DQN --variant DQN-LQR-A \
+	  $(BIN)/lqrrepro --db sqlite:///$$d/s.db sensitivity --recipe paper --variant DQN --variant DQN-LQR-A --seeds 0-2 \
 	    --env pendulum --key $(RS_KEY) && \
 	  echo && $(BIN)/python bench/end_tests_table.py sqlite:///$$d/s.db $(RS_KEY) --variant DQN \
 	    --variant DQN-LQR-A --env pendulum --seeds 0-2; \

@@ -220,6 +220,16 @@ def test_sensitivity_rows_per_value_from_real_runs(tmp_path: Path) -> None:
     assert last.loc[last["value"] == 0.001, "end_mean"].item() == pytest.approx(expected, abs=1e-9)
     res = CliRunner().invoke(app, [*sens, "--end-tests", "0"])
     assert res.exit_code == 2 and "--end-tests 0: must be at least 1" in res.output
+    # --seeds: every value on the same seeds (one each here)
+    one = pd.read_csv(pd.io.common.StringIO(_cli(*sens, "--seeds", "1", "--format", "csv")))
+    assert one["n"].tolist() == [1, 1]
+    seed1 = runs[(runs["seed"] == 1) & runs["run_id"].isin(grid_ids)]["run_id"].item()
+    tail = episodes[episodes["run_id"] == seed1]["return"]
+    from lqrrepro.analysis.stats import end_performance
+
+    assert one.loc[one["value"] == 0.001, "end_mean"].item() == pytest.approx(end_performance(tail), abs=1e-9)
+    res = CliRunner().invoke(app, [*sens, "--seeds", "1-0"])
+    assert res.exit_code == 2 and "bad --seeds '1-0'" in res.output
 
 
 def test_the_learned_dynamics_fix_changes_the_keys_of_the_ld_runs_only() -> None:

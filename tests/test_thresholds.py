@@ -182,7 +182,8 @@ def test_a_page_with_no_run_in_says_so(spec) -> None:
     assert page.count(NOT_RUN) >= 72
     # the published cells as the paper prints them (its digits), bold as the paper marks them
     assert "| DQN | 0 | not yet run | 350 ± 46 | n/a | not yet run | -802 ± 3.5 | n/a |" in page
-    assert "| DQN-LQR-A | 0 | not yet run | **6348** ± 747 | n/a | not yet run | **-4.3** ± 0.7 | n/a |" in page
+    a_row = "| DQN-LQR-A | 0 | not yet run | **6348** ± 747 | n/a | not yet run | **-4.3** ± 0.7 | n/a |"
+    assert a_row in page
 
 
 def test_the_threshold_figure_shows_where_the_rises_change_not_a_far_outlier(spec) -> None:

@@ -10,6 +10,7 @@ from lqrrepro.commands._options import (
     FromExportOption,
     RecipeOption,
     RiseAtOption,
+    SeedsFilter,
     ThresholdOption,
     VariantFilter,
     check_choice,
@@ -25,6 +26,7 @@ def sensitivity(
     ),
     variant: VariantFilter = [],  # noqa: B006 - never mutated
     env: EnvFilter = [],  # noqa: B006
+    seeds: SeedsFilter = None,
     fmt: str = typer.Option("markdown", "--format", help="output format: markdown, csv or latex"),
     rise_at: RiseAtOption = None,
     threshold: ThresholdOption = [],  # noqa: B006
@@ -57,7 +59,7 @@ def sensitivity(
     )
     from lqrrepro.analysis.stats import AnalysisError, published_cells
     from lqrrepro.analysis.table import parse_thresholds
-    from lqrrepro.store.sweep import canonical_envs, canonical_variants
+    from lqrrepro.store.sweep import canonical_envs, canonical_variants, parse_seeds
 
     check_choice("format", fmt, SENSITIVITY_FORMATS)
     if end_tests is not None and end_tests < 1:
@@ -70,6 +72,9 @@ def sensitivity(
     source = results(ctx, from_export)
     found = source.runs_frame(recipe=r.name, variants=variants, envs=envs, states=("done",))
     episodes = source.test_episodes_frame(recipe=r.name, variants=variants, envs=envs, states=("done",))
+    if seeds is not None:
+        # the same seeds at every value: a point whose runs have grown (a campaign's) compares like for like
+        found = found[found["seed"].isin(parse_seeds(seeds))]
     runs = grid_membership(found, r)
     table = sensitivity_table(
         runs, episodes, r, keys, published_cells(read_published()), rise_at=rise_at, thresholds=thresholds,
