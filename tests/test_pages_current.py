@@ -52,6 +52,18 @@ def test_acrobot_table_is_the_committed_study_or_says_it_has_not_run() -> None:
     assert printed == block, "docs/tasks.md's study table is not results/acrobot/'s: run make acrobot-table"
 
 
+def test_dqn_reward_scale_tables_are_the_committed_exports_or_say_the_study_has_not_run() -> None:
+    block = _block("dqn-reward-scale.md", "dqn-scale-tables")
+    if not (ROOT / "results/dqn-reward-scale/manifest.json").exists():
+        assert block.startswith("Not yet run"), "docs/dqn-reward-scale.md shows a study with no export"
+        return
+    printed = _run("make", "-s", "dqn-scale-tables")
+    assert printed == block, (
+        "docs/dqn-reward-scale.md is not what results/dqn-reward-scale/ and the campaign's export give: "
+        "make dqn-scale-page"
+    )
+
+
 def test_bf16_tables_are_the_committed_export() -> None:
     printed = _run("make", "-s", "bf16-tables")
     assert printed == _block("bf16.md", "bf16-tables"), (
