@@ -344,7 +344,11 @@ class EmbeddingConfig:
     capture_terminal_absorbing: bool = True
     "true: an episode ending inside the capture box is terminal absorbing (paper); false: GRL's bootstrap"
     abstract_neutral_action: float = 0.0
-    "cartesian part of the abstract LQR action in the Q input"
+    "cartesian part of the abstract LQR action in the Q input (with ``abstract_action_slot = neutral``)"
+    abstract_action_slot: Literal["neutral", "lqr"] = "neutral"
+    """what the abstract LQR option puts in the Q input's action slot: neutral, the constant
+    ``abstract_neutral_action`` (decisions.md); lqr, the action LQR(s) it executes (GRL's
+    ``discretizer/split`` with ``identify``; the neutral constant while an -LD LQR is unsolved)"""
 
 
 @dataclass(frozen=True)
@@ -510,6 +514,7 @@ LATER_FIELDS: dict[str, tuple[Any, tuple[str, ...]]] = {
     "learned_dynamics.zero_gain_random": (False, ("dqn-ld", "ddpg-ld")),
     "learned_dynamics.memory_rule": ("recent", ("dqn-ld", "ddpg-ld")),
     "learned_dynamics.min_relevance": (None, ("dqn-ld", "ddpg-ld")),
+    "embedding.abstract_action_slot": ("neutral", ("dqn", "dqn-ld")),
 }
 """run-content path -> (the value that behaves as before the field existed, the algorithms it changes).
 

@@ -194,6 +194,40 @@ def test_abstract_action_input_encoding():
     assert encode(table[batch_choice]).tolist() == [[[0.5, 1.0], [0.0, 0.0], [0.5, 0.0]]]
 
 
+def test_the_lqr_slot_puts_the_action_the_option_executes_in_its_q_input():
+    """``embedding.abstract_action_slot = "lqr"`` (GRL's split discretizer): the LQR option's action slot is
+    LQR(s) at the state where it is offered, in acting, in tests and in the target (LQR(s') with the gains
+    now), and the applied action in the replayed input; the discrete options keep theirs."""
+    recipe, task, algo, hooks, state = _setup(
+        "DQN-LQR-A", "pendulum", overrides=["embedding.abstract_action_slot=lqr"]
+    )
+    known = known_model_lqr(task)
+    options = algo.inner.options
+    obs = np.array([task.goal_obs + [0.1, 0.5], task.goal_obs + [-2.5, 0.0]])
+    u = lqr_action(known.K, known.u_ff, task.goal_obs, obs, task.action_low, task.action_high)  # (2, 1)
+    cand = options.behaviour(state.learner, obs, state.rngs["explore"], np.ones(2, bool))
+    assert cand.shape == (2, 4, 2)
+    np.testing.assert_allclose(cand[:, 3].numpy(), np.concatenate([u, np.ones((2, 1))], axis=1))
+    assert cand[:, :3].tolist() == [[[-3.0, 0.0], [0.0, 0.0], [3.0, 0.0]]] * 2
+    assert abs(u[1, 0]) == 3.0 and u[0, 0] != u[1, 0]  # a saturated LQR far from the goal, another near it
+    policy = algo.test_nets(state.learner, torch.arange(2))
+    np.testing.assert_allclose(options.test(policy, obs).numpy(), cand.numpy())
+    nxt = torch.as_tensor(obs[::-1].copy(), dtype=torch.float64).unsqueeze(1)  # (S, B=1, n)
+    target = options.target(state.learner)(nxt)
+    np.testing.assert_allclose(target[:, 0, 3, 0].numpy(), u[::-1, 0])
+    # the replayed input: [applied action, 1] for the LQR choice, the table's row otherwise
+    applied = torch.tensor([[[1.25], [0.0]]], dtype=torch.float64)
+    batch = type("Batch", (), {"choice": torch.tensor([[3, 1]]), "action": applied})
+    assert options.stored(batch).tolist() == [[[1.25, 1.0], [0.0, 0.0]]]
+    # the default slot keeps the neutral constant everywhere
+    _, _, plain, _, pstate = _setup("DQN-LQR-A", "pendulum")
+    pc = plain.inner.options.behaviour(pstate.learner, obs, pstate.rngs["explore"], np.ones(2, bool))
+    assert pc[:, 3].tolist() == [[0.0, 1.0], [0.0, 1.0]]
+    assert load_recipe("paper", SMALL).run_key("DQN-LQR-A", "pendulum", 0) != recipe.run_key(
+        "DQN-LQR-A", "pendulum", 0
+    )
+
+
 @pytest.mark.parametrize("variant", ["DQN-LQR-A", "DQN-LQR-IA"])
 def test_epsilon_picks_among_all_options_including_the_lqr_one(variant):
     recipe, task, algo, hooks, state = _setup(variant, "pendulum", seeds=(0,), overrides=["dqn.epsilon=1.0"])

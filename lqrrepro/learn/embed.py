@@ -511,15 +511,38 @@ class Capture(Wrapper):
 
 
 class AbstractOptions:
-    """DQN-LQR-A's candidates ``[a, id]``: the discrete actions (id 0) and the LQR option (index k, id 1,
-    ``a = embedding.abstract_neutral_action``), which executes LQR(s). The memory stores the choice."""
+    """DQN-LQR-A's candidates ``[a, id]``: the discrete actions (id 0) and the LQR option (index k, id 1),
+    which executes LQR(s). Its action slot ``a`` is ``embedding.abstract_neutral_action`` (slot "neutral")
+    or the LQR(s) it executes (slot "lqr", GRL's split discretizer; the neutral constant for a seed whose
+    -LD LQR is not solved yet). The memory stores the choice and the applied action."""
 
     def __init__(self, cx: _Setting) -> None:
         self._cx = cx
         self._discrete = cx.discrete
-        self._table = abstract_table(cx.discrete, cx.recipe.embedding.abstract_neutral_action).to(cx.device)
+        embedding = cx.recipe.embedding
+        self._table = abstract_table(cx.discrete, embedding.abstract_neutral_action).to(cx.device)
+        self._lqr_slot = embedding.abstract_action_slot == "lqr"
         self.width = cx.discrete.shape[1] + 1
         self.encode = abstract_encoder(cx.low, cx.high, cx.device)
+
+    def _candidates(self, lqr: LqrState, obs: Tensor) -> Tensor:
+        """obs (S, B, n) -> (S, B, k+1, m+1): the table at each state, the LQR option's slot at LQR(s) for
+        the "lqr" slot."""
+        S, B = obs.shape[:2]
+        table = self._table.expand(S, B, *self._table.shape)
+        if not self._lqr_slot:
+            return table
+        k = len(self._discrete)
+        u = lqr_actions(lqr, obs, self._cx.space)  # (S, B, m), no draws: a candidate is not an action
+        solved = lqr.solved.to(u.device).view(S, 1, 1)
+        slot = torch.where(solved, u, table[:, :, k, :-1])
+        return torch.cat([table[:, :, :k], torch.cat([slot, table[:, :, k, -1:]], -1).unsqueeze(2)], dim=2)
+
+    def _at(self, lqr: LqrState, obs: np.ndarray) -> Tensor:
+        if not self._lqr_slot:
+            return self._table.expand(len(obs), *self._table.shape)  # (S, k+1, m+1)
+        o = torch.as_tensor(obs, dtype=torch.float64, device=self._cx.device).unsqueeze(1)
+        return self._candidates(lqr, o).squeeze(1)
 
     def _applied(self, choice: np.ndarray, lqr: Callable[[np.ndarray], np.ndarray]) -> np.ndarray:
         k = len(self._discrete)
@@ -532,7 +555,7 @@ class AbstractOptions:
     def behaviour(
         self, learner: LqrDqnLearner, obs: np.ndarray, rngs: Sequence[np.random.Generator], active: np.ndarray
     ) -> Tensor:
-        return self._table.expand(len(obs), *self._table.shape)  # (S, k+1, m+1)
+        return self._at(lqr_view(learner), obs)
 
     def applied(
         self, learner: LqrDqnLearner, cand: Tensor, choice: np.ndarray, obs: np.ndarray,
@@ -543,7 +566,7 @@ class AbstractOptions:
         )
 
     def test(self, policy: TestPolicy, obs: np.ndarray) -> Tensor:
-        return self._table.expand(len(obs), *self._table.shape)
+        return self._at(policy_lqr(policy), obs)
 
     def test_applied(
         self, policy: TestPolicy, cand: Tensor, choice: np.ndarray, obs: np.ndarray
@@ -551,12 +574,20 @@ class AbstractOptions:
         return self._applied(choice, lambda pick: self._cx.policy_lqr_at(policy, obs).cpu().numpy())
 
     def target(self, learner: LqrDqnLearner) -> dqn.Candidates:
-        return lambda next_obs: self._table.expand(
-            *next_obs.shape[:2], *self._table.shape
-        )  # (S, B, k+1, m+1)
+        if not self._lqr_slot:
+            return lambda next_obs: self._table.expand(
+                *next_obs.shape[:2], *self._table.shape
+            )  # (S, B, k+1, m+1)
+        lqr = lqr_view(learner)
+        return lambda next_obs: self._candidates(lqr, next_obs)  # LQR(s') with the gains now, as -IA
 
     def stored(self, batch: Transitions) -> Tensor:
-        return self._table[batch.choice]  # (S, B, m+1): the stored abstract choice
+        rows = self._table[batch.choice]  # (S, B, m+1): the stored abstract choice
+        if not self._lqr_slot:
+            return rows
+        # the LQR option's slot: the action it applied then (LQR(s) with the gains of that step)
+        chose_lqr = (batch.choice == len(self._discrete)).unsqueeze(-1)
+        return torch.cat([torch.where(chose_lqr, batch.action, rows[..., :-1]), rows[..., -1:]], dim=-1)
 
 
 class IntegratedOptions:
