@@ -160,37 +160,61 @@ ld-rules-tables: setup
 ld-rules-page: setup
 	$(BIN)/python bench/fill_page.py docs/ld-rules.md ld-rules-tables -- $(MAKE) -s ld-rules-tables
 
-# The DQN reward-scale study (issue 21, item 5: the DQN end cells' seed spread). The paper's table of
-# environment parameters gives a reward scale of 0.1 on the pendulum, and decisions.md applies it to the
-# learning targets of both algorithms; GRL's DQN at c883b9e6 applies none (grl-facts.md 3.1). DQN and
-# DQN-LQR-A on the pendulum at full length, seeds 0-2, as a grid point of the paper recipe with the scale at
-# 1; the recipe's own point (0.1) is the Table 1 campaign's runs. Its export holds the new runs only
-# (results/dqn-reward-scale/, about 45 min of one core beside the campaign); its tables read that export and
-# the campaign's, imported together into a scratch database (no rerun). Page: docs/dqn-reward-scale.md.
+# Grid studies beside the Table 1 campaign (issue 21, item 5): one grid point of the paper recipe on some of
+# its cells, seeds 0-2, at full length; the recipe's own point is the campaign's runs (same run keys). The
+# export holds the new runs only; the tables read it and the campaign's export, imported together into a
+# scratch database (no rerun): `sensitivity --seeds 0-2` and each cell's pooled end tests.
+# $(1) database, $(2) export, $(3) the selection (queue/sensitivity options), $(4) KEY=VALUE, $(5) checkpoints
+define grid_study
+	$(BIN)/lqrrepro --db $(1) queue --recipe paper $(3) --seeds 0-2 --grid $(4)
+	nice -n 19 $(BIN)/lqrrepro --db $(1) work -j $(STUDY_JOBS) --cohort 3 --checkpoint-dir $(5)
+	$(BIN)/lqrrepro --db $(1) export --traces last $(2)
+	$(call export_provenance,$(2),paper)
+endef
+# $(1) export, $(2) the selection, $(3) KEY
+define grid_study_tables
+	@d=$$(mktemp -d) && $(BIN)/lqrrepro --db sqlite:///$$d/s.db import $(CAMPAIGN_EXPORT) > /dev/null && \
+	  $(BIN)/lqrrepro --db sqlite:///$$d/s.db import $(1) > /dev/null && \
+	  $(BIN)/lqrrepro --db sqlite:///$$d/s.db sensitivity --recipe paper $(2) --seeds 0-2 --key $(3) && \
+	  echo && $(BIN)/python bench/end_tests_table.py sqlite:///$$d/s.db $(3) $(2) --seeds 0-2; \
+	  rc=$$?; rm -rf $$d; exit $$rc
+endef
+STUDY_JOBS ?= 1
+
+# The DQN reward scale: the paper's table gives 0.1 on the pendulum and decisions.md applies it to both
+# algorithms; GRL's DQN at c883b9e6 applies none (grl-facts.md 3.1). DQN and DQN-LQR-A with the scale at 1.
+# About 45 min of one core beside the campaign. Page: docs/dqn-reward-scale.md.
 RS_DB ?= sqlite:///dqn-reward-scale.db
 RS_DIR := results/dqn-reward-scale
 RS_KEY := pendulum.protocol.reward_scale
-RS_SELECT := --recipe paper --variant DQN --variant DQN-LQR-A --env pendulum --seeds 0-2
-RS_JOBS ?= 1
+RS_SELECT := --variant DQN --variant DQN-LQR-A --env pendulum
 
-.PHONY: dqn-scale dqn-scale-tables dqn-scale-page
+# The abstract option's action slot: decisions.md's neutral constant against GRL's split discretizer, which
+# puts LQR(s) there (embedding.abstract_action_slot). DQN-LQR-A with "lqr". About 25 min of one core.
+# Page: docs/dqn-abstract-slot.md.
+AS_DB ?= sqlite:///dqn-abstract-slot.db
+AS_DIR := results/dqn-abstract-slot
+AS_KEY := embedding.abstract_action_slot
+AS_SELECT := --variant DQN-LQR-A --env pendulum
+
+.PHONY: dqn-scale dqn-scale-tables dqn-scale-page dqn-slot dqn-slot-tables dqn-slot-page
 dqn-scale: setup
-	$(BIN)/lqrrepro --db $(RS_DB) queue $(RS_SELECT) --grid $(RS_KEY)=1.0
-	nice -n 19 $(BIN)/lqrrepro --db $(RS_DB) work -j $(RS_JOBS) --cohort 3 --checkpoint-dir dqn-scale-checkpoints
-	$(BIN)/lqrrepro --db $(RS_DB) export --traces last $(RS_DIR)
-	$(call export_provenance,$(RS_DIR),paper)
+	$(call grid_study,$(RS_DB),$(RS_DIR),$(RS_SELECT),$(RS_KEY)=1.0,dqn-scale-checkpoints)
 
 dqn-scale-tables: setup
-	@d=$$(mktemp -d) && $(BIN)/lqrrepro --db sqlite:///$$d/s.db import $(CAMPAIGN_EXPORT) > /dev/null && \
-	  $(BIN)/lqrrepro --db sqlite:///$$d/s.db import $(RS_DIR) > /dev/null && \
-	  $(BIN)/lqrrepro --db sqlite:///$$d/s.db sensitivity --recipe paper --variant DQN --variant DQN-LQR-A --seeds 0-2 \
-	    --env pendulum --key $(RS_KEY) && \
-	  echo && $(BIN)/python bench/end_tests_table.py sqlite:///$$d/s.db $(RS_KEY) --variant DQN \
-	    --variant DQN-LQR-A --env pendulum --seeds 0-2; \
-	  rc=$$?; rm -rf $$d; exit $$rc
+	$(call grid_study_tables,$(RS_DIR),$(RS_SELECT),$(RS_KEY))
 
 dqn-scale-page: setup
 	$(BIN)/python bench/fill_page.py docs/dqn-reward-scale.md dqn-scale-tables -- $(MAKE) -s dqn-scale-tables
+
+dqn-slot: setup
+	$(call grid_study,$(AS_DB),$(AS_DIR),$(AS_SELECT),$(AS_KEY)=lqr,dqn-slot-checkpoints)
+
+dqn-slot-tables: setup
+	$(call grid_study_tables,$(AS_DIR),$(AS_SELECT),$(AS_KEY))
+
+dqn-slot-page: setup
+	$(BIN)/python bench/fill_page.py docs/dqn-abstract-slot.md dqn-slot-tables -- $(MAKE) -s dqn-slot-tables
 
 
 # ---- Table 1 reproduced (issue 21): docs/reproduction.md -----------------------------------------

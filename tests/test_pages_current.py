@@ -11,6 +11,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -52,15 +54,21 @@ def test_acrobot_table_is_the_committed_study_or_says_it_has_not_run() -> None:
     assert printed == block, "docs/tasks.md's study table is not results/acrobot/'s: run make acrobot-table"
 
 
-def test_dqn_reward_scale_tables_are_the_committed_exports_or_say_the_study_has_not_run() -> None:
-    block = _block("dqn-reward-scale.md", "dqn-scale-tables")
-    if not (ROOT / "results/dqn-reward-scale/manifest.json").exists():
-        assert block.startswith("Not yet run"), "docs/dqn-reward-scale.md shows a study with no export"
+@pytest.mark.parametrize(
+    "page, block, export, target",
+    [("dqn-reward-scale.md", "dqn-scale-tables", "dqn-reward-scale", "dqn-scale-tables"),
+     ("dqn-abstract-slot.md", "dqn-slot-tables", "dqn-abstract-slot", "dqn-slot-tables")],
+)  # fmt: skip
+def test_grid_study_tables_are_the_committed_exports_or_say_the_study_has_not_run(
+    page: str, block: str, export: str, target: str
+) -> None:
+    text = _block(page, block)
+    if not (ROOT / "results" / export / "manifest.json").exists():
+        assert text.startswith("Not yet run"), f"docs/{page} shows a study with no export"
         return
-    printed = _run("make", "-s", "dqn-scale-tables")
-    assert printed == block, (
-        "docs/dqn-reward-scale.md is not what results/dqn-reward-scale/ and the campaign's export give: "
-        "make dqn-scale-page"
+    printed = _run("make", "-s", target)
+    assert printed == text, (
+        f"docs/{page} is not what results/{export}/ and the campaign's export give: make {target[:-7]}-page"
     )
 
 
