@@ -190,12 +190,13 @@ RS_KEY := pendulum.protocol.reward_scale
 RS_SELECT := --variant DQN --variant DQN-LQR-A --env pendulum
 
 # The abstract option's action slot: decisions.md's neutral constant against GRL's split discretizer, which
-# puts LQR(s) there (embedding.abstract_action_slot). DQN-LQR-A with "lqr". About 25 min of one core.
+# puts LQR(s) there (embedding.abstract_action_slot). DQN-LQR-A and DQN-LQR-A-LD with "lqr". About an hour
+# of one core.
 # Page: docs/dqn-abstract-slot.md.
 AS_DB ?= sqlite:///dqn-abstract-slot.db
 AS_DIR := results/dqn-abstract-slot
 AS_KEY := embedding.abstract_action_slot
-AS_SELECT := --variant DQN-LQR-A --env pendulum
+AS_SELECT := --variant DQN-LQR-A --variant DQN-LQR-A-LD --env pendulum
 
 .PHONY: dqn-scale dqn-scale-tables dqn-scale-page dqn-slot dqn-slot-tables dqn-slot-page
 dqn-scale: setup
