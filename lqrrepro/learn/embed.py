@@ -574,12 +574,8 @@ class AbstractOptions:
         return self._applied(choice, lambda pick: self._cx.policy_lqr_at(policy, obs).cpu().numpy())
 
     def target(self, learner: LqrDqnLearner) -> dqn.Candidates:
-        if not self._lqr_slot:
-            return lambda next_obs: self._table.expand(
-                *next_obs.shape[:2], *self._table.shape
-            )  # (S, B, k+1, m+1)
         lqr = lqr_view(learner)
-        return lambda next_obs: self._candidates(lqr, next_obs)  # LQR(s') with the gains now, as -IA
+        return lambda next_obs: self._candidates(lqr, next_obs)  # (S, B, k+1, m+1); "lqr": LQR(s') now
 
     def stored(self, batch: Transitions) -> Tensor:
         rows = self._table[batch.choice]  # (S, B, m+1): the stored abstract choice
