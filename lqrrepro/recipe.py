@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any, Literal, NamedTuple
 
 from lqrrepro.errors import LqrreproError
+from lqrrepro.learn.variants import parse_variant
 
 RECIPES_DIR = Path(__file__).resolve().parent.parent / "recipes"
 PACKAGED_RECIPES_DIR = Path(__file__).resolve().parent / "data" / "recipes"
@@ -470,8 +471,12 @@ class Recipe:
         for path in ANALYSIS_ONLY_FIELDS:
             _drop_path(content, path)
         legacy_memory = get_path(content, "learned_dynamics.memory_rule") == "recent"
+        abstract = parse_variant(variant).embedding == "abstract"
         for path, (legacy, algorithms) in LATER_FIELDS.items():
-            unused = path == "learned_dynamics.min_relevance" and legacy_memory
+            # a field enters only the keys of runs that read it
+            unused = (path == "learned_dynamics.min_relevance" and legacy_memory) or (
+                path == "embedding.abstract_action_slot" and not abstract
+            )
             if kinds.isdisjoint(algorithms) or get_path(content, path) == legacy or unused:
                 _drop_path(content, path)
         content["variant"] = variant
@@ -522,7 +527,8 @@ A field added to the recipe after run keys were first issued (lqrrepro 0.1.0) en
 for those algorithms (``dqn-ld``: DQN's learned-dynamics variants only) and only when its value differs
 from the old behaviour: a DQN run's key ignores ``ddpg.target_init``, and a DDPG run with
 ``target_init = "copy"`` keeps the key it had before. ``learned_dynamics.min_relevance`` (legacy None: it
-did not exist) enters only with the relevance memory, which reads it. Every
+did not exist) enters only with the relevance memory, which reads it, and ``embedding.abstract_action_slot``
+only the abstract-action variants' keys (DQN-LQR-A, DQN-LQR-A-LD). Every
 new training field must be listed here (tests/test_recipe.py checks the paper recipe's DQN keys)."""
 
 

@@ -258,3 +258,18 @@ def test_the_learned_dynamics_fix_changes_the_keys_of_the_ld_runs_only() -> None
     assert paper.replace({"learned_dynamics.min_relevance": 1e-3}).run_key("DQN-LQR-LD", "pendulum", 0) != (
         paper.run_key("DQN-LQR-LD", "pendulum", 0)
     )
+
+
+def test_the_abstract_slot_enters_only_the_abstract_variants_keys() -> None:
+    """``embedding.abstract_action_slot`` changes what DQN-LQR-A(-LD) computes and nothing else: the committed
+    slot study's runs keep the keys they were made under, and the other DQN variants' keys ignore it."""
+    paper = load_recipe("paper")
+    slot = paper.replace({"embedding.abstract_action_slot": "lqr"})
+    runs = pd.read_csv(Path(__file__).parents[1] / "results" / "dqn-abstract-slot" / "runs.csv")
+    at_lqr = runs[runs.grid_point.fillna("").str.contains('"lqr"')]
+    assert set(at_lqr.variant) == {"DQN-LQR-A", "DQN-LQR-A-LD"} and len(at_lqr) >= 6
+    for row in at_lqr.itertuples():
+        assert slot.run_key(row.variant, row.env, row.seed) == row.run_key, row
+        assert paper.run_key(row.variant, row.env, row.seed) != row.run_key, row
+    for variant in ("DQN", "DQN-LQR", "DQN-LQR-IA", "DQN-LQR-LD", "DQN-LQR-IA-LD", "DDPG-LQR-IA"):
+        assert slot.run_key(variant, "cartpole", 2) == paper.run_key(variant, "cartpole", 2), variant
