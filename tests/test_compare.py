@@ -183,6 +183,8 @@ def test_renderings(paper: pd.DataFrame, tmp_path: Path) -> None:
     result = compare(paper, paper)
     md = render_markdown(result)
     assert "72 of 72 cells consistent" in md and md.count("| (") == 5
+    # the published cells in the paper's own digits; ours padded to the half-width's decimals
+    assert "| -802.0 ± 3.5 (n=20) | -802 ± 3.5 |" in md and "| -214 ± 2.4 |" in md
     tex = render_latex(result)
     assert "\\label{tab:compare-claims}" in tex
     compile_latex(tex, tmp_path)

@@ -198,6 +198,7 @@ def test_sensitivity_rows_per_value_from_real_runs(tmp_path: Path) -> None:
     assert (table["paper_rise_mean"] == 213.0).all() and (table["paper_end_mean"] == -731.0).all()
     md = _cli("--db", url, "sensitivity", "--recipe", "smoke", "--key", "ddpg.actor_learning_rate")
     assert "| DDPG | pendulum swing-up | 0.0001 (recipe) | 2 |" in md
+    assert "| 213 ± 67 |" in md and "| -731 ± 10 |" in md  # the published cells in the paper's digits
     # the other commands see the recipe's own runs only (2 seeds, not the 4 + 1 runs of the database)
     table = pd.read_csv(
         pd.io.common.StringIO(

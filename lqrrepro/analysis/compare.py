@@ -81,7 +81,7 @@ from lqrrepro.analysis.stats import (
     variant_order,
     welch_p,
 )
-from lqrrepro.analysis.table import ENV_TITLES, format_mean_ci, tex_minus
+from lqrrepro.analysis.table import ENV_TITLES, format_mean_ci, format_published, tex_minus
 from lqrrepro.envs.registry import env_order
 
 ALPHA = 0.05
@@ -188,7 +188,7 @@ def _cell_verdict(r: Any) -> tuple[CellVerdict, str]:
     # The k runs that never rose would have risen after the run length, so the true mean is at least
     # ``mean``, and the true difference at least ``diff``: only "slower" can be decided from it.
     never = f"{k} of {n} runs never rose within {length:g} s"
-    ours, paper = format_mean_ci(mean, ci)[0], format_mean_ci(paper_mean, float(r.paper_ci))[0]
+    ours, paper = format_mean_ci(mean, ci)[0], format_published(paper_mean, float(r.paper_ci))[0]
     gap, width = format_mean_ci(abs(diff), bound)
     if diff > bound:
         return (
@@ -687,7 +687,7 @@ def render_markdown(c: Comparison) -> str:
     ]
     for r in c.cells.itertuples(index=False):
         om, oc = _ours(r, " †{k}")
-        pm, pc = format_mean_ci(r.paper_mean, r.paper_ci)
+        pm, pc = format_published(r.paper_mean, r.paper_ci)
         d, b = format_mean_ci(r.diff, r.bound)
         verdict = f"{r.verdict}: {r.verdict_reason}" if r.verdict == BOUND_UNDECIDED else r.verdict
         out.append(
@@ -806,7 +806,7 @@ def render_latex(c: Comparison) -> str:
                     continue
                 r0 = next(r.itertuples(index=False))
                 om, oc = _ours(r0, "$^{{\\dagger{k}}}$")
-                pm, pc = format_mean_ci(r0.paper_mean, r0.paper_ci)
+                pm, pc = format_published(r0.paper_mean, r0.paper_ci)
                 parts += [
                     f"{tex_minus(om)} $\\pm$ {oc}",
                     f"{tex_minus(pm)} $\\pm$ {pc}",

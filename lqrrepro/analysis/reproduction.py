@@ -46,7 +46,7 @@ from lqrrepro.analysis.stats import (
     variant_order,
     wider_spread_p,
 )
-from lqrrepro.analysis.table import ENV_TITLES, TableSpec, build_table, format_mean_ci
+from lqrrepro.analysis.table import ENV_TITLES, TableSpec, build_table, format_mean_ci, format_published
 from lqrrepro.analysis.thresholds import NEAR, Check, ThresholdFit, cells_at, threshold_study
 from lqrrepro.envs.registry import env_order
 
@@ -354,8 +354,9 @@ def _pm(mean: float, ci: float, bold: bool = False, censored: int = 0) -> str:
 
 def _paper_pm(mean: float, ci: float, bold: bool = False) -> str:
     """A published cell as the paper prints it (its digits, from published-table1.csv: -802 ± 3.5)."""
-    text = f"**{mean:g}**" if bold else f"{mean:g}"
-    return text + (f" ± {ci:g}" if ci == ci else "")
+    m, c = format_published(mean, ci)
+    text = f"**{m}**" if bold else m
+    return text + (f" ± {c}" if c != "-" else "")
 
 
 def _verdict(cell: pd.Series) -> str:

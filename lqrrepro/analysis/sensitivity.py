@@ -40,7 +40,7 @@ from lqrrepro.analysis.stats import (
     run_summaries,
     variant_order,
 )
-from lqrrepro.analysis.table import ENV_TITLES, format_mean_ci, run_length_s, table_spec
+from lqrrepro.analysis.table import ENV_TITLES, format_mean_ci, format_published, run_length_s, table_spec
 from lqrrepro.envs.registry import env_order
 from lqrrepro.recipe import Recipe, RecipeError, get_path
 
@@ -250,8 +250,8 @@ def _p(p: float) -> str:
     return "-" if pd.isna(p) else f"{p:.2g}"
 
 
-def _pair(mean: float, ci: float, censored: int = 0) -> str:
-    m, c = format_mean_ci(mean, ci)
+def _pair(mean: float, ci: float, censored: int = 0, published: bool = False) -> str:
+    m, c = (format_published if published else format_mean_ci)(mean, ci)
     cell = m if c == "-" else f"{m} ± {c}"
     return cell + (f" †{censored}" if censored else "")
 
@@ -270,8 +270,9 @@ def render_sensitivity(table: pd.DataFrame, fmt: str) -> str:
         value = f"{r.value} (recipe)" if r.recipe_value else r.value
         body.append([
             r.variant, ENV_TITLES.get(r.env, r.env), value, str(r.n),
-            _pair(r.rise_mean, r.rise_ci, r.n_censored), _pair(r.paper_rise_mean, r.paper_rise_ci),
-            _word(r.rise_consistent), _pair(r.end_mean, r.end_ci), _pair(r.paper_end_mean, r.paper_end_ci),
+            _pair(r.rise_mean, r.rise_ci, r.n_censored),
+            _pair(r.paper_rise_mean, r.paper_rise_ci, published=True), _word(r.rise_consistent),
+            _pair(r.end_mean, r.end_ci), _pair(r.paper_end_mean, r.paper_end_ci, published=True),
             _word(r.end_consistent), _p(r.rise_p), _p(r.end_p),
         ])  # fmt: skip
     if fmt == "markdown":

@@ -215,6 +215,12 @@ def format_mean_ci(mean: float, ci: float) -> tuple[str, str]:
     return m, ("-" if ci != ci else f"{ci:.{d}f}")
 
 
+def format_published(mean: float, ci: float) -> tuple[str, str]:
+    """A published cell as the paper prints it: its own digits (published-table1.csv keeps them: -802 and
+    3.5, not -802.0), where ``format_mean_ci`` would pad the mean to the half-width's decimals."""
+    return ("-" if mean != mean else f"{mean:g}"), ("-" if ci != ci else f"{ci:g}")
+
+
 # --------------------------------------------------------------------------------------------
 # Captions.
 # --------------------------------------------------------------------------------------------
