@@ -246,3 +246,17 @@ def test_the_flight_path_geometry_is_the_recipes_flyer_section() -> None:
     cfg = recipe.task("flyer")
     assert g.area == 2.0 and g.capture_half_width == (0.3, 0.2) and g.obstacle == cfg.obstacle
     assert g.start == (cfg.start[0], cfg.start[1]) and g.steps_per_episode == cfg.steps_per_episode
+
+
+def test_a_tasks_panels_share_the_narrower_familys_y_range_and_say_what_leaves_it() -> None:
+    """DDPG's early means far below DQN's (the cart-pole's near -26 000) leave the shared axis, with a note."""
+    eps = _episodes(["DQN", "DDPG"], ["cartpole"], seeds=2, tests=12)
+    ddpg = eps["variant"] == "DDPG"
+    eps.loc[ddpg & (eps["test_index"] == 0), "return"] = -26_000.0
+    fig = figure_learning_curves(learning_curves(eps, window=1), THRESHOLDS)
+    dqn_ax, ddpg_ax = fig.get_axes()
+    assert dqn_ax.get_ylim() == ddpg_ax.get_ylim()
+    low, high = dqn_ax.get_ylim()
+    assert -26_000 < low < -800 - 1 and high > -400
+    assert [t.get_text() for t in ddpg_ax.texts] == ["means below the axis, down to -26,000"]
+    assert len(dqn_ax.texts) == 0

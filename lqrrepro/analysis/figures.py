@@ -166,7 +166,10 @@ def figure_learning_curves(
 
     Each panel: per variant the mean (line, labelled with the variant) and 95 % CI (shaded); a dotted
     horizontal line at the task's rise threshold (labelled ``threshold``). x: learning time (s), y: test
-    return (10-episode moving average).
+    return (10-episode moving average). A task's panels share one y-range, so the families read on one
+    scale: the range of the family whose means and threshold span the least (its own range padded). Means
+    of the other family that fall below it leave the axis, and the panel says how low they went; wide early
+    CI bands are clipped alike.
     """
     envs = [e for e in (envs or order_envs(curves["env"])) if e in set(curves["env"])]
     variants = _ordered(variants or list(curves["variant"].unique()), PAPER_VARIANTS)
@@ -177,9 +180,10 @@ def figure_learning_curves(
         fig = Figure(figsize=(TEXT_WIDTH_IN, 2.2 * len(envs) + 0.3), layout="constrained")
         axes = fig.subplots(len(envs), len(families), squeeze=False)
         for i, env in enumerate(envs):
+            spans: dict[int, tuple[float, float]] = {}  # per panel: its means and the threshold
             for j, fam in enumerate(families):
                 ax: Axes = axes[i][j]
-                shown: list[float] = []  # means and threshold: the y-range; wide early CIs are clipped
+                shown: list[float] = []
                 for v in variants:
                     if family(v) != fam:
                         continue
@@ -194,15 +198,24 @@ def figure_learning_curves(
                     ax.axhline(thresholds[env], color="0.3", linestyle=":", linewidth=0.8, label="threshold")
                     shown.append(float(thresholds[env]))
                 if shown:
-                    low, high = min(shown), max(shown)
-                    pad = 0.15 * (high - low) if high > low else 1.0
-                    ax.set_ylim(low - pad, high + pad)
+                    spans[j] = (min(shown), max(shown))
                 ax.set_title(f"{ENV_TITLES.get(env, env)}, {fam}")
                 ax.set_xlabel("learning time (s)")
                 ax.set_ylabel("test return")
                 ax.grid(True, linewidth=0.3, alpha=0.5)
                 if i == 0:
                     ax.legend(loc="lower right", ncol=2, frameon=False)
+            if spans:
+                low, high = min(spans.values(), key=lambda s: s[1] - s[0])
+                high = max(s[1] for s in spans.values())
+                pad = 0.15 * (high - low) if high > low else 1.0
+                for j, (lowest, _) in spans.items():
+                    ax = axes[i][j]
+                    ax.set_ylim(low - pad, high + pad)
+                    if lowest < low - pad:
+                        # top left: where a curve that starts below the axis is not yet drawn
+                        ax.text(0.02, 0.97, f"means below the axis, down to {lowest:,.0f}", va="top",
+                                transform=ax.transAxes, fontsize="x-small", color="0.3")  # fmt: skip
     return fig
 
 
