@@ -249,7 +249,7 @@ def test_the_flight_path_geometry_is_the_recipes_flyer_section() -> None:
 
 
 def test_a_tasks_panels_share_the_narrower_familys_y_range_and_say_what_leaves_it() -> None:
-    """DDPG's early means far below DQN's (the cart-pole's near -26 000) leave the shared axis, with a note."""
+    """DDPG's early means far below DQN's (the cart-pole's, near -26 000) leave the shared axis, noted."""
     eps = _episodes(["DQN", "DDPG"], ["cartpole"], seeds=2, tests=12)
     ddpg = eps["variant"] == "DDPG"
     eps.loc[ddpg & (eps["test_index"] == 0), "return"] = -26_000.0

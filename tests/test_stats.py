@@ -278,13 +278,11 @@ def test_bold_marks_of_a_tie_at_the_best_mean_do_not_depend_on_the_rows_order(or
 def test_docstring_examples_of_the_analysis_modules() -> None:
     import doctest
 
-    import lqrrepro.analysis.figures
     import lqrrepro.analysis.stats
     import lqrrepro.analysis.table
     import lqrrepro.analysis.thresholds
 
-    modules = (lqrrepro.analysis.stats, lqrrepro.analysis.table, lqrrepro.analysis.figures,
-               lqrrepro.analysis.thresholds)  # fmt: skip
+    modules = (lqrrepro.analysis.stats, lqrrepro.analysis.table, lqrrepro.analysis.thresholds)
     for module in modules:
         result = doctest.testmod(module)
         assert result.attempted > 0 and result.failed == 0, module.__name__

@@ -18,9 +18,18 @@ import pytest
 
 from lqrrepro.analysis.compare import compare_cells, evaluate_claims, read_published
 from lqrrepro.analysis.reproduction import NOT_RUN, render_page, reproduction
-from lqrrepro.analysis.stats import published_cells
+from lqrrepro.analysis.stats import AnalysisError, published_cells
 from lqrrepro.analysis.table import table_cells, table_spec
-from lqrrepro.analysis.thresholds import check, fit_threshold, rise_curves, run_rises, threshold_grid
+from lqrrepro.analysis.thresholds import (
+    RISE_READINGS,
+    check,
+    fit_threshold,
+    read_as,
+    reading_study,
+    rise_curves,
+    run_rises,
+    threshold_grid,
+)
 from lqrrepro.recipe import load_recipe
 
 TESTS = 60
@@ -172,6 +181,8 @@ def test_the_page_says_what_is_in_and_what_is_not_yet_run(spec) -> None:
         assert f"| ({claim.claim.key}) | {claim.claim.statement} | **{claim.verdict}**" in page
     assert "![pendulum swing-up: learning curves](f/lc.png)" in page
     assert "| pendulum swing-up | -1000 |" in page  # the threshold study's row for the task
+    for reading in RISE_READINGS:  # and its fit under each reading of the rise
+        assert re.search(rf"^\| pendulum swing-up \| {reading} \| \*\*-?[0-9.]+\*\* \|", page, re.M), reading
 
 
 def test_a_page_with_no_run_in_says_so(spec) -> None:
@@ -218,3 +229,33 @@ def test_each_grid_point_holds_its_rises_up_to_the_next_point(spec) -> None:
     # and no point is idle: neighbouring points differ somewhere, but for the recipe's own threshold
     same = np.all(at_points.rise[:, :-1] == at_points.rise[:, 1:], axis=0)
     assert int(same.sum()) <= 2  # the recipe's threshold, and the step below the top break
+
+
+def test_the_smoothed_reading_is_each_runs_own_trailing_mean_in_test_order(spec) -> None:
+    eps = episodes(seeds=2)
+    shuffled = eps.sample(frac=1.0, random_state=0)  # the runs' rows interleaved, out of test order
+    smooth, same = read_as(shuffled, spec, "smoothed")
+    assert same is spec
+    for run_id, slope, below in ((1, SLOPES["DQN"], 0.1), (2, SLOPES["DQN"], 0.15)):
+        r = smooth[smooth["run_id"] == run_id].set_index("test_index")["return"]
+        assert r[12] == pytest.approx(-2000.0 + slope * 7.5 - below)  # the mean of tests 3..12
+        assert r[2] == pytest.approx(-2000.0 + slope * 1.0 - below)  # fewer at the start: tests 0..2
+    raw, first = read_as(eps, spec, "first")
+    assert raw is eps and {r.at for r in first.rise_rules.values()} == {"first"}
+    with pytest.raises(AnalysisError, match="unknown rise reading 'median'; valid: recipe, first, smoothed"):
+        read_as(eps, spec, "median")
+
+
+def test_the_reading_the_published_rises_were_made_with_fits_them_and_the_recipes_does_not(spec) -> None:
+    """Published rises dated at the first of the 3 tests: the "first" reading fits them exactly at the
+    threshold they were made at, and no threshold makes the recipe's reading fit all of them."""
+    pub = published_cells(read_published())
+    for v, slope in SLOPES.items():
+        sel = (pub["variant"] == v) & (pub["env"] == "pendulum") & (pub["metric"] == "rise")
+        first = rise_at(slope, TRUE) - 60.0
+        pub.loc[sel, ["mean", "ci"]] = [first, 0.03 * first]
+    study = reading_study(episodes(), spec, pub, resamples=20)["pendulum"]
+    assert list(study) == list(RISE_READINGS)
+    assert study["first"].plateau[0] <= TRUE <= study["first"].plateau[1]
+    assert study["first"].fit_inferred.rms_log == pytest.approx(0.0, abs=1e-12)
+    assert study["recipe"].fit_inferred.rms_log > 0.01 and study["smoothed"].fit_inferred.rms_log > 0.01

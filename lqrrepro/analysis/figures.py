@@ -28,13 +28,17 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch, Rectangle
 
-from lqrrepro.analysis.stats import PAPER_VARIANTS, AnalysisError, column_mean_ci, family
+from lqrrepro.analysis.stats import (
+    MOVING_AVERAGE,
+    PAPER_VARIANTS,
+    AnalysisError,
+    column_mean_ci,
+    family,
+    moving_average,
+)
 from lqrrepro.analysis.table import ENV_TITLES
 from lqrrepro.envs.registry import order_envs
 from lqrrepro.recipe import FlyerConfig, Recipe
-
-MOVING_AVERAGE = 10
-"test episodes in the moving-average window of the learning curves (the paper's Figure 3)"
 
 TEXT_WIDTH_IN = 7.0
 "the full text width of a two-column paper, inches"
@@ -89,21 +93,6 @@ def variant_color(variant: str) -> str:
 # --------------------------------------------------------------------------------------------
 # Curve statistics.
 # --------------------------------------------------------------------------------------------
-
-
-def moving_average(values: np.ndarray, window: int = MOVING_AVERAGE) -> np.ndarray:
-    """Trailing mean over the last ``window`` values (fewer at the start).
-
-    >>> moving_average(np.array([0.0, 2.0, 4.0, 6.0]), 2).tolist()
-    [0.0, 1.0, 3.0, 5.0]
-    """
-    v = np.asarray(values, dtype=float)
-    if window < 1:
-        raise AnalysisError(f"moving-average window must be >= 1, found {window}")
-    c = np.cumsum(np.insert(v, 0, 0.0))
-    i = np.arange(1, v.size + 1)
-    lo = np.maximum(0, i - window)
-    return (c[i] - c[lo]) / (i - lo)
 
 
 def _grid(times: Sequence[np.ndarray], max_points: int) -> np.ndarray:

@@ -47,7 +47,15 @@ from lqrrepro.analysis.stats import (
     wider_spread_p,
 )
 from lqrrepro.analysis.table import ENV_TITLES, TableSpec, build_table, format_mean_ci, format_published
-from lqrrepro.analysis.thresholds import NEAR, Check, ThresholdFit, cells_at, threshold_study
+from lqrrepro.analysis.thresholds import (
+    NEAR,
+    RISE_READINGS,
+    Check,
+    ThresholdFit,
+    cells_at,
+    reading_study,
+    threshold_study,
+)
 from lqrrepro.envs.registry import env_order
 
 NOT_RUN = "not yet run"
@@ -131,6 +139,8 @@ class Reproduction:
     "docs/disagreements.toml's entries"
     end: pd.DataFrame = field(default_factory=pd.DataFrame)
     ":func:`end_tests` of the campaign's runs"
+    readings: dict[str, dict[str, ThresholdFit]] = field(default_factory=dict)
+    "task -> reading -> the threshold fit with the rise read that way (the readings besides the recipe's)"
 
 
 def reproduction(
@@ -155,8 +165,10 @@ def reproduction(
     comparison = compare(cells, published, runs=run_rows)
     study = threshold_study(eps, spec, published, resamples=resamples) if len(eps) else {}
     end = end_tests(eps, published)
+    other = [r for r in RISE_READINGS if r != "recipe"]
+    readings = reading_study(eps, spec, published, readings=other, resamples=resamples) if len(eps) else {}
     return Reproduction(
-        spec, tuple(seeds), progress, cells, published, comparison, study, tuple(explanations), end
+        spec, tuple(seeds), progress, cells, published, comparison, study, tuple(explanations), end, readings
     )
 
 
@@ -533,6 +545,7 @@ def render_thresholds(rep: Reproduction, figures: Mapping[str, str]) -> list[str
         "(`lqrrepro/analysis/thresholds.py`).",
         "",
     ]
+    out += render_readings(rep)
     for env, (fit, curves) in rep.study.items():
         out += [f"#### {_title(env)}: rise cells at the recipe's and the inferred threshold", ""]
         pub = rep.published
@@ -560,6 +573,34 @@ def render_thresholds(rep: Reproduction, figures: Mapping[str, str]) -> list[str
             out += ["", f"![{_title(env)}: mean rise time against the threshold]({figures[env]})"]
         out += [""]
     return out
+
+
+def render_readings(rep: Reproduction) -> list[str]:
+    """The fit and its held-out check under each reading of the rise (``thresholds.reading_study``)."""
+    if not rep.readings:
+        return []
+    rows = []
+    for env, (fit, _curves) in rep.study.items():
+        for reading, f in {"recipe": fit, **rep.readings.get(env, {})}.items():
+            rows.append([
+                _title(env), reading, f"**{_thr(f.best)}**", _spans(f.near),
+                *_check_pair(f.fit_recipe, f.fit_inferred),
+                *_check_pair(f.held_out_recipe, f.held_out_inferred),
+            ])  # fmt: skip
+    head = ["task", "reading", "inferred", f"rms within {NEAR} of best",
+            "DQN rms log error (recipe's → inferred)", "DQN consistent (recipe's → inferred)",
+            "DDPG rms log error, held out", "DDPG consistent, held out"]  # fmt: skip
+    out = ["#### The rise, read three ways", ""]
+    out += [
+        'The paper defines the rise as the first time a run passes the threshold "consistently (3 times '
+        'in a row)", and its Figure 3, a 10-episode moving average, draws "the point at which the rise '
+        'time is measured" as a line. The same fit and held-out check under each reading: '
+        + "; ".join(f"**{k}**, {v}" for k, v in RISE_READINGS.items())
+        + ". A reading the paper used should fit both families at one threshold; the recipe's reading is "
+        "unchanged (decisions.md).",
+        "",
+    ]
+    return out + _table(head, rows, "llrrrrrr") + [""]
 
 
 def render_disagreements(rep: Reproduction) -> list[str]:

@@ -286,6 +286,25 @@ def rise_times(
     return np.where(censored, float(run_length), times[at_test]), censored
 
 
+MOVING_AVERAGE = 10
+"test episodes in the moving-average window of the learning curves (the paper's Figure 3)"
+
+
+def moving_average(values: np.ndarray, window: int = MOVING_AVERAGE) -> np.ndarray:
+    """Trailing mean over the last ``window`` values (fewer at the start).
+
+    >>> moving_average(np.array([0.0, 2.0, 4.0, 6.0]), 2).tolist()
+    [0.0, 1.0, 3.0, 5.0]
+    """
+    v = np.asarray(values, dtype=float)
+    if window < 1:
+        raise AnalysisError(f"moving-average window must be >= 1, found {window}")
+    c = np.cumsum(np.insert(v, 0, 0.0))
+    i = np.arange(1, v.size + 1)
+    lo = np.maximum(0, i - window)
+    return (c[i] - c[lo]) / (i - lo)
+
+
 def end_count(n_tests: int, fraction: float = END_FRACTION) -> int:
     """How many of ``n_tests`` test episodes make up "the last 10 %": ``ceil(fraction * n)``, at least 1.
 

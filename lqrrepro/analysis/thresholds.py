@@ -39,20 +39,35 @@ Check (on the DDPG cells, held out)
     many are consistent (``compare``'s cell rule, :func:`lqrrepro.analysis.compare.compare_cells`) and
     their rms log error. A threshold that fits DQN only by chance has no reason to improve DDPG.
 
-All pure; nothing here changes a default threshold.
+Readings (:func:`reading_study`)
+    The paper defines the rise as "the first time the agent passes a system-defined cumulative episode
+    reward consistently (3 times in a row)", and its Figure 3, a 10-episode moving average, draws "the
+    point at which the rise time is measured" as a line. So the same fit and check run under three
+    readings of the rise (:data:`RISE_READINGS`): the recipe's (the third of the 3 raw test returns),
+    the first of the 3, and the recipe's rule on each run's moving average (Figure 3's curve). A reading
+    the paper used should fit the DQN cells and the held-out DDPG cells at one threshold.
+
+All pure; nothing here changes a default threshold or the recipe's reading.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import pandas as pd
 
 from lqrrepro.analysis.compare import compare_cells
-from lqrrepro.analysis.stats import AnalysisError, family, mean_ci, rise_times, window_minima
+from lqrrepro.analysis.stats import (
+    AnalysisError,
+    family,
+    mean_ci,
+    moving_average,
+    rise_times,
+    window_minima,
+)
 from lqrrepro.analysis.table import TableSpec
 
 FIT_FAMILY = "DQN"
@@ -317,4 +332,49 @@ def threshold_study(
         rises = run_rises(episodes, spec, env, threshold_grid(episodes, spec, env))
         fit = fit_threshold(rises, published, spec.thresholds[env], resamples=resamples)
         out[env] = (fit, rise_curves(rises))
+    return out
+
+
+RISE_READINGS: dict[str, str] = {
+    "recipe": "the recipe's: the third of the first 3 raw test returns in a row over the threshold",
+    "first": "the first of those 3 (`--rise-at first`)",
+    "smoothed": "the recipe's rule on each run's 10-test moving average (Figure 3's curve)",
+}
+"the readings of the rise that :func:`reading_study` fits and checks, and what each reads"
+
+
+def read_as(episodes: pd.DataFrame, spec: TableSpec, reading: str) -> tuple[pd.DataFrame, TableSpec]:
+    """``episodes`` and ``spec`` such that the task's rise rule reads the rise as ``reading``.
+
+    "smoothed" replaces each run's returns, in test order, by their trailing moving average (the
+    flyer's full-length condition still applies to each raw episode)."""
+    if reading not in RISE_READINGS:
+        raise AnalysisError(f"unknown rise reading {reading!r}; valid: {', '.join(RISE_READINGS)}")
+    if reading == "first":
+        rules = {e: r._replace(at="first") for e, r in spec.rise_rules.items()}
+        return episodes, replace(spec, rise_rules=rules)
+    if reading == "smoothed":
+        eps = episodes.sort_values(["run_id", "test_index"]).copy()
+        eps["return"] = eps.groupby("run_id", sort=False)["return"].transform(
+            lambda r: moving_average(r.to_numpy(float))
+        )
+        return eps, spec
+    return episodes, spec
+
+
+def reading_study(
+    episodes: pd.DataFrame,
+    spec: TableSpec,
+    published: pd.DataFrame,
+    *,
+    readings: Sequence[str] = tuple(RISE_READINGS),
+    resamples: int = BOOTSTRAP,
+) -> dict[str, dict[str, ThresholdFit]]:
+    """Per task with runs, per reading (of :data:`RISE_READINGS`): the threshold fit and its held-out
+    check (:func:`threshold_study`) with the rise read that way."""
+    out: dict[str, dict[str, ThresholdFit]] = {}
+    for reading in readings:
+        eps, read_spec = read_as(episodes, spec, reading)
+        for env, (fit, _curves) in threshold_study(eps, read_spec, published, resamples=resamples).items():
+            out.setdefault(env, {})[reading] = fit
     return out
