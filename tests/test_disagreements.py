@@ -13,6 +13,7 @@ from lqrrepro.analysis.compare import compare_cells
 from lqrrepro.analysis.reproduction import (
     NOT_EXAMINED,
     Explanation,
+    cell_p_values,
     disagreements,
     end_tests,
     parse_explanations,
@@ -20,7 +21,7 @@ from lqrrepro.analysis.reproduction import (
     reproduction,
     seed_spread,
 )
-from lqrrepro.analysis.stats import AnalysisError
+from lqrrepro.analysis.stats import AnalysisError, holm_adjusted, welch_p
 from lqrrepro.analysis.table import table_spec
 from lqrrepro.recipe import load_recipe
 
@@ -59,6 +60,38 @@ def test_every_inconsistent_cell_is_listed_with_its_entry_or_as_not_yet_examined
     )
     assert "**open**" in row and "the rise threshold: fit it ([evidence](#thresholds))" in row
     assert f"{len(bad)} of the " in page and f"0 explained, 1 open, {len(bad) - 1} {NOT_EXAMINED}." in page
+
+
+def test_each_disagreement_carries_its_welch_p_and_the_holm_p_over_every_measured_cell(spec) -> None:
+    rep = reproduction(episodes(), spec, published_at(TRUE, 0.01), range(5), resamples=20)
+    p = cell_p_values(rep)
+    cells = rep.comparison.cells
+    measured = cells[cells["verdict"].isin(["yes", "no"]) & (cells["n_censored"] == 0)]
+    assert len(p) == len(measured) >= 10  # every measured cell, not the disagreements only
+    row = cells.set_index(["variant", "env", "metric"]).loc[("DQN", "pendulum", "rise")]
+    by_cell = p.set_index(["variant", "env", "metric"])
+    assert by_cell.loc[("DQN", "pendulum", "rise"), "welch_p"] == pytest.approx(
+        welch_p(row["mean"], row["ci"], int(row["n"]), row["paper_mean"], row["paper_ci"], 20)
+    )
+    # Holm: the smallest p times the family's size, never below the raw p, never above 1
+    assert np.nanmin(p["holm_p"]) == pytest.approx(
+        min(1.0, np.nanmin(p["welch_p"]) * p["welch_p"].notna().sum())
+    )
+    assert (p["holm_p"] >= p["welch_p"]).all() and (p["holm_p"] <= 1).all()
+    d = disagreements(rep).set_index(["variant", "env", "metric"])
+    assert d.loc[("DQN", "pendulum", "rise"), "holm_p"] == by_cell.loc[("DQN", "pendulum", "rise"), "holm_p"]
+    section = render_page(rep, source="`test/`").split("## Disagreements, explained or open")[1]
+    beyond = int((d["holm_p"] <= 0.05).sum())
+    assert (
+        f"{beyond} of them differ from the paper's beyond chance over the {len(p)} measured cells" in section
+    )
+
+
+def test_holm_adjustment_by_hand() -> None:
+    adjusted = holm_adjusted(np.array([0.04, 0.001, np.nan, 0.02, 0.5]))
+    # sorted 0.001, 0.02, 0.04, 0.5 of m = 4: x4, x3, x2, x1, then non-decreasing
+    assert adjusted[[1, 3, 0, 4]].tolist() == pytest.approx([0.004, 0.06, 0.08, 0.5])
+    assert np.isnan(adjusted[2]) and holm_adjusted(np.array([])).size == 0
 
 
 def test_an_entry_whose_cell_agrees_now_is_listed_as_no_longer_a_disagreement(spec) -> None:

@@ -30,6 +30,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, fields
 from typing import Literal, get_args
 
+import numpy as np
 import pandas as pd
 
 from lqrrepro.analysis.compare import BOUND_UNDECIDED, INCONSISTENT, SLOWER_BOUND, Comparison, compare
@@ -41,9 +42,11 @@ from lqrrepro.analysis.stats import (
     cell_summaries,
     end_count,
     family,
+    holm_adjusted,
     run_summaries,
     sd_from_half_width,
     variant_order,
+    welch_p,
     wider_spread_p,
 )
 from lqrrepro.analysis.table import ENV_TITLES, TableSpec, build_table, format_mean_ci, format_published
@@ -176,16 +179,41 @@ DISAGREES = (INCONSISTENT, SLOWER_BOUND)
 "the cell verdicts that are a disagreement with the paper (an undecided bound is not)"
 
 
+def cell_p_values(rep: Reproduction) -> pd.DataFrame:
+    """Every measured cell's Welch p against the published one, and its Holm-adjusted p over them all.
+
+    The family is the cells ``compare`` judges yes or no with no censored run (a bound has no Welch
+    test) and n >= 2 on both sides; the published n is the paper's 20. Since ``compare``'s cell rule
+    would call a few of those cells disagreements by chance alone, a disagreement whose adjusted p is
+    above 0.05 is not evidence of a difference from the paper by itself.
+    Columns: variant, env, metric, welch_p, holm_p.
+    """
+    cells = rep.comparison.cells
+    paper_n = rep.published.set_index(["variant", "env", "metric"])["n"]
+    judged = cells[cells["verdict"].isin(["yes", "no"]) & (cells["n_censored"] == 0)]
+    p = np.array([
+        welch_p(float(r.mean), float(r.ci), int(r.n), float(r.paper_mean), float(r.paper_ci),
+                int(paper_n.get((r.variant, r.env, r.metric), 0)))
+        for r in judged.itertuples(index=False)
+    ])  # fmt: skip
+    out = judged[["variant", "env", "metric"]].reset_index(drop=True)
+    out["welch_p"] = p
+    out["holm_p"] = holm_adjusted(p) if p.size else p
+    return out
+
+
 def disagreements(rep: Reproduction) -> pd.DataFrame:
     """The cells that disagree with the paper now, each with its explanation (if any) and, for a rise
     cell, ``compare``'s verdict at the inferred threshold.
 
     Columns: variant, env, metric, n, mean, ci, n_censored, paper_mean, paper_ci, verdict, direction
     (faster/slower, better/worse than published), at_inferred (a verdict, or "" where there is no fit or
-    no rise), status (explained, open or :data:`NOT_EXAMINED`), suspect, evidence, note.
+    no rise), welch_p and holm_p (:func:`cell_p_values`; NaN for a bound), status (explained, open or
+    :data:`NOT_EXAMINED`), suspect, evidence, note.
     """
     cells = rep.comparison.cells
     bad = cells[cells["verdict"].isin(DISAGREES)]
+    pvalues = cell_p_values(rep).set_index(["variant", "env", "metric"])
     notes = {(e.variant, e.env, e.metric): e for e in rep.explanations}
     rows = []
     for r in bad.itertuples(index=False):
@@ -199,12 +227,14 @@ def disagreements(rep: Reproduction) -> pd.DataFrame:
             "ci": float(r.ci), "n_censored": int(r.n_censored), "paper_mean": float(r.paper_mean),
             "paper_ci": float(r.paper_ci), "verdict": r.verdict, "direction": direction,
             "at_inferred": _at_inferred(rep, r.variant, r.env) if r.metric == "rise" else "",
+            "welch_p": float(pvalues["welch_p"].get(key, np.nan)),
+            "holm_p": float(pvalues["holm_p"].get(key, np.nan)),
             "status": e.status if e else NOT_EXAMINED, "suspect": e.suspect if e else "",
             "evidence": e.evidence if e else "", "note": e.note if e else "",
         })  # fmt: skip
     return pd.DataFrame(rows, columns=[
         "variant", "env", "metric", "n", "mean", "ci", "n_censored", "paper_mean", "paper_ci", "verdict",
-        "direction", "at_inferred", "status", "suspect", "evidence", "note",
+        "direction", "at_inferred", "welch_p", "holm_p", "status", "suspect", "evidence", "note",
     ])  # fmt: skip
 
 
@@ -619,17 +649,24 @@ def render_disagreements(rep: Reproduction) -> list[str]:
             rows.append([
                 _title(r.env), r.variant, METRIC_TITLES[r.metric].name, str(r.n),
                 _pm(r.mean, r.ci, censored=r.n_censored), _paper_pm(r.paper_mean, r.paper_ci),
-                f"{r.direction}", inferred, f"**{r.status}**", said or "-",
+                f"{r.direction}", inferred, _p_text(r.welch_p), _p_text(r.holm_p), f"**{r.status}**",
+                said or "-",
             ])  # fmt: skip
         head = ["task", "variant", "metric", "n", "ours", "paper", "ours vs paper",
-                "at the inferred threshold", "status", "explanation or what would settle it"]  # fmt: skip
-        out = _table(head, rows, "lllrrrllll")
+                "at the inferred threshold", "Welch p", "Holm p", "status",
+                "explanation or what would settle it"]  # fmt: skip
+        out = _table(head, rows, "lllrrrllrrll")
         count = d["status"].value_counts()
+        family_size = int(cell_p_values(rep)["holm_p"].notna().sum())
+        beyond = int((d["holm_p"] <= 0.05).sum())
         out += [
             "",
             f"{len(d)} of the {judged} cells that can be judged disagree with the paper's: "
             f"{count.get('explained', 0)} explained, {count.get('open', 0)} open, "
-            f"{count.get(NOT_EXAMINED, 0)} {NOT_EXAMINED}.",
+            f"{count.get(NOT_EXAMINED, 0)} {NOT_EXAMINED}. "
+            f"{beyond} of them differ from the paper's beyond chance over the {family_size} measured cells "
+            "(Holm-adjusted Welch p <= 0.05); for the others a gap of that size is not unlikely among this "
+            "many cells by chance alone, and they stay listed until more seeds decide them.",
         ]
     now = set(zip(d["variant"], d["env"], d["metric"], strict=True))
     done = rep.comparison.cells
@@ -657,6 +694,12 @@ def render_disagreements(rep: Reproduction) -> list[str]:
         "section below); for a DQN cell that threshold was fitted to it, so agreement there is a "
         "suspect, not a proof, until the held-out DDPG cells agree too.",
     ]
+
+
+def _p_text(p: float) -> str:
+    if p != p:
+        return "-"
+    return "< 0.001" if p < 0.001 else f"{p:.2g}"
 
 
 def render_page(

@@ -424,6 +424,26 @@ def welch_p(mean1: float, ci1: float, n1: int, mean2: float, ci2: float, n2: int
     return float(res.pvalue)
 
 
+def holm_adjusted(p: np.ndarray) -> np.ndarray:
+    """Holm-Bonferroni adjusted p-values of a family of tests (NaN entries are not in the family).
+
+    The k-th smallest of m p-values is multiplied by m - k + 1, then made non-decreasing in that order
+    and capped at 1; a test is rejected at level alpha when its adjusted p is at most alpha, which holds
+    the chance of any false rejection in the family at alpha.
+
+    >>> holm_adjusted(np.array([0.01, 0.04, np.nan, 0.03])).round(3).tolist()
+    [0.03, 0.06, nan, 0.06]
+    """
+    p = np.asarray(p, dtype=float)
+    out = np.full(p.shape, np.nan)
+    inside = np.flatnonzero(~np.isnan(p))
+    order = inside[np.argsort(p[inside], kind="stable")]
+    m = order.size
+    scaled = p[order] * (m - np.arange(m))
+    out[order] = np.minimum(np.maximum.accumulate(scaled), 1.0)
+    return out
+
+
 PERMUTATION_EXACT_LIMIT = 200_000
 "two samples with at most this many ways to split the pooled runs get an exact permutation p-value"
 PERMUTATION_RESAMPLES = 20_000
