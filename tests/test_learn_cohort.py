@@ -109,6 +109,8 @@ def test_cohort_invariance_seed_7_alone_and_in_a_cohort_of_4(variant, tmp_path):
     train_cohort(recipe, variant, "pendulum", [5, 6, 7, 8], together, checkpoint_dir=tmp_path / "b")
     assert returns(alone, 7) == returns(together, 7)  # bit-identical
     assert [r.jerk for r in alone.records] == [r.jerk for r in together.records if r.seed == 7]
+    assert alone.diagnostics[7] == together.diagnostics[7]  # the learning returns included
+    assert len(alone.diagnostics[7]["learning_returns"]) == 4
     name = f"{recipe.run_key(variant, 'pendulum', 7)}.pt"
     a = torch.load(tmp_path / "a" / name, weights_only=True)
     b = torch.load(tmp_path / "b" / name, weights_only=True)
@@ -149,10 +151,58 @@ def test_stop_mid_episode_and_resume_in_another_cohort_is_bit_identical(variant,
     for seed in (0, 1, 2):
         got = returns(first, seed) + returns(second, seed) + returns(third, seed)
         assert got == returns(reference, seed)
+        # the learning episode cut mid-way keeps its sum across the checkpoint
+        resumed = (second if seed == 1 else third).diagnostics[seed]
+        assert resumed["learning_returns"] == reference.diagnostics[seed]["learning_returns"]
     # a finished run is not trained again
     again = ListSink()
     r4 = train_cohort(recipe, variant, "pendulum", [1], again, checkpoint_dir=tmp_path)
     assert r4.finished == {1: True} and again.records == []
+
+
+def test_a_learning_episodes_return_is_its_rewards_summed_as_a_test_episodes_is() -> None:
+    """With no exploration and no update, a pendulum learning episode (it starts where a test does) is the
+    greedy rollout a test episode is: its logged return is that test's, to the 6 digits it keeps."""
+    recipe = tiny("dqn.epsilon=0.0", "dqn.warmup_transitions=100000", "protocol.test_interval=1")
+    sink = ListSink()
+    train_cohort(recipe, "DQN", "pendulum", [3], sink)
+    learned = sink.diagnostics[3]["learning_returns"]
+    tests = returns(sink, 3)
+    assert len(learned) == 5 and len(tests) == 5 and len(set(tests)) == 1  # nothing learnt: all the same
+    assert learned == pytest.approx([tests[0]] * 5, rel=1e-6, abs=0)
+    # acting at random, the learning episodes differ from each other (the greedy tests do not)
+    explored = ListSink()
+    train_cohort(tiny("dqn.epsilon=1.0", "dqn.warmup_transitions=100000"), "DQN", "pendulum", [3], explored)
+    assert len(set(explored.diagnostics[3]["learning_returns"])) == 5
+
+
+def test_a_checkpoint_without_the_running_learning_return_resumes_with_that_episode_unknown(tmp_path):
+    """Checkpoints written before the learning returns were kept lack the running sum: the run resumes
+    bit for bit, and only the episode it was in (and those before) are logged as unknown."""
+    recipe = tiny()
+    reference = ListSink()
+    train_cohort(recipe, "DQN", "pendulum", [0], reference)
+    calls = {"n": 0}
+
+    def stop_after_33_steps() -> bool:
+        calls["n"] += 1
+        return calls["n"] > 33
+
+    train_cohort(recipe, "DQN", "pendulum", [0], ListSink(), checkpoint_dir=tmp_path,
+                 should_stop=stop_after_33_steps)  # fmt: skip
+    path = tmp_path / f"{recipe.run_key('DQN', 'pendulum', 0)}.pt"
+    old = torch.load(path, weights_only=True)
+    del old["ep_return"]
+    old["diagnostics"] = {}  # as an older lqrrepro wrote it
+    torch.save(old, path)
+    resumed = ListSink()
+    assert train_cohort(recipe, "DQN", "pendulum", [0], resumed, checkpoint_dir=tmp_path).resumed == {0: True}
+    after = returns(resumed, 0)
+    assert after and after == returns(reference, 0)[-len(after) :]
+    kept, full = resumed.diagnostics[0]["learning_returns"], reference.diagnostics[0]["learning_returns"]
+    assert (
+        kept[:2] == [None, None] and kept[2:] == full[2:]
+    )  # stopped in the second of 5 episodes (20 steps each)
 
 
 def test_corrupt_or_foreign_checkpoint_is_reported_and_the_run_restarts(tmp_path):

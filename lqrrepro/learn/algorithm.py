@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, ClassVar, NamedTuple, Protocol, TypedDict
@@ -171,7 +172,7 @@ LastTest = TypedDict(
 in the sink already; ``return`` is what progress shows."""
 
 
-Diagnostics = dict[str, int | float | list[int] | list[float]]
+Diagnostics = dict[str, int | float | list[int] | list[float] | list[float | None]]
 "per seed: an embedding's counters (share of LQR steps, refits), written when the run ends"
 
 
@@ -202,14 +203,20 @@ class CohortState:
     "(S,) bool"
     wall_time: np.ndarray
     "(S,) float64 seconds spent on the run, summed over resumes"
+    ep_return: np.ndarray
+    """(S,) float64 the current learning episode's rewards summed so far (NaN: it began before a resume
+    from a checkpoint that did not keep it)"""
     last_trace: list[LastTest | None] = field(default_factory=list)
     "per seed: its latest test episode"
     diagnostics: list[Diagnostics] = field(default_factory=list)
 
     COUNTERS: ClassVar[tuple[str, ...]] = (
         "ep_step", "learning_steps", "learning_episodes", "tests_done", "tested_at", "finished", "wall_time",
+        "ep_return",
     )  # fmt: skip
     "the per-seed (S,) counters, in one place: checkpoints save and restore exactly these"
+    LATER_COUNTERS: ClassVar[dict[str, float]] = {"ep_return": math.nan}
+    "counters added after checkpoints were first written: the value a checkpoint without one restores"
 
 
 def new_cohort_state(
@@ -234,6 +241,7 @@ def new_cohort_state(
         tested_at=np.full(S, -1, dtype=np.int64),
         finished=np.zeros(S, dtype=bool),
         wall_time=np.zeros(S),
+        ep_return=np.zeros(S),
         last_trace=[None] * S,
         diagnostics=[{} for _ in range(S)],
     )

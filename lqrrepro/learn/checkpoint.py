@@ -127,7 +127,7 @@ def restore_seed(state: CohortState, s: int, ckpt: Checkpoint, run_key: str) -> 
     state.env_state[s] = ckpt["env_state"].numpy()
     state.ou_noise[s] = ckpt["ou_noise"].numpy()
     for name in CohortState.COUNTERS:
-        getattr(state, name)[s] = ckpt[name]
+        getattr(state, name)[s] = ckpt[name] if name in ckpt else CohortState.LATER_COUNTERS[name]
     state.last_trace[s] = ckpt["last_trace"]
     state.diagnostics[s] = ckpt["diagnostics"]
 

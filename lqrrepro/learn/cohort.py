@@ -171,6 +171,7 @@ def train_cohort(
         next_obs = task.observe(result.next_state)
         next_feat = _features(task, next_obs, device)
         state.env_state = np.where(active[:, None], result.next_state, state.env_state)
+        state.ep_return += np.where(active, result.reward, 0.0)
         state.ep_step += active
         state.learning_steps += active
         # a timeout or the flyer's exit ends the episode but is not absorbing: the target bootstraps
@@ -190,6 +191,8 @@ def train_cohort(
             _train(algo, state, learn, recipe.replay, device)
 
         # episode ends, test episodes, run ends, checkpoints and progress
+        if ended.any():
+            _log_learning_returns(state, ended)
         state.learning_episodes += ended
         state.ep_step[ended] = 0
         due, done = _due_and_done(state, active, ended, length, shared.test_interval)
@@ -301,6 +304,22 @@ def _record_tests(
         state.last_trace[s] = {"test_index": test_index, "written": write_now, "return": ep["return"],
                                "trace": ep["trace"]}  # fmt: skip
     return records
+
+
+LEARNING_RETURN_DIGITS = 6
+"significant digits a learning episode's return keeps in the run's diagnostics (they are analysis only)"
+
+
+def _log_learning_returns(state: CohortState, ended: np.ndarray) -> None:
+    """Append each ended learning episode's return to its run's ``diagnostics["learning_returns"]`` (one
+    entry per learning episode, in order; None where a resume from a checkpoint that did not keep the
+    returns lost it) and start the next episode's sum. Nothing the learner computes reads them."""
+    for s in np.flatnonzero(ended):
+        kept = state.diagnostics[s].setdefault("learning_returns", [])
+        kept.extend([None] * (int(state.learning_episodes[s]) - len(kept)))
+        r = float(state.ep_return[s])
+        kept.append(None if r != r else float(f"{r:.{LEARNING_RETURN_DIGITS}g}"))
+    state.ep_return[ended] = 0.0
 
 
 def _finish(state: CohortState, done: np.ndarray, sink: Sink) -> None:
