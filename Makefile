@@ -218,6 +218,29 @@ dqn-slot-page: setup
 	$(BIN)/python bench/fill_page.py docs/dqn-abstract-slot.md dqn-slot-tables -- $(MAKE) -s dqn-slot-tables
 
 
+# The end performance read from the learning episodes (issue 21, item 5: the seed spread). The paper's
+# "mean of the cumulative episode reward over the last 10% of the episodes" may mean all episodes (91 per
+# run) where decisions.md reads test episodes (10 per run). Some of the campaign's cells run again at the
+# recipe's own point (the same run keys: their test returns must be the campaign's, bit for bit), now with
+# each learning episode's return in their diagnostics. About an hour of one core. Page: docs/end-episodes.md.
+EE_DB ?= sqlite:///end-episodes.db
+EE_DIR := results/end-episodes
+EE_SELECT ?= --variant DQN --variant DQN-LQR-A --env pendulum --seeds 0-2
+
+.PHONY: end-episodes end-episodes-tables end-episodes-page
+end-episodes: setup
+	$(BIN)/lqrrepro --db $(EE_DB) queue --recipe paper $(EE_SELECT)
+	nice -n 19 $(BIN)/lqrrepro --db $(EE_DB) work -j $(STUDY_JOBS) --cohort 3 --checkpoint-dir end-episodes-checkpoints
+	$(BIN)/lqrrepro --db $(EE_DB) export --traces last $(EE_DIR)
+	$(call export_provenance,$(EE_DIR),paper)
+
+end-episodes-tables: setup
+	@$(BIN)/python bench/end_episodes_table.py $(EE_DIR) --campaign $(CAMPAIGN_EXPORT)
+
+end-episodes-page: setup
+	$(BIN)/python bench/fill_page.py docs/end-episodes.md end-episodes-tables -- $(MAKE) -s end-episodes-tables
+
+
 # ---- Table 1 reproduced (issue 21): docs/reproduction.md -----------------------------------------
 # Its generated block (progress, Table 1 beside the published cells, claims, Kendall tau, Figure 3, the
 # threshold study) and its figures (docs/figures/reproduction/), from the committed campaign export
