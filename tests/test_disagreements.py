@@ -137,6 +137,14 @@ def test_seed_spread_flags_a_cell_whose_seeds_scatter_more_than_the_papers(spec)
     assert rows[0].startswith("| pendulum swing-up | DQN | end performance | 3 | 100 | 7.48 |")
     assert all(" | end performance | " in ln or " | rise time | " in ln for ln in rows)
     assert f"{int(spread['wider'].sum())} of the {len(spread)} cells" in section
+    # DQN's seeds differ beyond their end tests' noise (a rising line: its 6 last tests' own spread);
+    # the others' 0.05 apart do not
+    effects = rep.seed_effects.set_index(["variant", "env"])
+    assert effects.loc[("DQN", "pendulum"), "p"] < 1e-6
+    others = effects.drop(("DQN", "pendulum"))
+    assert len(others) >= 3 and (others["p"] > 0.99).all()
+    assert f"Is it the seeds? In {len(others)} of the {len(effects)} end cells" in section
+    assert rows[0].endswith(f"| {effects.loc[('DQN', 'pendulum'), 'p']:.2g} |")
 
 
 def test_end_tests_pool_each_runs_last_tenth_and_show_a_tail_the_mean_hides(spec) -> None:

@@ -34,6 +34,7 @@ import numpy as np
 import pandas as pd
 
 from lqrrepro.analysis.compare import BOUND_UNDECIDED, INCONSISTENT, SLOWER_BOUND, Comparison, compare
+from lqrrepro.analysis.end_reading import run_end_readings, seed_effects
 from lqrrepro.analysis.stats import (
     END_FRACTION,
     METRIC_TITLES,
@@ -144,6 +145,8 @@ class Reproduction:
     ":func:`end_tests` of the campaign's runs"
     readings: dict[str, dict[str, ThresholdFit]] = field(default_factory=dict)
     "task -> reading -> the threshold fit with the rise read that way (the readings besides the recipe's)"
+    seed_effects: pd.DataFrame = field(default_factory=pd.DataFrame)
+    ":func:`~lqrrepro.analysis.end_reading.seed_effects` of the end tests (does a cell's seed matter?)"
 
 
 def reproduction(
@@ -170,8 +173,22 @@ def reproduction(
     end = end_tests(eps, published)
     other = [r for r in RISE_READINGS if r != "recipe"]
     readings = reading_study(eps, spec, published, readings=other, resamples=resamples) if len(eps) else {}
+    tests = eps.assign(run_key=eps["run_id"].astype(str))
+    effects = (
+        seed_effects(run_end_readings(tests, tests.drop_duplicates("run_key"), {})) if len(eps) else None
+    )
     return Reproduction(
-        spec, tuple(seeds), progress, cells, published, comparison, study, tuple(explanations), end, readings
+        spec,
+        tuple(seeds),
+        progress,
+        cells,
+        published,
+        comparison,
+        study,
+        tuple(explanations),
+        end,
+        readings,
+        pd.DataFrame() if effects is None else effects,
     )
 
 
@@ -278,14 +295,33 @@ def render_spread(rep: Reproduction) -> list[str]:
              _sd(r.sd_paper, r.metric), f"{r.ratio:.1f}", f"{r.p:.2g}"]
             for r in wide.itertuples()
         ]  # fmt: skip
-        head = ["task", "variant", "metric", "n", "seed SD: ours", "seed SD: paper", "ratio", "p"]
-        out += _table(head, rows, "lll" + "r" * 5) + [""]
+        effects = rep.seed_effects.set_index(["variant", "env"]) if len(rep.seed_effects) else None
+        for row, r in zip(rows, wide.itertuples(), strict=True):
+            e = None
+            if effects is not None and r.metric == "end" and (r.variant, r.env) in effects.index:
+                e = effects.loc[(r.variant, r.env)]
+            row += ["-", "-"] if e is None else [_sd(float(e["noise"]), "end"), f"{float(e['p']):.2g}"]
+        head = ["task", "variant", "metric", "n", "seed SD: ours", "seed SD: paper", "ratio", "p",
+                "of ours, the end tests' own noise", "seed effect p"]  # fmt: skip
+        out += _table(head, rows, "lll" + "r" * 7) + [""]
     out.append(
         f"{len(wide)} of the {len(spread)} cells with 2 or more uncensored seeds scatter more widely than "
         f"the paper's 20 runs did (one-sided F test on the variance ratio, p < {SPREAD_ALPHA:g}). The "
         "paper's seed SD is its CI x sqrt(20) / t_19. A cell can be consistent in its mean (our wide CI "
         "covers the paper's) while its seeds are not: some of ours end or rise where few of the paper's did."
     )
+    if len(rep.seed_effects):
+        e = rep.seed_effects
+        out += [
+            "",
+            f"Is it the seeds? In {int((e['p'] > SPREAD_ALPHA).sum())} of the {len(e)} end cells with 2 or "
+            "more seeds they differ by no more than the noise of the tests each end value averages (one-way "
+            "analysis of variance of each run's last tenth of tests, the seed as the factor: seed effect "
+            f"p > {SPREAD_ALPHA:g}; the end tests' own noise is their within-run SD over sqrt(their "
+            "number), the seed SD seeds with one policy would show). A run's end value averages "
+            f"{int(e['episodes'].max())} tests; docs/end-episodes.md reads the same runs' last tenth of "
+            "learning episodes, ten times as many.",
+        ]
     return out
 
 

@@ -1,0 +1,114 @@
+"""Print the end performance of an export's runs read from their test and from their learning episodes.
+
+    python bench/end_episodes_table.py results/end-episodes [--campaign results/paper-seeds0-4]
+
+For each done run of the export's recipe point (``lqrrepro.analysis.end_reading``): the end value from
+its last tenth of test episodes (Table 1's reading) and from its last tenth of learning episodes (the
+returns its diagnostics keep), and per cell the seeds' mean, CI and SD under each reading beside the
+paper's. With ``--campaign``: whether the export's runs that share a run key with that export have the
+same test returns, bit for bit (the same run, made again).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import pandas as pd
+
+from lqrrepro.analysis.compare import read_published
+from lqrrepro.analysis.end_reading import (
+    cell_end_readings,
+    identical_tests,
+    latest_diagnostics,
+    run_end_readings,
+    seed_effects,
+)
+from lqrrepro.analysis.stats import published_cells
+from lqrrepro.analysis.table import ENV_TITLES, format_mean_ci, format_published
+
+
+def _num(x: float, digits: int = 1) -> str:
+    return "-" if x != x else f"{x:.{digits}f}"
+
+
+def _pm(mean: float, ci: float) -> str:
+    m, c = format_mean_ci(mean, ci)
+    return m if c == "-" else f"{m} ± {c}"
+
+
+def _done(export: Path) -> pd.DataFrame:
+    """The export's done runs of its recipe's own point."""
+    runs = pd.read_csv(export / "runs.csv", dtype={"grid_point": str})
+    return runs[(runs["state"] == "done") & (runs["grid_point"].fillna("") == "")]
+
+
+def _print_effects(effects: pd.DataFrame) -> None:
+    print("| variant | task | reading | n | episodes per run | seed SD | episode noise | F | p |")
+    print("|---|---|---|---:|---:|---:|---:|---:|---:|")
+    for e in effects.itertuples(index=False):
+        print(
+            f"| {e.variant} | {ENV_TITLES.get(e.env, e.env)} | {e.reading} | {e.n} | {e.episodes} | "
+            f"{_num(e.sd)} | {_num(e.noise)} | {_num(e.f, 2)} | {_num(e.p, 3)} |"
+        )
+    below = int((effects["p"] > 0.05).sum())
+    print()
+    print(f"{below} of {len(effects)} cells: no seed effect beyond the episodes' noise at the 5 % level.")
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("export", type=Path)
+    ap.add_argument("--campaign", type=Path, help="an export the runs are compared with, run key by run key")
+    args = ap.parse_args(argv)
+    runs = _done(args.export)
+    tests = pd.read_csv(args.export / "test_episodes.csv")
+    lines = (args.export / "diagnostics.jsonl").read_text().splitlines()
+    diagnostics = latest_diagnostics(json.loads(line) for line in lines)
+    per_run = run_end_readings(tests, runs, diagnostics)
+    if args.campaign is not None:
+        campaign_tests = pd.read_csv(args.campaign / "test_episodes.csv")
+        same = identical_tests(tests, campaign_tests)
+        print(
+            f"The export's runs against {args.campaign}'s (the same run keys): "
+            f"{int(same['identical'].sum())} of {len(same)} have every one of their test returns the same, "
+            f"bit for bit ({int(same['tests'].sum())} tests compared)."
+        )
+        print()
+    wide = per_run.pivot_table(
+        index=["variant", "env", "seed"], columns="reading", values=["end", "episodes", "noise"]
+    )
+    print(
+        "| variant | task | seed | end, tests | of tests | noise | end, learning episodes | of episodes "
+        "| noise |"
+    )
+    print("|---|---|---:|---:|---:|---:|---:|---:|---:|")
+    for (variant, env, seed), r in wide.iterrows():
+        cols = []
+        for reading in ("tests", "learning"):
+            e = r.get(("end", reading), float("nan"))
+            k = r.get(("episodes", reading), float("nan"))
+            cols += [_num(e), "-" if k != k else str(int(k)), _num(r.get(("noise", reading), float("nan")))]
+        print(f"| {variant} | {ENV_TITLES.get(env, env)} | {seed} | " + " | ".join(cols) + " |")
+    print()
+    cells = cell_end_readings(per_run, published_cells(read_published()))
+    print(
+        "| variant | task | reading | n | episodes per run | ours | seed SD | of it, episode noise | paper "
+        "| paper's seed SD | consistent | wider spread p |"
+    )
+    print("|---|---|---|---:|---:|---:|---:|---:|---:|---:|---|---:|")
+    for c in cells.itertuples(index=False):
+        m, ci = format_published(c.paper_mean, c.paper_ci)
+        word = "n/a" if c.consistent is pd.NA else ("yes" if bool(c.consistent) else "no")
+        print(
+            f"| {c.variant} | {ENV_TITLES.get(c.env, c.env)} | {c.reading} | {c.n} | {c.episodes} | "
+            f"{_pm(c.mean, c.ci)} | {_num(c.sd)} | {_num(c.noise)} | {m} ± {ci} | {_num(c.paper_sd)} | "
+            f"{word} | {_num(c.spread_p, 3)} |"
+        )
+    print()
+    _print_effects(seed_effects(per_run, "learning"))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,168 @@
+"""End performance read two ways: from a run's greedy test episodes, or from its learning episodes.
+
+The paper: "the end performance is the mean of the cumulative episode reward over the last 10% of the
+episodes of each run". decisions.md reads the test episodes (Table 1's reading, ``stats.end_performance``
+of a run's tests: 10 of a pendulum run's 91); the learning episodes, with their exploration, are ten times
+as many (91 of 910). Fewer episodes average less of each episode's own noise away, so the two readings can
+agree in their mean and differ in how widely the seeds scatter. Since the learner keeps each learning
+episode's return in its run's diagnostics (``learning_returns``), both readings come from one run.
+
+Per run (:func:`run_end_readings`) and reading: the end value, the number of episodes it averages, and
+the part of the seeds' scatter that those episodes' own noise explains (the within-run SD of the averaged
+episodes over sqrt(k): the seed SD one would see if every seed had the same policy). Per cell
+(:func:`cell_end_readings`): mean, 95 % CI and seed SD of the end values against the published cell, its
+seed SD (recovered from its CI), ``compare``'s cell rule and the one-sided F test of a wider spread.
+
+All pure.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Iterable, Mapping
+from typing import Any
+
+import numpy as np
+import pandas as pd
+from scipy import stats as sps
+
+from lqrrepro.analysis.compare import compare_cells
+from lqrrepro.analysis.stats import (
+    END_FRACTION,
+    end_count,
+    mean_ci,
+    sd_from_half_width,
+    variant_order,
+    wider_spread_p,
+)
+from lqrrepro.envs.registry import env_order
+
+READINGS = ("tests", "learning")
+"test episodes (the recipe's reading) and learning episodes"
+
+RUN_COLUMNS = ("run_key", "variant", "env", "seed", "reading", "episodes", "end", "noise")
+CELL_COLUMNS = (
+    "variant", "env", "reading", "n", "episodes", "mean", "ci", "sd", "noise", "paper_mean", "paper_ci",
+    "paper_sd", "consistent", "spread_p",
+)  # fmt: skip
+
+
+def _tail(values: np.ndarray, fraction: float) -> np.ndarray:
+    return values[-end_count(len(values), fraction) :]
+
+
+def latest_diagnostics(rows: Iterable[Mapping[str, Any]]) -> dict[str, dict[str, Any]]:
+    """run_key -> the diagnostics of its latest attempt, from an export's diagnostics rows (run_key,
+    attempt, data: the object or its JSON text)."""
+    latest: dict[str, tuple[int, dict[str, Any]]] = {}
+    for d in rows:
+        data = json.loads(d["data"]) if isinstance(d["data"], str) else dict(d["data"])
+        attempt = int(d.get("attempt", 0))
+        if d["run_key"] not in latest or attempt >= latest[d["run_key"]][0]:
+            latest[d["run_key"]] = (attempt, data)
+    return {k: v for k, (_, v) in latest.items()}
+
+
+def run_end_readings(
+    test_episodes: pd.DataFrame,
+    runs: pd.DataFrame,
+    diagnostics: Mapping[str, Mapping[str, Any]],
+    fraction: float = END_FRACTION,
+) -> pd.DataFrame:
+    """Each run's end value under both readings (columns ``RUN_COLUMNS``; ``noise`` is the within-run SD
+    of the averaged episodes over sqrt(their number)).
+
+    ``test_episodes``: run_key, test_index, return; ``runs``: run_key, variant, env, seed (done runs);
+    ``diagnostics``: run_key -> the run's diagnostics (:func:`latest_diagnostics`). A run without
+    ``learning_returns`` (made before the learner kept them) or with an unknown one among its last tenth
+    has no learning reading.
+    """
+    tests = {k: g.sort_values("test_index")["return"].to_numpy(float) for k, g in
+             test_episodes.groupby("run_key", sort=False)}  # fmt: skip
+    rows = []
+    for r in runs.itertuples(index=False):
+        kept = diagnostics.get(r.run_key, {}).get("learning_returns")
+        learning = None if kept is None else np.array([np.nan if x is None else x for x in kept], float)
+        for reading, values in (("tests", tests.get(r.run_key)), ("learning", learning)):
+            if values is None or len(values) == 0:
+                continue
+            tail = _tail(values, fraction)
+            if np.isnan(tail).any():
+                continue
+            noise = float(tail.std(ddof=1) / math.sqrt(len(tail))) if len(tail) > 1 else math.nan
+            rows.append([r.run_key, r.variant, r.env, int(r.seed), reading, len(tail), float(tail.mean()),
+                         noise])  # fmt: skip
+    return pd.DataFrame(rows, columns=list(RUN_COLUMNS))
+
+
+def cell_end_readings(per_run: pd.DataFrame, published: pd.DataFrame) -> pd.DataFrame:
+    """Per (variant, env, reading): the seeds' end values against the published end cell (columns
+    ``CELL_COLUMNS``; ``noise`` the rms of the runs' noise, ``spread_p`` the one-sided F test that our
+    seeds scatter more widely than the paper's 20). Only the runs that have both readings enter, so the
+    two readings of a cell are of the same seeds. ``published``: ``stats.published_cells``."""
+    both = per_run.groupby("run_key")["reading"].nunique()
+    per_run = per_run[per_run["run_key"].isin(both[both == len(READINGS)].index)]
+    paper = published[published["metric"] == "end"].set_index(["variant", "env"])
+    rows = []
+    for (variant, env, reading), g in per_run.groupby(["variant", "env", "reading"], sort=False):
+        m = mean_ci(g["end"].to_numpy(float))
+        sd = float(g["end"].std(ddof=1)) if len(g) > 1 else math.nan
+        pm, pc, pn = (float(paper.loc[(variant, env), c]) if (variant, env) in paper.index else math.nan
+                      for c in ("mean", "ci", "n"))  # fmt: skip
+        paper_sd = sd_from_half_width(pc, int(pn)) if pn == pn else math.nan
+        rows.append({
+            "variant": variant, "env": env, "reading": reading, "n": m.n,
+            "episodes": int(g["episodes"].max()), "mean": m.mean, "ci": m.ci, "sd": sd,
+            "noise": float(np.sqrt(np.mean(g["noise"] ** 2))),
+            "paper_mean": pm, "paper_ci": pc, "paper_sd": paper_sd,
+            "spread_p": wider_spread_p(sd, m.n, paper_sd, int(pn)) if pn == pn else math.nan,
+        })  # fmt: skip
+    cells = pd.DataFrame(rows, columns=[c for c in CELL_COLUMNS if c != "consistent"])
+    cells["consistent"] = pd.Series(pd.NA, index=cells.index, dtype="object")
+    for _, g in cells.groupby("reading", sort=False):
+        ours = g.assign(metric="end", n_censored=0)
+        verdict = compare_cells(ours, published).set_index(["variant", "env"])["consistent"]
+        cells.loc[g.index, "consistent"] = [
+            verdict.get((v, e), pd.NA) for v, e in zip(g["variant"], g["env"], strict=True)
+        ]
+    key = cells.apply(
+        lambda r: (env_order(r["env"]), variant_order(r["variant"]), READINGS.index(r["reading"])), axis=1
+    )
+    return cells.loc[key.sort_values().index, list(CELL_COLUMNS)].reset_index(drop=True)
+
+
+SEED_EFFECT_COLUMNS = ("variant", "env", "reading", "n", "episodes", "sd", "noise", "f", "p")
+
+
+def seed_effects(per_run: pd.DataFrame, reading: str = "tests") -> pd.DataFrame:
+    """Per cell: do its seeds differ by more than the noise of the episodes each end value averages?
+
+    One-way analysis of variance of the averaged episodes with the seed as the factor: ``f`` is the
+    seeds' end-value variance over the mean of their within-run variances divided by their episode counts
+    (``sd**2 / mean(noise**2)``), ``p`` its upper tail on (n - 1, sum(k - 1)) degrees of freedom. An
+    ``f`` near 1 says seeds that had learnt the same policy would scatter as widely. Columns
+    ``SEED_EFFECT_COLUMNS``; cells with fewer than 2 runs are left out."""
+    rows = []
+    for (variant, env), g in per_run[per_run["reading"] == reading].groupby(["variant", "env"], sort=False):
+        if len(g) < 2 or (g["episodes"] < 2).any():
+            continue
+        sd = float(g["end"].std(ddof=1))
+        noise2 = float(np.mean(g["noise"] ** 2))
+        f = sd**2 / noise2 if noise2 > 0 else math.inf
+        p = float(sps.f.sf(f, len(g) - 1, int((g["episodes"] - 1).sum())))
+        rows.append([variant, env, reading, len(g), int(g["episodes"].max()), sd, math.sqrt(noise2), f, p])
+    out = pd.DataFrame(rows, columns=list(SEED_EFFECT_COLUMNS))
+    key = out.apply(lambda r: (env_order(r["env"]), variant_order(r["variant"])), axis=1)
+    return out.loc[key.sort_values().index].reset_index(drop=True) if len(out) else out
+
+
+def identical_tests(ours: pd.DataFrame, reference: pd.DataFrame) -> pd.DataFrame:
+    """For each run key in both frames (run_key, test_index, return): how many tests both hold and whether
+    every one of them is the same float (columns run_key, tests, identical)."""
+    shared = ours.merge(reference, on=["run_key", "test_index"], suffixes=("", "_ref"))
+    rows = [
+        [key, len(g), bool((g["return"].to_numpy() == g["return_ref"].to_numpy()).all())]
+        for key, g in shared.groupby("run_key", sort=False)
+    ]
+    return pd.DataFrame(rows, columns=["run_key", "tests", "identical"])

@@ -1,0 +1,112 @@
+"""End performance read from the test episodes and from the learning episodes (analysis/end_reading.py),
+on runs whose every return is chosen, so each number is known by hand."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from lqrrepro.analysis.compare import read_published
+from lqrrepro.analysis.end_reading import (
+    cell_end_readings,
+    identical_tests,
+    latest_diagnostics,
+    run_end_readings,
+    seed_effects,
+)
+from lqrrepro.analysis.stats import published_cells, sd_from_half_width
+
+
+def _run(key: str, seed: int, tests: list[float], learning: list[float | None] | None):
+    eps = pd.DataFrame({"run_key": key, "test_index": range(len(tests)), "return": tests})
+    run = {"run_key": key, "variant": "DQN", "env": "pendulum", "seed": seed}
+    diag = {} if learning is None else {"learning_returns": learning}
+    return eps, run, diag
+
+
+def _frames(*made):
+    eps = pd.concat([m[0] for m in made], ignore_index=True)
+    runs = pd.DataFrame([m[1] for m in made])
+    return eps, runs, {m[1]["run_key"]: m[2] for m in made}
+
+
+def test_each_run_is_read_from_the_last_tenth_of_either_kind_of_episode() -> None:
+    # 20 tests (the last 2 count) and 100 learning episodes (the last 10 count)
+    tests = [-900.0] * 18 + [-700.0, -740.0]
+    learning = [None] * 5 + [-2000.0] * 85 + [-710.0 + i for i in range(10)]
+    eps, runs, diag = _frames(_run("a", 0, tests, learning), _run("b", 1, tests, None))
+    per = run_end_readings(eps, runs, diag).set_index(["run_key", "reading"])
+    assert per.loc[("a", "tests"), "end"] == -720.0 and per.loc[("a", "tests"), "episodes"] == 2
+    assert per.loc[("a", "tests"), "noise"] == pytest.approx(np.std([-700, -740], ddof=1) / math.sqrt(2))
+    assert (
+        per.loc[("a", "learning"), "end"] == pytest.approx(-705.5)
+        and per.loc[("a", "learning"), "episodes"] == 10
+    )
+    # a run made before the learning returns were kept has the test reading only
+    assert ("b", "tests") in per.index and ("b", "learning") not in per.index
+    # an unknown return among the last tenth leaves the run without a learning reading
+    eps, runs, diag = _frames(_run("c", 0, tests, [-800.0] * 95 + [None] + [-700.0] * 4))
+    assert set(run_end_readings(eps, runs, diag)["reading"]) == {"tests"}
+
+
+def test_a_cell_under_each_reading_against_the_published_one() -> None:
+    pub = published_cells(read_published())  # DQN pendulum end: -802 ± 3.5, n = 20
+    made = [
+        _run(f"k{s}", s, [-850.0] * 9 + [end_test], [-900.0] * 90 + [end_learning] * 10)
+        for s, (end_test, end_learning) in enumerate([(-700.0, -800.0), (-900.0, -802.0), (-800.0, -804.0)])
+    ]
+    cells = cell_end_readings(run_end_readings(*_frames(*made)), pub).set_index("reading")
+    assert list(cells.index) == ["tests", "learning"]  # the recipe's reading first
+    tests, learning = cells.loc["tests"], cells.loc["learning"]
+    assert tests["n"] == learning["n"] == 3 and tests["episodes"] == 1 and learning["episodes"] == 10
+    assert tests["mean"] == pytest.approx(-800.0) and tests["sd"] == pytest.approx(100.0)
+    assert learning["mean"] == pytest.approx(-802.0) and learning["sd"] == pytest.approx(2.0)
+    assert tests["paper_sd"] == pytest.approx(sd_from_half_width(3.5, 20))
+    # compare's rule: |-800 - -802| <= sqrt(ci^2 + 3.5^2) for both; the tests' seeds scatter far wider
+    assert bool(tests["consistent"]) and bool(learning["consistent"])
+    assert tests["spread_p"] < 0.001 < 0.3 < learning["spread_p"]
+
+
+def test_only_runs_with_both_readings_enter_a_cell() -> None:
+    pub = published_cells(read_published())
+    eps, runs, diag = _frames(_run("x", 0, [-700.0] * 10, [-705.0] * 100), _run("y", 1, [-800.0] * 10, None))
+    cells = cell_end_readings(run_end_readings(eps, runs, diag), pub)
+    assert cells["n"].tolist() == [1, 1] and cells["mean"].tolist() == [-700.0, -705.0]
+
+
+def test_the_latest_attempts_diagnostics_and_identical_tests() -> None:
+    rows = [
+        {"run_key": "a", "attempt": 2, "data": json.dumps({"learning_returns": [1.0]})},
+        {"run_key": "a", "attempt": 1, "data": json.dumps({"learning_returns": [0.0]})},
+        {"run_key": "b", "attempt": 1, "data": {"gain_distance": [3.0]}},
+    ]
+    assert latest_diagnostics(rows) == {"a": {"learning_returns": [1.0]}, "b": {"gain_distance": [3.0]}}
+    ours = pd.DataFrame(
+        {"run_key": ["a", "a", "b", "c"], "test_index": [0, 1, 0, 0], "return": [1.0, 2.0, 3.0, 4.0]}
+    )
+    ref = pd.DataFrame(
+        {"run_key": ["a", "a", "b"], "test_index": [0, 1, 0], "return": [1.0, 2.0, 3.0 + 1e-12]}
+    )
+    same = identical_tests(ours, ref).set_index("run_key")
+    assert (
+        same.loc["a"].tolist() == [2, True] and same.loc["b"].tolist() == [1, False] and "c" not in same.index
+    )
+
+
+def test_the_seed_effect_is_scipys_one_way_anova_of_the_averaged_episodes() -> None:
+    from scipy.stats import f_oneway
+
+    rng = np.random.default_rng(0)
+    groups = {"s0": rng.normal(-720, 30, 10), "s1": rng.normal(-760, 30, 10), "s2": rng.normal(-700, 30, 10)}
+    made = [_run(k, i, list(np.r_[np.full(90, -2000.0), g]), None) for i, (k, g) in enumerate(groups.items())]
+    effects = seed_effects(run_end_readings(*_frames(*made)))
+    assert len(effects) == 1
+    e = effects.iloc[0]
+    anova = f_oneway(*groups.values())
+    assert (e["n"], e["episodes"]) == (3, 10)
+    assert e["f"] == pytest.approx(anova.statistic) and e["p"] == pytest.approx(anova.pvalue)
+    assert e["sd"] == pytest.approx(np.std([g.mean() for g in groups.values()], ddof=1))
