@@ -2,7 +2,7 @@
 
     python bench/end_episodes_table.py results/end-episodes [--campaign results/paper-seeds0-4]
 
-For each done run of the export's recipe point (``lqrrepro.analysis.end_reading``): the end value from
+For each done run of the export's recipe point (``lqrrepro.analysis.learning_episodes``): the end value from
 its last tenth of test episodes (Table 1's reading) and from its last tenth of learning episodes (the
 returns its diagnostics keep), and per cell the seeds' mean, CI and SD under each reading beside the
 paper's. With ``--campaign``: whether the export's runs that share a run key with that export have the
@@ -17,16 +17,18 @@ from pathlib import Path
 
 import pandas as pd
 
-from lqrrepro.analysis.compare import read_published
-from lqrrepro.analysis.end_reading import (
+from lqrrepro.analysis.compare import compare_cells, read_published
+from lqrrepro.analysis.learning_episodes import (
     cell_end_readings,
     identical_tests,
     latest_diagnostics,
+    learning_episode_frame,
     run_end_readings,
     seed_effects,
 )
-from lqrrepro.analysis.stats import published_cells
-from lqrrepro.analysis.table import ENV_TITLES, format_mean_ci, format_published
+from lqrrepro.analysis.stats import METRIC_TITLES, published_cells
+from lqrrepro.analysis.table import ENV_TITLES, format_mean_ci, format_published, table_cells, table_spec
+from lqrrepro.recipe import load_recipe
 
 
 def _num(x: float, digits: int = 1) -> str:
@@ -55,6 +57,45 @@ def _print_effects(effects: pd.DataFrame) -> None:
     below = int((effects["p"] > 0.05).sum())
     print()
     print(f"{below} of {len(effects)} cells: no seed effect beyond the episodes' noise at the 5 % level.")
+
+
+def _print_table_1(export: Path, runs: pd.DataFrame, tests: pd.DataFrame, diagnostics: dict) -> None:
+    """The runs' Table 1 cells, rise and end, read from the tests and from the learning episodes."""
+    recipe = load_recipe(str(export / "recipe.json"))
+    envs = sorted(set(runs["env"]))
+    spec = table_spec(recipe)
+    control = {e: recipe.task(e).control_step for e in envs}
+    full = {e: recipe.task(e).steps_per_episode for e in envs}  # only for runs that kept no lengths
+    learning = learning_episode_frame(runs, diagnostics, control, full)
+    shown = learning["run_id"].unique()
+    keyed = tests[tests["run_key"].isin(shown)].assign(run_id=lambda t: t["run_key"])
+    published = published_cells(read_published())
+    cells = {
+        name: compare_cells(table_cells(eps, spec, allow_partial=True), published).set_index(
+            ["variant", "env", "metric"]
+        )
+        for name, eps in (("tests", keyed), ("learning", learning))
+    }
+    print(
+        f"Table 1's cells of these runs ({len(shown)} with their learning episodes), read from the test "
+        "episodes and from the learning episodes (the same rise rule and end fraction):"
+    )
+    print()
+    print(
+        "| variant | task | metric | from the tests | consistent | from the learning episodes | consistent "
+        "| paper |"
+    )
+    print("|---|---|---|---:|---|---:|---|---:|")
+    for key, t in cells["tests"].iterrows():
+        if t["n"] == 0 or key not in cells["learning"].index:
+            continue
+        lr = cells["learning"].loc[key]
+        m, c = format_published(t["paper_mean"], t["paper_ci"])
+        print(
+            f"| {key[0]} | {ENV_TITLES.get(key[1], key[1])} | {METRIC_TITLES[key[2]].name} | "
+            f"{_pm(t['mean'], t['ci'])} | {t['verdict']} | {_pm(lr['mean'], lr['ci'])} | {lr['verdict']} | "
+            f"{m} ± {c} |"
+        )
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -108,6 +149,8 @@ def main(argv: list[str] | None = None) -> None:
         )
     print()
     _print_effects(seed_effects(per_run, "learning"))
+    print()
+    _print_table_1(args.export, runs, tests, diagnostics)
 
 
 if __name__ == "__main__":

@@ -170,6 +170,7 @@ def test_a_learning_episodes_return_is_its_rewards_summed_as_a_test_episodes_is(
     tests = returns(sink, 3)
     assert len(learned) == 5 and len(tests) == 5 and len(set(tests)) == 1  # nothing learnt: all the same
     assert learned == pytest.approx([tests[0]] * 5, rel=1e-6, abs=0)
+    assert sink.diagnostics[3]["learning_episode_steps"] == [20] * 5
     # acting at random, the learning episodes differ from each other (the greedy tests do not)
     explored = ListSink()
     train_cohort(tiny("dqn.epsilon=1.0", "dqn.warmup_transitions=100000"), "DQN", "pendulum", [3], explored)
@@ -200,9 +201,9 @@ def test_a_checkpoint_without_the_running_learning_return_resumes_with_that_epis
     after = returns(resumed, 0)
     assert after and after == returns(reference, 0)[-len(after) :]
     kept, full = resumed.diagnostics[0]["learning_returns"], reference.diagnostics[0]["learning_returns"]
-    assert (
-        kept[:2] == [None, None] and kept[2:] == full[2:]
-    )  # stopped in the second of 5 episodes (20 steps each)
+    # stopped in the second of 5 episodes (20 steps each): its return is lost, its length is not
+    assert kept[:2] == [None, None] and kept[2:] == full[2:]
+    assert resumed.diagnostics[0]["learning_episode_steps"] == [None, 20, 20, 20, 20]
 
 
 def test_corrupt_or_foreign_checkpoint_is_reported_and_the_run_restarts(tmp_path):

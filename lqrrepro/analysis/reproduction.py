@@ -34,7 +34,7 @@ import numpy as np
 import pandas as pd
 
 from lqrrepro.analysis.compare import BOUND_UNDECIDED, INCONSISTENT, SLOWER_BOUND, Comparison, compare
-from lqrrepro.analysis.end_reading import run_end_readings, seed_effects
+from lqrrepro.analysis.learning_episodes import run_end_readings, seed_effects
 from lqrrepro.analysis.stats import (
     END_FRACTION,
     METRIC_TITLES,
@@ -146,7 +146,7 @@ class Reproduction:
     readings: dict[str, dict[str, ThresholdFit]] = field(default_factory=dict)
     "task -> reading -> the threshold fit with the rise read that way (the readings besides the recipe's)"
     seed_effects: pd.DataFrame = field(default_factory=pd.DataFrame)
-    ":func:`~lqrrepro.analysis.end_reading.seed_effects` of the end tests (does a cell's seed matter?)"
+    ":func:`~lqrrepro.analysis.learning_episodes.seed_effects` of the end tests (does a cell's seed matter?)"
 
 
 def reproduction(

@@ -311,14 +311,22 @@ LEARNING_RETURN_DIGITS = 6
 
 
 def _log_learning_returns(state: CohortState, ended: np.ndarray) -> None:
-    """Append each ended learning episode's return to its run's ``diagnostics["learning_returns"]`` (one
-    entry per learning episode, in order; None where a resume from a checkpoint that did not keep the
-    returns lost it) and start the next episode's sum. Nothing the learner computes reads them."""
+    """Append each ended learning episode's return and length (steps) to its run's
+    ``diagnostics["learning_returns"]`` and ``["learning_episode_steps"]`` (one entry per learning
+    episode, in order; None where a resume from a checkpoint that did not keep them lost them) and start
+    the next episode's sum. Nothing the learner computes reads them."""
     for s in np.flatnonzero(ended):
-        kept = state.diagnostics[s].setdefault("learning_returns", [])
-        kept.extend([None] * (int(state.learning_episodes[s]) - len(kept)))
+        diag = state.diagnostics[s]
+        returns, steps = (
+            diag.setdefault("learning_returns", []),
+            diag.setdefault("learning_episode_steps", []),
+        )
+        before = int(state.learning_episodes[s])
+        returns.extend([None] * (before - len(returns)))
+        steps.extend([None] * (before - len(steps)))
         r = float(state.ep_return[s])
-        kept.append(None if r != r else float(f"{r:.{LEARNING_RETURN_DIGITS}g}"))
+        returns.append(None if r != r else float(f"{r:.{LEARNING_RETURN_DIGITS}g}"))
+        steps.append(int(state.ep_step[s]))
     state.ep_return[ended] = 0.0
 
 

@@ -1,4 +1,4 @@
-"""End performance read from the test episodes and from the learning episodes (analysis/end_reading.py),
+"""End performance read from the test episodes and from the learning episodes (analysis/learning_episodes.py),
 on runs whose every return is chosen, so each number is known by hand."""
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ import pandas as pd
 import pytest
 
 from lqrrepro.analysis.compare import read_published
-from lqrrepro.analysis.end_reading import (
+from lqrrepro.analysis.learning_episodes import (
     cell_end_readings,
     identical_tests,
     latest_diagnostics,
@@ -110,3 +110,30 @@ def test_the_seed_effect_is_scipys_one_way_anova_of_the_averaged_episodes() -> N
     assert (e["n"], e["episodes"]) == (3, 10)
     assert e["f"] == pytest.approx(anova.statistic) and e["p"] == pytest.approx(anova.pvalue)
     assert e["sd"] == pytest.approx(np.std([g.mean() for g in groups.values()], ddof=1))
+
+
+def test_learning_episodes_read_as_table_1_reads_tests() -> None:
+    """Episodes of 100 steps at 0.03 s: the third of 3 returns over -1000 in a row ends at 6 x 3 s."""
+    from lqrrepro.analysis.learning_episodes import learning_episode_frame
+    from lqrrepro.analysis.stats import RiseRule, run_summaries
+
+    returns = [-3000.0, -900.0, -1200.0, -950.0, -940.0, -930.0] + [-720.0] * 4
+    runs = pd.DataFrame([{"run_key": "a", "variant": "DQN", "env": "pendulum", "seed": 0},
+                         {"run_key": "b", "variant": "DQN", "env": "pendulum", "seed": 1},
+                         {"run_key": "c", "variant": "DQN", "env": "flyer", "seed": 0}])  # fmt: skip
+    diagnostics = {
+        "a": {"learning_returns": returns},  # made before the lengths were kept: the task's full length
+        "b": {"learning_returns": returns, "learning_episode_steps": [100] * 5 + [50] * 5},
+        "c": {"learning_returns": [1.0, None]},  # an unknown return: left out
+    }
+    frame = learning_episode_frame(runs, diagnostics, {"pendulum": 0.03, "flyer": 0.05}, {"pendulum": 100})
+    assert sorted(frame["run_id"].unique()) == ["a", "b"]
+    a = frame[frame["run_id"] == "a"]
+    assert a["learning_time"].tolist() == pytest.approx([3.0 * (i + 1) for i in range(10)])
+    b = frame[frame["run_id"] == "b"]
+    assert b["learning_time"].iloc[-1] == pytest.approx(0.03 * 750)
+    summary = run_summaries(frame, {"pendulum": RiseRule(-1000.0)}, {"pendulum": 30.0}).set_index("run_id")
+    assert summary.loc["a", "rise"] == pytest.approx(
+        18.0
+    )  # episodes 3-5 (from 0) over it: the 6th ends at 18 s
+    assert summary.loc["a", "end"] == -720.0  # the last tenth of 10: one episode

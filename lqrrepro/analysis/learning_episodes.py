@@ -126,6 +126,8 @@ def cell_end_readings(per_run: pd.DataFrame, published: pd.DataFrame) -> pd.Data
         cells.loc[g.index, "consistent"] = [
             verdict.get((v, e), pd.NA) for v, e in zip(g["variant"], g["env"], strict=True)
         ]
+    if cells.empty:
+        return cells[list(CELL_COLUMNS)]
     key = cells.apply(
         lambda r: (env_order(r["env"]), variant_order(r["variant"]), READINGS.index(r["reading"])), axis=1
     )
@@ -155,6 +157,43 @@ def seed_effects(per_run: pd.DataFrame, reading: str = "tests") -> pd.DataFrame:
     out = pd.DataFrame(rows, columns=list(SEED_EFFECT_COLUMNS))
     key = out.apply(lambda r: (env_order(r["env"]), variant_order(r["variant"])), axis=1)
     return out.loc[key.sort_values().index].reset_index(drop=True) if len(out) else out
+
+
+def learning_episode_frame(
+    runs: pd.DataFrame,
+    diagnostics: Mapping[str, Mapping[str, Any]],
+    control_step: Mapping[str, float],
+    steps_per_episode: Mapping[str, int] | None = None,
+) -> pd.DataFrame:
+    """The runs' learning episodes in the shape of test episodes, so Table 1's code reads them as it reads
+    the tests (``stats.run_summaries``, ``table.build_table``): one row per learning episode with run_id
+    (the run's key), variant, env, seed, test_index (the episode's index), learning_time (at its end),
+    return and steps.
+
+    An episode's length is its ``learning_episode_steps`` entry; a run that kept only its returns (made
+    before the learner kept the lengths) takes ``steps_per_episode[env]``, right only for a task whose
+    episodes all run their full length. A run with an unknown return or length is left out whole.
+    """
+    frames = []
+    for r in runs.itertuples(index=False):
+        diag = diagnostics.get(r.run_key, {})
+        returns = diag.get("learning_returns")
+        if not returns or any(x is None for x in returns):
+            continue
+        steps = diag.get("learning_episode_steps")
+        if steps is None and steps_per_episode is not None and r.env in steps_per_episode:
+            steps = [steps_per_episode[r.env]] * len(returns)
+        if steps is None or len(steps) != len(returns) or any(x is None for x in steps):
+            continue
+        steps_arr = np.asarray(steps, dtype=np.int64)
+        frames.append(pd.DataFrame({
+            "run_id": r.run_key, "variant": r.variant, "env": r.env, "seed": int(r.seed),
+            "test_index": np.arange(len(returns)),
+            "learning_time": np.cumsum(steps_arr) * control_step[r.env],
+            "return": np.asarray(returns, dtype=float), "steps": steps_arr,
+        }))  # fmt: skip
+    columns = ["run_id", "variant", "env", "seed", "test_index", "learning_time", "return", "steps"]
+    return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame(columns=columns)
 
 
 def identical_tests(ours: pd.DataFrame, reference: pd.DataFrame) -> pd.DataFrame:
