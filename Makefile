@@ -222,14 +222,17 @@ dqn-slot-page: setup
 # "mean of the cumulative episode reward over the last 10% of the episodes" may mean all episodes (91 per
 # run) where decisions.md reads test episodes (10 per run). Some of the campaign's cells run again at the
 # recipe's own point (the same run keys: their test returns must be the campaign's, bit for bit), now with
-# each learning episode's return in their diagnostics. About an hour of one core. Page: docs/end-episodes.md.
+# each learning episode's return in their diagnostics: the pendulum's DQN and DQN-LQR-A, and the cart-pole's
+# DQN, whose rise disagrees. About 1 h 40 min of one core. Page: docs/end-episodes.md.
 EE_DB ?= sqlite:///end-episodes.db
 EE_DIR := results/end-episodes
 EE_SELECT ?= --variant DQN --variant DQN-LQR-A --env pendulum --seeds 0-2
+EE_SELECT_2 ?= --variant DQN --env cartpole --seeds 0-2
 
 .PHONY: end-episodes end-episodes-tables end-episodes-page
 end-episodes: setup
 	$(BIN)/lqrrepro --db $(EE_DB) queue --recipe paper $(EE_SELECT)
+	$(BIN)/lqrrepro --db $(EE_DB) queue --recipe paper $(EE_SELECT_2)
 	nice -n 19 $(BIN)/lqrrepro --db $(EE_DB) work -j $(STUDY_JOBS) --cohort 3 --checkpoint-dir end-episodes-checkpoints
 	$(BIN)/lqrrepro --db $(EE_DB) export --traces last $(EE_DIR)
 	$(call export_provenance,$(EE_DIR),paper)
