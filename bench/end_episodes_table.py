@@ -17,17 +17,19 @@ from pathlib import Path
 
 import pandas as pd
 
-from lqrrepro.analysis.compare import compare_cells, read_published
+from lqrrepro.analysis.compare import read_published
 from lqrrepro.analysis.learning_episodes import (
     cell_end_readings,
     identical_tests,
     latest_diagnostics,
     learning_episode_frame,
+    render_both_ways,
     run_end_readings,
     seed_effects,
+    table_both_ways,
 )
-from lqrrepro.analysis.stats import METRIC_TITLES, published_cells
-from lqrrepro.analysis.table import ENV_TITLES, format_mean_ci, format_published, table_cells, table_spec
+from lqrrepro.analysis.stats import published_cells
+from lqrrepro.analysis.table import ENV_TITLES, format_mean_ci, format_published, table_spec
 from lqrrepro.recipe import load_recipe
 
 
@@ -63,39 +65,17 @@ def _print_table_1(export: Path, runs: pd.DataFrame, tests: pd.DataFrame, diagno
     """The runs' Table 1 cells, rise and end, read from the tests and from the learning episodes."""
     recipe = load_recipe(str(export / "recipe.json"))
     envs = sorted(set(runs["env"]))
-    spec = table_spec(recipe)
     control = {e: recipe.task(e).control_step for e in envs}
     full = {e: recipe.task(e).steps_per_episode for e in envs}  # only for runs that kept no lengths
     learning = learning_episode_frame(runs, diagnostics, control, full)
-    shown = learning["run_id"].unique()
-    keyed = tests[tests["run_key"].isin(shown)].assign(run_id=lambda t: t["run_key"])
-    published = published_cells(read_published())
-    cells = {
-        name: compare_cells(table_cells(eps, spec, allow_partial=True), published).set_index(
-            ["variant", "env", "metric"]
-        )
-        for name, eps in (("tests", keyed), ("learning", learning))
-    }
+    both = table_both_ways(tests.assign(run_id=tests["run_key"]), learning, table_spec(recipe),
+                           published_cells(read_published()))  # fmt: skip
     print(
-        f"Table 1's cells of these runs ({len(shown)} with their learning episodes), read from the test "
-        "episodes and from the learning episodes (the same rise rule and end fraction):"
+        f"Table 1's cells of these runs ({learning['run_id'].nunique()} with their learning episodes), "
+        "read from the test episodes and from the learning episodes (the same rise rule and end fraction):"
     )
     print()
-    print(
-        "| variant | task | metric | from the tests | consistent | from the learning episodes | consistent "
-        "| paper |"
-    )
-    print("|---|---|---|---:|---|---:|---|---:|")
-    for key, t in cells["tests"].iterrows():
-        if t["n"] == 0 or key not in cells["learning"].index:
-            continue
-        lr = cells["learning"].loc[key]
-        m, c = format_published(t["paper_mean"], t["paper_ci"])
-        print(
-            f"| {key[0]} | {ENV_TITLES.get(key[1], key[1])} | {METRIC_TITLES[key[2]].name} | "
-            f"{_pm(t['mean'], t['ci'])} | {t['verdict']} | {_pm(lr['mean'], lr['ci'])} | {lr['verdict']} | "
-            f"{m} ± {c} |"
-        )
+    print("\n".join(render_both_ways(both)))
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -137,3 +137,33 @@ def test_learning_episodes_read_as_table_1_reads_tests() -> None:
         18.0
     )  # episodes 3-5 (from 0) over it: the 6th ends at 18 s
     assert summary.loc["a", "end"] == -720.0  # the last tenth of 10: one episode
+
+
+def test_table_1_both_ways_reads_each_kind_of_episode_with_the_same_rule() -> None:
+    from lqrrepro.analysis.learning_episodes import learning_episode_frame, render_both_ways, table_both_ways
+    from lqrrepro.analysis.table import table_spec
+    from lqrrepro.recipe import load_recipe
+
+    spec = table_spec(load_recipe("paper"))  # pendulum: threshold -1000, run length 2730 s
+    runs = pd.DataFrame(
+        [{"run_key": f"r{s}", "variant": "DQN", "env": "pendulum", "seed": s} for s in range(3)]
+    )
+    # learning episodes of 3 s: over -1000 from episode 100 (from 0) on: the third in a row ends at 309 s
+    diagnostics = {f"r{s}": {"learning_returns": [-3000.0] * 100 + [-800.0 - s] * 810} for s in range(3)}
+    learning = learning_episode_frame(runs, diagnostics, {"pendulum": 0.03}, {"pendulum": 100})
+    # greedy tests every 30 s: over -1000 from the 5th on (the third in a row at 210 s)
+    tests = pd.DataFrame([
+        {"run_id": f"r{s}", "variant": "DQN", "env": "pendulum", "seed": s, "test_index": k,
+         "learning_time": 30.0 * k, "return": -3000.0 if k < 5 else -700.0 - s, "steps": 100}
+        for s in range(3) for k in range(91)
+    ])  # fmt: skip
+    both = table_both_ways(tests, learning, spec, published_cells(read_published())).set_index("metric")
+    assert both.loc["rise", "tests_mean"] == pytest.approx(210.0)
+    assert both.loc["rise", "learning_mean"] == pytest.approx(309.0)
+    assert both.loc["end", "tests_mean"] == pytest.approx(-701.0) and both.loc[
+        "end", "learning_mean"
+    ] == pytest.approx(-801.0)
+    assert both.loc["end", "paper_mean"] == -802.0 and both.loc["end", "learning_verdict"] == "yes"
+    assert both.loc["end", "tests_verdict"] == "no"
+    md = render_both_ways(both.reset_index())
+    assert md[2].startswith("| DQN | pendulum swing-up | rise time | 3 | 210 ± 0 |")

@@ -30,12 +30,14 @@ from scipy import stats as sps
 from lqrrepro.analysis.compare import compare_cells
 from lqrrepro.analysis.stats import (
     END_FRACTION,
+    METRIC_TITLES,
     end_count,
     mean_ci,
     sd_from_half_width,
     variant_order,
     wider_spread_p,
 )
+from lqrrepro.analysis.table import ENV_TITLES, TableSpec, format_mean_ci, format_published, table_cells
 from lqrrepro.envs.registry import env_order
 
 READINGS = ("tests", "learning")
@@ -194,6 +196,53 @@ def learning_episode_frame(
         }))  # fmt: skip
     columns = ["run_id", "variant", "env", "seed", "test_index", "learning_time", "return", "steps"]
     return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame(columns=columns)
+
+
+BOTH_COLUMNS = ("variant", "env", "metric", "n", "tests_mean", "tests_ci", "tests_verdict", "learning_mean",
+                "learning_ci", "learning_verdict", "paper_mean", "paper_ci")  # fmt: skip
+
+
+def table_both_ways(
+    tests: pd.DataFrame, learning: pd.DataFrame, spec: TableSpec, published: pd.DataFrame
+) -> pd.DataFrame:
+    """Table 1's cells of the runs in ``learning`` (:func:`learning_episode_frame`), read from their test
+    episodes (``tests``, the same run_id) and from their learning episodes, each with ``compare``'s
+    verdict against ``published`` (``stats.published_cells``). Columns ``BOTH_COLUMNS``; only cells with
+    runs, in the paper's order."""
+    tests = tests[tests["run_id"].isin(set(learning["run_id"]))]
+    read = {
+        name: compare_cells(table_cells(eps, spec, allow_partial=True), published).set_index(
+            ["variant", "env", "metric"]
+        )
+        for name, eps in (("tests", tests), ("learning", learning))
+    }
+    rows = []
+    for key, t in read["tests"].iterrows():
+        if t["n"] == 0 or key not in read["learning"].index:
+            continue
+        lr = read["learning"].loc[key]
+        rows.append([*key, int(t["n"]), t["mean"], t["ci"], t["verdict"], lr["mean"], lr["ci"], lr["verdict"],
+                     t["paper_mean"], t["paper_ci"]])  # fmt: skip
+    return pd.DataFrame(rows, columns=list(BOTH_COLUMNS))
+
+
+def _pm(mean: float, ci: float) -> str:
+    m, c = format_mean_ci(mean, ci)
+    return m if c == "-" else f"{m} ± {c}"
+
+
+def render_both_ways(cells: pd.DataFrame) -> list[str]:
+    """:func:`table_both_ways` as a markdown table."""
+    out = ["| variant | task | metric | n | from the tests | consistent | from the learning episodes | "
+           "consistent | paper |", "|---|---|---|---:|---:|---|---:|---|---:|"]  # fmt: skip
+    for c in cells.itertuples(index=False):
+        m, ci = format_published(c.paper_mean, c.paper_ci)
+        out.append(
+            f"| {c.variant} | {ENV_TITLES.get(c.env, c.env)} | {METRIC_TITLES[c.metric].name} | {c.n} | "
+            f"{_pm(c.tests_mean, c.tests_ci)} | {c.tests_verdict} | {_pm(c.learning_mean, c.learning_ci)} | "
+            f"{c.learning_verdict} | {m} ± {ci} |"
+        )
+    return out
 
 
 def identical_tests(ours: pd.DataFrame, reference: pd.DataFrame) -> pd.DataFrame:
