@@ -233,6 +233,9 @@ EE_SELECT_2 ?= --variant DQN --env cartpole --seeds 0-2
 end-episodes: setup
 	$(BIN)/lqrrepro --db $(EE_DB) queue --recipe paper $(EE_SELECT)
 	$(BIN)/lqrrepro --db $(EE_DB) queue --recipe paper $(EE_SELECT_2)
+	# a later part resumes: the committed export's runs fill their queued rows in place
+	if [ -f $(EE_DIR)/manifest.json ]; then $(BIN)/lqrrepro --db $(EE_DB) import $(EE_DIR); fi
+	$(BIN)/lqrrepro --db $(EE_DB) retry --recipe paper > /dev/null
 	nice -n 19 $(BIN)/lqrrepro --db $(EE_DB) work -j $(STUDY_JOBS) --cohort 3 --checkpoint-dir end-episodes-checkpoints
 	$(BIN)/lqrrepro --db $(EE_DB) export --traces last $(EE_DIR)
 	$(call export_provenance,$(EE_DIR),paper)
