@@ -24,22 +24,18 @@ from lqrrepro.analysis.learning_episodes import (
     latest_diagnostics,
     learning_episode_frame,
     render_both_ways,
+    render_end_readings,
     run_end_readings,
     seed_effects,
     table_both_ways,
 )
 from lqrrepro.analysis.stats import published_cells
-from lqrrepro.analysis.table import ENV_TITLES, format_mean_ci, format_published, table_spec
+from lqrrepro.analysis.table import ENV_TITLES, table_spec
 from lqrrepro.recipe import load_recipe
 
 
 def _num(x: float, digits: int = 1) -> str:
     return "-" if x != x else f"{x:.{digits}f}"
-
-
-def _pm(mean: float, ci: float) -> str:
-    m, c = format_mean_ci(mean, ci)
-    return m if c == "-" else f"{m} ± {c}"
 
 
 def _done(export: Path) -> pd.DataFrame:
@@ -114,19 +110,7 @@ def main(argv: list[str] | None = None) -> None:
         print(f"| {variant} | {ENV_TITLES.get(env, env)} | {seed} | " + " | ".join(cols) + " |")
     print()
     cells = cell_end_readings(per_run, published_cells(read_published()))
-    print(
-        "| variant | task | reading | n | episodes per run | ours | seed SD | of it, episode noise | paper "
-        "| paper's seed SD | consistent | wider spread p |"
-    )
-    print("|---|---|---|---:|---:|---:|---:|---:|---:|---:|---|---:|")
-    for c in cells.itertuples(index=False):
-        m, ci = format_published(c.paper_mean, c.paper_ci)
-        word = "n/a" if c.consistent is pd.NA else ("yes" if bool(c.consistent) else "no")
-        print(
-            f"| {c.variant} | {ENV_TITLES.get(c.env, c.env)} | {c.reading} | {c.n} | {c.episodes} | "
-            f"{_pm(c.mean, c.ci)} | {_num(c.sd)} | {_num(c.noise)} | {m} ± {ci} | {_num(c.paper_sd)} | "
-            f"{word} | {_num(c.spread_p, 3)} |"
-        )
+    print("\n".join(render_end_readings(cells)))
     print()
     _print_effects(seed_effects(per_run, "learning"))
     print()

@@ -96,11 +96,17 @@ def page(export: Path, recipe: str | None, seeds: str, figures: Path | None, lin
                 fig = figure_rise_vs_threshold(rise, published, env, marks)
                 threshold_links[env] = _save(fig, figures, base, f"rise_threshold_{env}.png", style)
     gains = _gain_lines(export, r, set(campaign))
+    learning_end = _learning_end_lines(export, r, set(campaign))
     commits = (export / "commit.txt").read_text().split() if (export / "commit.txt").is_file() else []
     ran = f", runs by commit {', '.join(c[:10] for c in commits)}" if commits else ""
     src = f"`{export}/` (recipe {r.name}, seeds {seeds_text(campaign)}{ran})"
     return render_page(
-        rep, source=src, curve_figures=curve_links, threshold_figures=threshold_links, gains=gains
+        rep,
+        source=src,
+        curve_figures=curve_links,
+        threshold_figures=threshold_links,
+        gains=gains,
+        learning_end=learning_end,
     )
 
 
@@ -126,6 +132,34 @@ def _gain_lines(export: Path, recipe, seeds: set[int]) -> list[str]:  # noqa: AN
     norms = {e: float(np.linalg.norm(known_model_lqr(make_task(recipe, e)).K)) for e in ld_envs}
     summary = gain_summary(runs, diagnostics, norms)
     return render_cell_gains(cell_gains(summary), norms) if len(summary) else []
+
+
+def _learning_end_lines(export: Path, recipe, seeds: set[int]) -> list[str]:  # noqa: ANN001
+    """The end cells of the export's done runs that kept their learning episodes' returns, read from their
+    tests and from their learning episodes (runs.csv, test_episodes.csv and diagnostics.jsonl)."""
+    import json
+
+    import pandas as pd
+
+    from lqrrepro.analysis.compare import read_published
+    from lqrrepro.analysis.learning_episodes import (
+        cell_end_readings,
+        latest_diagnostics,
+        render_end_readings,
+        run_end_readings,
+    )
+    from lqrrepro.analysis.stats import published_cells
+
+    if not (export / "diagnostics.jsonl").is_file():
+        return []
+    runs = pd.read_csv(export / "runs.csv", dtype={"grid_point": str})
+    own = runs["grid_point"].isna() | (runs["grid_point"] == "")
+    runs = runs[own & (runs["state"] == "done") & runs["seed"].isin(seeds) & (runs["recipe"] == recipe.name)]
+    lines = (export / "diagnostics.jsonl").read_text().splitlines()
+    diagnostics = latest_diagnostics(json.loads(line) for line in lines)
+    per_run = run_end_readings(pd.read_csv(export / "test_episodes.csv"), runs, diagnostics)
+    cells = cell_end_readings(per_run, published_cells(read_published()))
+    return render_end_readings(cells) if len(cells) else []
 
 
 def _save(fig, directory: Path, link: str, name: str, style) -> str:  # noqa: ANN001

@@ -167,3 +167,26 @@ def test_table_1_both_ways_reads_each_kind_of_episode_with_the_same_rule() -> No
     assert both.loc["end", "tests_verdict"] == "no"
     md = render_both_ways(both.reset_index())
     assert md[2].startswith("| DQN | pendulum swing-up | rise time | 3 | 210 ± 0 |")
+
+
+def test_the_reproduction_page_shows_the_end_read_both_ways_or_that_no_run_kept_them() -> None:
+    from test_thresholds import episodes
+
+    from lqrrepro.analysis.learning_episodes import render_end_readings
+    from lqrrepro.analysis.reproduction import render_page, reproduction
+    from lqrrepro.analysis.table import table_spec
+    from lqrrepro.recipe import load_recipe
+
+    pub = published_cells(read_published())
+    rep = reproduction(episodes(seeds=2), table_spec(load_recipe("paper")), pub, range(5), resamples=20)
+    section = (
+        render_page(rep, source="`t/`").split("## The end from the learning episodes")[1].split("## ")[0]
+    )
+    assert "No run in has kept its learning episodes' returns yet" in section
+    made = [_run(f"k{s}", s, [-800.0] * 10, [-805.0 - s] * 100) for s in range(2)]
+    lines = render_end_readings(cell_end_readings(run_end_readings(*_frames(*made)), pub))
+    section = render_page(rep, source="`t/`", learning_end=lines).split(
+        "## The end from the learning episodes"
+    )[1]
+    assert "| DQN | pendulum swing-up | learning | 2 | 10 | -805.5 ± 6.4 |" in section
+    assert "No run in has kept" not in section.split("## ")[0]

@@ -226,6 +226,26 @@ def table_both_ways(
     return pd.DataFrame(rows, columns=list(BOTH_COLUMNS))
 
 
+def _num(x: float, digits: int = 1) -> str:
+    return "-" if x != x else f"{x:.{digits}f}"
+
+
+def render_end_readings(cells: pd.DataFrame) -> list[str]:
+    """:func:`cell_end_readings` as a markdown table."""
+    out = ["| variant | task | reading | n | episodes per run | ours | seed SD | of it, episode noise "
+           "| paper | paper's seed SD | consistent | wider spread p |",
+           "|---|---|---|---:|---:|---:|---:|---:|---:|---:|---|---:|"]  # fmt: skip
+    for c in cells.itertuples(index=False):
+        m, ci = format_published(c.paper_mean, c.paper_ci)
+        word = "n/a" if c.consistent is pd.NA else ("yes" if bool(c.consistent) else "no")
+        out.append(
+            f"| {c.variant} | {ENV_TITLES.get(c.env, c.env)} | {c.reading} | {c.n} | {c.episodes} | "
+            f"{_pm(c.mean, c.ci)} | {_num(c.sd)} | {_num(c.noise)} | {m} ± {ci} | {_num(c.paper_sd)} | "
+            f"{word} | {_num(c.spread_p, 3)} |"
+        )
+    return out
+
+
 def _pm(mean: float, ci: float) -> str:
     m, c = format_mean_ci(mean, ci)
     return m if c == "-" else f"{m} ± {c}"

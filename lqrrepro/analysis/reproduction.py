@@ -376,6 +376,24 @@ def render_end_tests(rep: Reproduction) -> list[str]:
     ]
 
 
+def _render_learning_end(lines: Sequence[str]) -> list[str]:
+    what = (
+        "The paper's end performance is \"the mean of the cumulative episode reward over the last 10% of the "
+        'episodes of each run"; Table 1 here reads the test episodes (decisions.md). Runs made since '
+        "ebfda45 keep each learning episode's return, so their end reads both ways: the last tenth of their "
+        "tests and of their learning episodes, of the same runs (`lqrrepro.analysis.learning_episodes`; "
+        "episode noise: the rms over the runs of the averaged episodes' SD over sqrt(their number); wider "
+        "spread p: the one-sided F test against the paper's seed SD). docs/end-episodes.md is a study of it."
+    )
+    if not lines:
+        return [
+            "No run in has kept its learning episodes' returns yet (they are kept since ebfda45).",
+            "",
+            what,
+        ]
+    return [*lines, "", what]
+
+
 def _render_gains(gains: Sequence[str]) -> list[str]:
     if not gains:
         return ["No -LD run is in yet, or the export has no diagnostics."]
@@ -745,10 +763,13 @@ def render_page(
     curve_figures: Mapping[str, str] | None = None,
     threshold_figures: Mapping[str, str] | None = None,
     gains: Sequence[str] = (),
+    learning_end: Sequence[str] = (),
 ) -> str:
     """The generated block of docs/reproduction.md. ``source`` names the data (export and commits);
     the figure maps give, per task, the link of its learning-curve and rise-vs-threshold PNGs; ``gains``
-    is the -LD runs' learned-gain table (``learned_gains.render_cell_gains``, from their diagnostics)."""
+    is the -LD runs' learned-gain table (``learned_gains.render_cell_gains``, from their diagnostics);
+    ``learning_end`` the end cells read from the learning episodes too
+    (``learning_episodes.render_end_readings``)."""
     curve_figures = curve_figures or {}
     out = [f"Generated from {source} alone (no database, no rerun).", "", "## Progress", ""]
     out += render_progress(rep) + ["", "## Table 1, side by side with the paper", ""]
@@ -757,7 +778,8 @@ def render_page(
     out += render_ranks(rep) + ["", "## Disagreements, explained or open", ""]
     out += render_disagreements(rep) + ["", "## Seed spread", ""]
     out += render_spread(rep) + ["", "## End tests", ""]
-    out += render_end_tests(rep) + ["", "## The learned LQR gains", ""]
+    out += render_end_tests(rep) + ["", "## The end from the learning episodes", ""]
+    out += _render_learning_end(learning_end) + ["", "## The learned LQR gains", ""]
     out += _render_gains(gains) + ["", "## Learning curves (Figure 3)", ""]
     if curve_figures:
         for env, link in curve_figures.items():
