@@ -1,17 +1,19 @@
-"""End performance read two ways: from a run's greedy test episodes, or from its learning episodes.
+"""Table 1 read from a run's learning episodes as well as from its greedy test episodes.
 
 The paper: "the end performance is the mean of the cumulative episode reward over the last 10% of the
 episodes of each run". decisions.md reads the test episodes (Table 1's reading, ``stats.end_performance``
 of a run's tests: 10 of a pendulum run's 91); the learning episodes, with their exploration, are ten times
-as many (91 of 910). Fewer episodes average less of each episode's own noise away, so the two readings can
-agree in their mean and differ in how widely the seeds scatter. Since the learner keeps each learning
-episode's return in its run's diagnostics (``learning_returns``), both readings come from one run.
+as many (91 of 910). Since ebfda45 the learner keeps each learning episode's return and length in its
+run's diagnostics (``learning_returns``, ``learning_episode_steps``), so both readings come from one run.
+(docs/end-episodes.md measured it: the paper's end cells are the tests'.)
 
-Per run (:func:`run_end_readings`) and reading: the end value, the number of episodes it averages, and
-the part of the seeds' scatter that those episodes' own noise explains (the within-run SD of the averaged
-episodes over sqrt(k): the seed SD one would see if every seed had the same policy). Per cell
-(:func:`cell_end_readings`): mean, 95 % CI and seed SD of the end values against the published cell, its
-seed SD (recovered from its CI), ``compare``'s cell rule and the one-sided F test of a wider spread.
+End, per run (:func:`run_end_readings`) and reading: the end value, the number of episodes it averages,
+and their noise (the within-run SD of the averaged episodes over sqrt(k): the seed SD seeds with one
+policy would show). Per cell (:func:`cell_end_readings`): mean, 95 % CI and seed SD against the published
+cell, its seed SD (recovered from its CI), ``compare``'s cell rule and the one-sided F test of a wider
+spread. :func:`seed_effects`: whether a cell's seeds differ beyond that noise (one-way analysis of
+variance). Rise and end with Table 1's own code: :func:`learning_episode_frame` gives the learning
+episodes the shape of test episodes, and :func:`table_both_ways` reads a run's cells both ways.
 
 All pure.
 """
