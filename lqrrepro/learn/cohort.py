@@ -171,7 +171,7 @@ def train_cohort(
         next_obs = task.observe(result.next_state)
         next_feat = _features(task, next_obs, device)
         state.env_state = np.where(active[:, None], result.next_state, state.env_state)
-        state.ep_return += np.where(active, result.reward, 0.0)
+        np.add(state.ep_return, result.reward, out=state.ep_return, where=active)  # in place, no new array
         state.ep_step += active
         state.learning_steps += active
         # a timeout or the flyer's exit ends the episode but is not absorbing: the target bootstraps
