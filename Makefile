@@ -167,7 +167,8 @@ ld-rules-page: setup
 # $(1) database, $(2) export, $(3) the selection (queue/sensitivity options), $(4) KEY=VALUE, $(5) checkpoints
 define grid_study
 	$(BIN)/lqrrepro --db $(1) queue --recipe paper $(3) --seeds 0-2 --grid $(4)
-	nice -n 19 $(BIN)/lqrrepro --db $(1) work -j $(STUDY_JOBS) --cohort 3 --checkpoint-dir $(5)
+	nice -n 19 $(BIN)/lqrrepro --db $(1) work -j $(STUDY_JOBS) --cohort 3 --checkpoint-dir $(5) \
+	  $(if $(HOURS),--for $(HOURS)h)
 	$(BIN)/lqrrepro --db $(1) export --traces last $(2)
 	$(call export_provenance,$(2),paper)
 endef
@@ -180,6 +181,8 @@ define grid_study_tables
 	  rc=$$?; rm -rf $$d; exit $$rc
 endef
 STUDY_JOBS ?= 1
+# HOURS=2.5 bounds a study's work as the campaign's (`work --for`): what is cut resumes from its checkpoints
+# at the next `make <study>` in the same checkout, since its database and checkpoints stay there.
 
 # The DQN reward scale: the paper's table gives 0.1 on the pendulum and decisions.md applies it to both
 # algorithms; GRL's DQN at c883b9e6 applies none (grl-facts.md 3.1). DQN and DQN-LQR-A with the scale at 1.
@@ -217,6 +220,26 @@ dqn-slot-tables: setup
 dqn-slot-page: setup
 	$(BIN)/python bench/fill_page.py docs/dqn-abstract-slot.md dqn-slot-tables -- $(MAKE) -s dqn-slot-tables
 
+
+# The cart-pole's discount (issue 21, item 5: cart-pole DQN's rise, 3x faster than published). The paper's
+# table gives gamma 0.97 on the cart-pole and decisions.md follows it; GRL's only cart-pole network config,
+# cfg/cart_pole/replay_ddpg_tensorflow_sincos.yaml, has 0.99 (grl-facts.md, "gamma"), and GRL ships no DQN
+# cart-pole config at all. DQN at 0.99, seeds 0-2: about an hour of one core, more beside the campaign.
+# Page: docs/cartpole-gamma.md.
+CG_DB ?= sqlite:///cartpole-gamma.db
+CG_DIR := results/cartpole-gamma
+CG_KEY := cartpole.protocol.gamma
+CG_SELECT := --variant DQN --env cartpole
+
+.PHONY: cartpole-gamma cartpole-gamma-tables cartpole-gamma-page
+cartpole-gamma: setup
+	$(call grid_study,$(CG_DB),$(CG_DIR),$(CG_SELECT),$(CG_KEY)=0.99,cartpole-gamma-checkpoints)
+
+cartpole-gamma-tables: setup
+	$(call grid_study_tables,$(CG_DIR),$(CG_SELECT),$(CG_KEY))
+
+cartpole-gamma-page: setup
+	$(BIN)/python bench/fill_page.py docs/cartpole-gamma.md cartpole-gamma-tables -- $(MAKE) -s cartpole-gamma-tables
 
 # The end performance read from the learning episodes (issue 21, item 5: the seed spread). The paper's
 # "mean of the cumulative episode reward over the last 10% of the episodes" may mean all episodes (91 per
