@@ -58,7 +58,8 @@ def test_acrobot_table_is_the_committed_study_or_says_it_has_not_run() -> None:
     "page, block, export, target",
     [("dqn-reward-scale.md", "dqn-scale-tables", "dqn-reward-scale", "dqn-scale-tables"),
      ("dqn-abstract-slot.md", "dqn-slot-tables", "dqn-abstract-slot", "dqn-slot-tables"),
-     ("end-episodes.md", "end-episodes-tables", "end-episodes", "end-episodes-tables")],
+     ("end-episodes.md", "end-episodes-tables", "end-episodes", "end-episodes-tables"),
+     ("cartpole-gamma.md", "cartpole-gamma-tables", "cartpole-gamma", "cartpole-gamma-tables")],
 )  # fmt: skip
 def test_grid_study_tables_are_the_committed_exports_or_say_the_study_has_not_run(
     page: str, block: str, export: str, target: str
