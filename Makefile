@@ -221,25 +221,41 @@ dqn-slot-page: setup
 	$(BIN)/python bench/fill_page.py docs/dqn-abstract-slot.md dqn-slot-tables -- $(MAKE) -s dqn-slot-tables
 
 
-# The cart-pole's discount (issue 21, item 5: cart-pole DQN's rise, 3x faster than published). The paper's
-# table gives gamma 0.97 on the cart-pole and decisions.md follows it; GRL's only cart-pole network config,
-# cfg/cart_pole/replay_ddpg_tensorflow_sincos.yaml, has 0.99 (grl-facts.md, "gamma"), and GRL ships no DQN
-# cart-pole config at all. DQN at 0.99, seeds 0-2: about an hour of one core, more beside the campaign.
-# Page: docs/cartpole-gamma.md.
+# The discount where the paper's table and GRL's shipped configs differ (issue 21, item 5). The table gives
+# gamma 0.99 / 0.97 / 0.99 and decisions.md follows it. GRL's only cart-pole network config,
+# cfg/cart_pole/replay_ddpg_tensorflow_sincos.yaml, has 0.99 (grl-facts.md, "gamma"; no DQN cart-pole config
+# exists): plain DQN at 0.99 on the cart-pole, whose rise is 3x faster than published (cartpole-gamma).
+# GRL's pendulum DQN config, cfg/pendulum/replay_q_tensorflow_sincos.yaml, has 0.97: plain DQN at 0.97 on
+# the pendulum, whose end tests scatter wider than the paper's (pendulum-gamma). Seeds 0-2 each; about an
+# hour and 25 min of one core, more beside the campaign. Page: docs/discount.md.
 CG_DB ?= sqlite:///cartpole-gamma.db
 CG_DIR := results/cartpole-gamma
 CG_KEY := cartpole.protocol.gamma
 CG_SELECT := --variant DQN --env cartpole
+PG_DB ?= sqlite:///pendulum-gamma.db
+PG_DIR := results/pendulum-gamma
+PG_KEY := pendulum.protocol.gamma
+PG_SELECT := --variant DQN --env pendulum
 
-.PHONY: cartpole-gamma cartpole-gamma-tables cartpole-gamma-page
+.PHONY: cartpole-gamma cartpole-gamma-tables pendulum-gamma pendulum-gamma-tables discount-page
 cartpole-gamma: setup
 	$(call grid_study,$(CG_DB),$(CG_DIR),$(CG_SELECT),$(CG_KEY)=0.99,cartpole-gamma-checkpoints)
 
 cartpole-gamma-tables: setup
 	$(call grid_study_tables,$(CG_DIR),$(CG_SELECT),$(CG_KEY))
 
-cartpole-gamma-page: setup
-	$(BIN)/python bench/fill_page.py docs/cartpole-gamma.md cartpole-gamma-tables -- $(MAKE) -s cartpole-gamma-tables
+pendulum-gamma: setup
+	$(call grid_study,$(PG_DB),$(PG_DIR),$(PG_SELECT),$(PG_KEY)=0.97,pendulum-gamma-checkpoints)
+
+pendulum-gamma-tables: setup
+	$(call grid_study_tables,$(PG_DIR),$(PG_SELECT),$(PG_KEY))
+
+# a block whose study has no export yet keeps its "Not yet run" line
+discount-page: setup
+	if [ -f $(CG_DIR)/manifest.json ]; then $(BIN)/python bench/fill_page.py docs/discount.md \
+	  cartpole-gamma-tables -- $(MAKE) -s cartpole-gamma-tables; fi
+	if [ -f $(PG_DIR)/manifest.json ]; then $(BIN)/python bench/fill_page.py docs/discount.md \
+	  pendulum-gamma-tables -- $(MAKE) -s pendulum-gamma-tables; fi
 
 # The end performance read from the learning episodes (issue 21, item 5: the seed spread). The paper's
 # "mean of the cumulative episode reward over the last 10% of the episodes" may mean all episodes (91 per

@@ -55,14 +55,15 @@ def test_acrobot_table_is_the_committed_study_or_says_it_has_not_run() -> None:
 
 
 @pytest.mark.parametrize(
-    "page, block, export, target",
-    [("dqn-reward-scale.md", "dqn-scale-tables", "dqn-reward-scale", "dqn-scale-tables"),
-     ("dqn-abstract-slot.md", "dqn-slot-tables", "dqn-abstract-slot", "dqn-slot-tables"),
-     ("end-episodes.md", "end-episodes-tables", "end-episodes", "end-episodes-tables"),
-     ("cartpole-gamma.md", "cartpole-gamma-tables", "cartpole-gamma", "cartpole-gamma-tables")],
+    "page, block, export, target, page_target",
+    [("dqn-reward-scale.md", "dqn-scale-tables", "dqn-reward-scale", "dqn-scale-tables", "dqn-scale-page"),
+     ("dqn-abstract-slot.md", "dqn-slot-tables", "dqn-abstract-slot", "dqn-slot-tables", "dqn-slot-page"),
+     ("end-episodes.md", "end-episodes-tables", "end-episodes", "end-episodes-tables", "end-episodes-page"),
+     ("discount.md", "cartpole-gamma-tables", "cartpole-gamma", "cartpole-gamma-tables", "discount-page"),
+     ("discount.md", "pendulum-gamma-tables", "pendulum-gamma", "pendulum-gamma-tables", "discount-page")],
 )  # fmt: skip
 def test_grid_study_tables_are_the_committed_exports_or_say_the_study_has_not_run(
-    page: str, block: str, export: str, target: str
+    page: str, block: str, export: str, target: str, page_target: str
 ) -> None:
     text = _block(page, block)
     if not (ROOT / "results" / export / "manifest.json").exists():
@@ -70,7 +71,7 @@ def test_grid_study_tables_are_the_committed_exports_or_say_the_study_has_not_ru
         return
     printed = _run("make", "-s", target)
     assert printed == text, (
-        f"docs/{page} is not what results/{export}/ and the campaign's export give: make {target[:-7]}-page"
+        f"docs/{page} is not what results/{export}/ and the campaign's export give: make {page_target}"
     )
 
 
