@@ -191,6 +191,12 @@ RS_DB ?= sqlite:///dqn-reward-scale.db
 RS_DIR := results/dqn-reward-scale
 RS_KEY := pendulum.protocol.reward_scale
 RS_SELECT := --variant DQN --variant DQN-LQR-A --env pendulum
+# the same question on the cart-pole, where plain DQN rises 3x sooner than published: a DQN-only setting
+# (DDPG's scale is GRL's too) moves DQN's rise and not DDPG's, as a threshold cannot. About an hour of one core.
+RSC_DB ?= sqlite:///dqn-reward-scale-cartpole.db
+RSC_DIR := results/dqn-reward-scale-cartpole
+RSC_KEY := cartpole.protocol.reward_scale
+RSC_SELECT := --variant DQN --env cartpole
 
 # The abstract option's action slot: decisions.md's neutral constant against GRL's split discretizer, which
 # puts LQR(s) there (embedding.abstract_action_slot). DQN-LQR-A and DQN-LQR-A-LD with "lqr". About an hour
@@ -201,15 +207,24 @@ AS_DIR := results/dqn-abstract-slot
 AS_KEY := embedding.abstract_action_slot
 AS_SELECT := --variant DQN-LQR-A --variant DQN-LQR-A-LD --env pendulum
 
-.PHONY: dqn-scale dqn-scale-tables dqn-scale-page dqn-slot dqn-slot-tables dqn-slot-page
+.PHONY: dqn-scale dqn-scale-tables dqn-scale-cartpole dqn-scale-cartpole-tables dqn-scale-page dqn-slot dqn-slot-tables dqn-slot-page
 dqn-scale: setup
 	$(call grid_study,$(RS_DB),$(RS_DIR),$(RS_SELECT),$(RS_KEY)=1.0,dqn-scale-checkpoints)
 
 dqn-scale-tables: setup
 	$(call grid_study_tables,$(RS_DIR),$(RS_SELECT),$(RS_KEY))
 
+dqn-scale-cartpole: setup
+	$(call grid_study,$(RSC_DB),$(RSC_DIR),$(RSC_SELECT),$(RSC_KEY)=1.0,dqn-scale-cartpole-checkpoints)
+
+dqn-scale-cartpole-tables: setup
+	$(call grid_study_tables,$(RSC_DIR),$(RSC_SELECT),$(RSC_KEY))
+
+# a block whose study has no export yet keeps its "Not yet run" line
 dqn-scale-page: setup
 	$(BIN)/python bench/fill_page.py docs/dqn-reward-scale.md dqn-scale-tables -- $(MAKE) -s dqn-scale-tables
+	if [ -f $(RSC_DIR)/manifest.json ]; then $(BIN)/python bench/fill_page.py docs/dqn-reward-scale.md \
+	  dqn-scale-cartpole-tables -- $(MAKE) -s dqn-scale-cartpole-tables; fi
 
 dqn-slot: setup
 	$(call grid_study,$(AS_DB),$(AS_DIR),$(AS_SELECT),$(AS_KEY)=lqr,dqn-slot-checkpoints)

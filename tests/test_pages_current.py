@@ -57,6 +57,8 @@ def test_acrobot_table_is_the_committed_study_or_says_it_has_not_run() -> None:
 @pytest.mark.parametrize(
     "page, block, export, target, page_target",
     [("dqn-reward-scale.md", "dqn-scale-tables", "dqn-reward-scale", "dqn-scale-tables", "dqn-scale-page"),
+     ("dqn-reward-scale.md", "dqn-scale-cartpole-tables", "dqn-reward-scale-cartpole",
+      "dqn-scale-cartpole-tables", "dqn-scale-page"),
      ("dqn-abstract-slot.md", "dqn-slot-tables", "dqn-abstract-slot", "dqn-slot-tables", "dqn-slot-page"),
      ("end-episodes.md", "end-episodes-tables", "end-episodes", "end-episodes-tables", "end-episodes-page"),
      ("discount.md", "cartpole-gamma-tables", "cartpole-gamma", "cartpole-gamma-tables", "discount-page"),
