@@ -21,7 +21,7 @@ from lqrrepro.analysis.reproduction import (
     reproduction,
     seed_spread,
 )
-from lqrrepro.analysis.stats import AnalysisError, holm_adjusted, welch_p
+from lqrrepro.analysis.stats import AnalysisError, holm_adjusted, lag1_autocorrelation, welch_p
 from lqrrepro.analysis.table import table_spec
 from lqrrepro.recipe import load_recipe
 
@@ -169,7 +169,16 @@ def test_end_tests_pool_each_runs_last_tenth_and_show_a_tail_the_mean_hides(spec
     line = next(ln for ln in section.splitlines() if ln.startswith("| pendulum swing-up | DQN |"))
     head = f"| pendulum swing-up | DQN | 3 | 18 | {tail.mean():.4g} | {np.median(tail):.4g} |"
     assert line.startswith(head)
-    assert "-5000 to" in line and line.endswith(f"| -900 | {100 * np.mean(tail >= -900.0):.0f} % |")
+    lag1 = np.mean([lag1_autocorrelation(r.sort_values("test_index")["return"].to_numpy()[30:])
+                    for _, r in dqn.groupby("run_id")])  # fmt: skip
+    assert (
+        row["late_lag1"] == pytest.approx(lag1) and row["late_lag1"] < 0.9
+    )  # a lone failure breaks the line
+    line_cell = end_tests(eps, pub).set_index(["variant", "env"]).loc[("DQN-LQR", "pendulum")]
+    assert line_cell["late_lag1"] == pytest.approx(1.0)  # a rising line: each test follows the last
+    assert "-5000 to" in line and line.endswith(
+        f"| -900 | {100 * np.mean(tail >= -900.0):.0f} % | {lag1:.2f} |"
+    )
 
 
 GOOD = 'variant = "DQN"\nenv = "cartpole"\nmetric = "rise"\nstatus = "open"\nsuspect = "s"\nevidence = "#e"\n'

@@ -19,6 +19,7 @@ from lqrrepro.analysis.stats import (
     censored_rise_values,
     end_count,
     end_performance,
+    lag1_autocorrelation,
     mean_ci,
     published_cells,
     rank_permutation_p,
@@ -359,3 +360,17 @@ def test_a_published_ci_gives_back_the_seeds_sd_and_the_f_test_reads_it() -> Non
     assert wider_spread_p(9.0, 5, 3.0, 20) < 1e-3
     assert wider_spread_p(9.0, 5, 3.0, 20) < wider_spread_p(6.0, 5, 3.0, 20)
     assert math.isnan(wider_spread_p(9.0, 1, 3.0, 20)) and math.isnan(wider_spread_p(9.0, 5, 0.0, 20))
+
+
+def test_lag1_autocorrelation_tells_single_failures_from_a_failing_stretch() -> None:
+    rng = np.random.default_rng(0)
+    fresh = rng.normal(-800.0, 50.0, 2000)  # every test a fresh draw
+    assert abs(lag1_autocorrelation(fresh)) < 0.1
+    stretch = np.r_[np.full(20, -720.0), np.full(10, -1100.0), np.full(20, -720.0)]  # one failing stretch
+    assert lag1_autocorrelation(stretch) > 0.8  # 2 of its 49 pairs straddle an edge
+    single = np.full(50, -720.0)
+    single[[7, 23, 41]] = -1100.0  # three lone failures
+    assert lag1_autocorrelation(single) < 0.0
+    assert lag1_autocorrelation(np.array([-1.0, 2.0, -1.0, 2.0])) == pytest.approx(-1.0)
+    assert math.isnan(lag1_autocorrelation(np.full(10, -720.0)))  # no variation: undefined
+    assert math.isnan(lag1_autocorrelation(np.array([1.0, 2.0])))  # too short

@@ -44,6 +44,7 @@ from lqrrepro.analysis.stats import (
     end_count,
     family,
     holm_adjusted,
+    lag1_autocorrelation,
     run_summaries,
     sd_from_half_width,
     variant_order,
@@ -326,32 +327,41 @@ def render_spread(rep: Reproduction) -> list[str]:
 
 
 END_TEST_COLUMNS = ("variant", "env", "runs", "tests", "mean", "median", "worst", "best", "paper_mean",
-                    "share_at_paper")  # fmt: skip
+                    "share_at_paper", "late_lag1")  # fmt: skip
+LATE_FRACTION = 0.5
+"the share of a run's tests, its last, whose lag-1 autocorrelation says whether late failures come alone"
 
 
 def end_tests(
-    episodes: pd.DataFrame, published: pd.DataFrame, fraction: float = END_FRACTION
+    episodes: pd.DataFrame,
+    published: pd.DataFrame,
+    fraction: float = END_FRACTION,
+    late_fraction: float = LATE_FRACTION,
 ) -> pd.DataFrame:
     """Per (variant, env) with runs and a published end cell: the test episodes behind its end
     performance, each run's last ``end_count`` (Table 1's reading, ``stats.end_performance``), pooled over
     its seeds. ``mean`` is the cell's end performance when every run has as many tests; ``median``,
     ``worst`` and ``best`` are of the pooled tests, ``share_at_paper`` the share of them at or above the
-    paper's cell mean. In the paper's order."""
+    paper's cell mean. ``late_lag1`` is the mean over the runs of the lag-1 autocorrelation of each run's
+    last ``late_fraction`` of tests (``stats.lag1_autocorrelation``; NaN where no run has one): near 0 when
+    a failed greedy test is followed by a good one, so that the network moved between two tests rather
+    than settling into a failing policy. In the paper's order."""
     paper = published[published["metric"] == "end"].set_index(["variant", "env"])["mean"]
     rows = []
     if len(episodes):
         for (variant, env), g in episodes.groupby(["variant", "env"], sort=False):
             if (variant, env) not in paper.index:
                 continue
-            tail = [
-                r["return"].to_numpy()[-end_count(len(r), fraction) :]
-                for _, r in g.sort_values("test_index").groupby("run_id", sort=True)
-            ]
+            by_run = g.sort_values("test_index").groupby("run_id", sort=True)
+            runs = [r["return"].to_numpy() for _, r in by_run]
+            tail = [x[-end_count(x.size, fraction) :] for x in runs]
+            late = [lag1_autocorrelation(x[-end_count(x.size, late_fraction) :]) for x in runs]
             pooled = pd.Series([x for t in tail for x in t], dtype=float)
             p = float(paper[(variant, env)])
             rows.append([variant, env, len(tail), len(pooled), float(pooled.mean()),
                          float(pooled.median()), float(pooled.min()), float(pooled.max()), p,
-                         float((pooled >= p).mean())])  # fmt: skip
+                         float((pooled >= p).mean()),
+                         float(np.nanmean(late)) if np.isfinite(late).any() else float("nan")])  # fmt: skip
     rows.sort(key=lambda r: (env_order(r[1]), variant_order(r[0])))
     return pd.DataFrame(rows, columns=list(END_TEST_COLUMNS))
 
@@ -362,17 +372,22 @@ def render_end_tests(rep: Reproduction) -> list[str]:
         return [f"No runs are in yet ({NOT_RUN})."]
     rows = [
         [_title(r.env), r.variant, str(r.runs), str(r.tests), f"{r.mean:.4g}", f"{r.median:.4g}",
-         f"{r.worst:.4g} to {r.best:.4g}", f"{r.paper_mean:.4g}", f"{100 * r.share_at_paper:.0f} %"]
+         f"{r.worst:.4g} to {r.best:.4g}", f"{r.paper_mean:.4g}", f"{100 * r.share_at_paper:.0f} %",
+         _num(r.late_lag1)]
         for r in rep.end.itertuples()
     ]  # fmt: skip
     head = ["task", "variant", "runs", "end tests", "mean", "median", "range", "paper's mean",
-            "at or above the paper's mean"]  # fmt: skip
-    return _table(head, rows, "ll" + "r" * 7) + [
+            "at or above the paper's mean", "late tests' lag-1 r"]  # fmt: skip
+    return _table(head, rows, "ll" + "r" * 8) + [
         "",
         "A run's end performance is the mean of its last 10 % of test episodes (10 of 91 on the pendulum and "
         "the cart-pole); here those tests are pooled over the cell's seeds. Where the median lies near the "
         "paper's mean and the mean below it, the gap is carried by a few failed greedy tests, not by every "
-        "test: the seed spread above, at the level of single episodes.",
+        "test: the seed spread above, at the level of single episodes. The last column is the lag-1 "
+        f"autocorrelation of each run's last {100 * LATE_FRACTION:.0f} % of tests (its mean over the cell's "
+        "runs): near 0, a failed test is followed by a good one as often as after a good one, so the late "
+        "policy fails in single tests between which the network moved, not in stretches of a failing "
+        "policy.",
     ]
 
 

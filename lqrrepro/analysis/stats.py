@@ -330,6 +330,25 @@ def end_performance(returns: np.ndarray, fraction: float = END_FRACTION, last: i
     return float(r[-(end_count(r.size, fraction) if last is None else last) :].mean())
 
 
+def lag1_autocorrelation(values: np.ndarray) -> float:
+    """Pearson's r of consecutive values, x[t] against x[t + 1]: near 0 when each value is a fresh draw
+    (a greedy test that fails once and not again), near 1 when they drift slowly (a policy that fails for
+    a stretch of tests). NaN with fewer than 3 values or with no variation on either side.
+
+    >>> lag1_autocorrelation(np.array([0.0, 1.0, 2.0, 3.0, 4.0]))
+    1.0
+    >>> lag1_autocorrelation(np.array([0.0, 1.0, 0.0, 1.0, 0.0]))
+    -1.0
+    """
+    x = np.asarray(values, dtype=float)
+    if x.size < 3:
+        return math.nan
+    a, b = x[:-1], x[1:]
+    if np.ptp(a) == 0.0 or np.ptp(b) == 0.0:
+        return math.nan
+    return float(np.corrcoef(a, b)[0, 1])
+
+
 # --------------------------------------------------------------------------------------------
 # Over seeds.
 # --------------------------------------------------------------------------------------------
