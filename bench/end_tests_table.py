@@ -5,9 +5,10 @@
 
 For every finished run of the recipe and of its grid over KEY (``sensitivity``'s selection,
 ``grid_membership``): per value of KEY, variant and task, each run's last tenth of test episodes pooled
-over its seeds, their mean (the cell's end performance), median, range and the share at or above the
-paper's cell mean. A cell whose seeds scatter because a few greedy tests fail shows a median near the
-paper and a mean below it.
+over its seeds, their mean (the cell's end performance), median, range, the share at or above the
+paper's cell mean, and the lag-1 autocorrelation of each run's late tests (``end_tests``'s
+``late_lag1``). A cell whose seeds scatter because a few greedy tests fail shows a median near the paper
+and a mean below it.
 """
 
 from __future__ import annotations
@@ -48,12 +49,13 @@ def main(argv: list[str] | None = None) -> None:
         cells = end_tests(episodes[episodes["run_id"].isin(run_ids)], published)
         rows += [[value, *r] for r in cells.itertuples(index=False)]
     head = ["value", "variant", "task", "runs", "end tests", "mean", "median", "range", "paper's mean",
-            "at or above the paper's mean"]  # fmt: skip
+            "at or above the paper's mean", "late tests' lag-1 r"]  # fmt: skip
     print("| " + " | ".join(head) + " |")
     print("|---|---|---|" + "---:|" * (len(head) - 3))
-    for v, variant, env, n_runs, tests, mean, median, worst, best, paper, share in rows:
+    for v, variant, env, n_runs, tests, mean, median, worst, best, paper, share, lag1 in rows:
         print(f"| {v} | {variant} | {env} | {n_runs} | {tests} | {mean:.4g} | {median:.4g} | "
-              f"{worst:.4g} to {best:.4g} | {paper:.4g} | {100 * share:.0f} % |")  # fmt: skip
+              f"{worst:.4g} to {best:.4g} | {paper:.4g} | {100 * share:.0f} % | "
+              f"{'-' if lag1 != lag1 else f'{lag1:.2f}'} |")  # fmt: skip
 
 
 def _points(runs: pd.DataFrame, recipe, keys: tuple[str, ...]) -> list[tuple[list[int], str]]:  # noqa: ANN001
