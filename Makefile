@@ -162,8 +162,8 @@ ld-rules-page: setup
 
 # Grid studies beside the Table 1 campaign (issue 21, item 5): one grid point of the paper recipe on some of
 # its cells, seeds 0-2, at full length; the recipe's own point is the campaign's runs (same run keys). The
-# export holds the new runs only; the tables read it and the campaign's export, imported together into a
-# scratch database (no rerun): `sensitivity --seeds 0-2` and each cell's pooled end tests.
+# export holds the new runs only; the tables read it and the campaign's export as one (`--from-export`
+# twice; no database, no rerun): `sensitivity --seeds 0-2` and each cell's pooled end tests.
 # $(1) database, $(2) export, $(3) the selection (queue/sensitivity options), $(4) KEY=VALUE, $(5) checkpoints
 define grid_study
 	$(BIN)/lqrrepro --db $(1) queue --recipe paper $(3) --seeds 0-2 --grid $(4)
@@ -174,11 +174,10 @@ define grid_study
 endef
 # $(1) export, $(2) the selection, $(3) KEY
 define grid_study_tables
-	@d=$$(mktemp -d) && $(BIN)/lqrrepro --db sqlite:///$$d/s.db import $(CAMPAIGN_EXPORT) > /dev/null && \
-	  $(BIN)/lqrrepro --db sqlite:///$$d/s.db import $(1) > /dev/null && \
-	  $(BIN)/lqrrepro --db sqlite:///$$d/s.db sensitivity --recipe paper $(2) --seeds 0-2 --key $(3) && \
-	  echo && $(BIN)/python bench/end_tests_table.py sqlite:///$$d/s.db $(3) $(2) --seeds 0-2; \
-	  rc=$$?; rm -rf $$d; exit $$rc
+	@$(BIN)/lqrrepro sensitivity --from-export $(CAMPAIGN_EXPORT) --from-export $(1) --recipe paper $(2) \
+	  --seeds 0-2 --key $(3)
+	@echo; $(BIN)/python bench/end_tests_table.py $(3) --from-export $(CAMPAIGN_EXPORT) --from-export $(1) \
+	  $(2) --seeds 0-2
 endef
 STUDY_JOBS ?= 1
 # HOURS=2.5 bounds a study's work as the campaign's (`work --for`): what is cut resumes from its checkpoints

@@ -1,7 +1,9 @@
 """Print the end tests of each grid point of a study (lqrrepro.analysis.reproduction.end_tests), for a page.
 
-    python bench/end_tests_table.py sqlite:///study.db pendulum.protocol.reward_scale [--recipe paper] \
+    python bench/end_tests_table.py pendulum.protocol.reward_scale --db sqlite:///study.db [--recipe paper] \
         [--variant DQN ...] [--env pendulum ...] [--seeds 0-2]
+    python bench/end_tests_table.py pendulum.protocol.reward_scale --from-export results/paper-seeds0-4 \
+        --from-export results/dqn-reward-scale --variant DQN --env pendulum --seeds 0-2
 
 For every finished run of the recipe and of its grid over KEY (``sensitivity``'s selection,
 ``grid_membership``): per value of KEY, variant and task, each run's last tenth of test episodes pooled
@@ -14,6 +16,7 @@ and a mean below it.
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 import pandas as pd
 
@@ -28,8 +31,15 @@ from lqrrepro.store.sweep import parse_seeds
 
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("url", help="the study's database, e.g. sqlite:///study.db")
     ap.add_argument("key", help="the grid key, e.g. pendulum.protocol.reward_scale")
+    where_from = ap.add_mutually_exclusive_group(required=True)
+    where_from.add_argument("--db", help="the study's database, e.g. sqlite:///study.db")
+    where_from.add_argument(
+        "--from-export",
+        action="append",
+        type=Path,
+        help="an export directory (repeatable: read as one, as the commands' option)",
+    )
     ap.add_argument("--recipe", default="paper")
     ap.add_argument("--variant", action="append", help="only this variant (repeatable)")
     ap.add_argument("--env", action="append", help="only this task (repeatable)")
@@ -37,7 +47,7 @@ def main(argv: list[str] | None = None) -> None:
     args = ap.parse_args(argv)
     recipe = load_recipe(args.recipe)
     keys = check_keys(recipe, args.key)
-    source = open_results(args.url)
+    source = open_results(args.db, args.from_export)
     where = {"recipe": recipe.name, "states": ("done",), "variants": args.variant, "envs": args.env}
     runs = grid_membership(source.runs_frame(**where), recipe)
     if args.seeds:

@@ -140,6 +140,74 @@ def test_from_export_of_a_directory_that_is_not_an_export_is_a_one_line_error(tm
     assert result.stderr.count("\n") == 1
 
 
+class GridStudy:
+    """A grid study beside the sweep, as the Makefile's are made: its own database, into which the sweep's
+    export was imported, DDPG at one more actor learning rate, exported (so it holds the sweep's runs too);
+    and both exports imported in that order into a fresh database."""
+
+    KEY = "ddpg.actor_learning_rate"
+
+    def __init__(self, root: Path, sweep: Sweep) -> None:
+        self.sweep = sweep
+        db = f"sqlite:///{root / 'study.db'}"
+        self.export = root / "study-export"
+        self.imported = f"sqlite:///{root / 'both.db'}"
+        _cli("--db", db, "import", str(sweep.export))
+        _cli("--db", db, "queue", "--recipe", "smoke", "--variant", "DDPG", "--env", "pendulum",
+             "--grid", f"{self.KEY}=0.001")  # fmt: skip
+        _cli("--db", db, "work", "-j", "1", "--checkpoint-dir", str(root / "ckpt"))
+        _cli("--db", db, "export", str(self.export))
+        _cli("--db", self.imported, "import", str(sweep.export))
+        _cli("--db", self.imported, "import", str(self.export))
+
+    def both(self, *args: str) -> tuple[str, str]:
+        """``args`` on the database both were imported into, and from the two exports read as one."""
+        return _cli("--db", self.imported, *args), _cli(
+            *args, "--from-export", str(self.sweep.export), "--from-export", str(self.export)
+        )
+
+
+@pytest.fixture(scope="module")
+def grid_study(sweep: Sweep, tmp_path_factory: pytest.TempPathFactory) -> GridStudy:
+    return GridStudy(tmp_path_factory.mktemp("study"), sweep)
+
+
+def test_two_exports_read_as_one_print_what_the_database_they_were_imported_into_prints(
+    grid_study: GridStudy,
+) -> None:
+    imported, exported = grid_study.both("sensitivity", "--recipe", "smoke", "--key", GridStudy.KEY)
+    assert exported == imported
+    assert "0.001" in exported  # the study's grid point is read, beside the recipe's own runs
+    imported, exported = grid_study.both("table", *SMOKE, "--format", "csv")
+    assert exported == imported
+    # the sweep's runs, in both exports, count once: the table is the sweep's own
+    assert exported == sweep_table(grid_study.sweep)
+
+
+def sweep_table(sweep: Sweep) -> str:
+    return _cli("table", *SMOKE, "--format", "csv", "--from-export", str(sweep.export))
+
+
+def test_two_exports_with_the_same_run_done_with_other_returns_are_refused_in_one_line(
+    grid_study: GridStudy, tmp_path: Path
+) -> None:
+    import shutil
+
+    altered = tmp_path / "altered"
+    shutil.copytree(grid_study.export, altered)
+    lines = (altered / "test_episodes.csv").read_text().splitlines(keepends=True)
+    head = lines[0].rstrip("\n").split(",")
+    first = lines[1].rstrip("\n").split(",")  # a run of the sweep's (imported first), done in both
+    first[head.index("return")] = repr(float(first[head.index("return")]) + 1.0)
+    (altered / "test_episodes.csv").write_text("".join([lines[0], ",".join(first) + "\n", *lines[2:]]))
+    result = CliRunner().invoke(app, ["table", *SMOKE, "--from-export", str(grid_study.sweep.export),
+                                      "--from-export", str(altered)])  # fmt: skip
+    assert result.exit_code == 2, result.output
+    assert result.stderr.startswith(f"Error: --from-export {grid_study.sweep.export} and {altered}: run ")
+    assert "done in both with different test returns" in result.stderr
+    assert result.stderr.count("\n") == 1
+
+
 @pytest.mark.slow
 def test_flyer_state_and_path_figures_from_the_export_equal_the_imported_databases(tmp_path: Path) -> None:
     """The figures that read traces (traces.jsonl in the export): Figures 1 and the flight paths."""

@@ -26,8 +26,9 @@ def db_url(ctx: typer.Context) -> str:
     return obj.db_url if isinstance(obj, AppContext) else DEFAULT_DB
 
 
-def results(ctx: typer.Context, from_export: Path | None) -> Results:
-    """Where an analysis command reads runs: ``--from-export DIR`` when given, else the --db database."""
+def results(ctx: typer.Context, from_export: list[Path] | None) -> Results:
+    """Where an analysis command reads runs: the ``--from-export DIR`` directories when given (read as
+    one), else the --db database."""
     from lqrrepro.store.frames import open_results
 
     return open_results(db_url(ctx), from_export)

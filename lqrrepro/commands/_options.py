@@ -42,10 +42,11 @@ ThresholdOption = Annotated[
 ]
 
 FromExportOption = Annotated[
-    Path | None,
+    list[Path] | None,
     typer.Option(
         "--from-export",
-        help="read the runs from a directory that `lqrrepro export` wrote instead of --db",
+        help="read the runs from a directory that `lqrrepro export` wrote instead of --db (repeatable: "
+        "several exports read as one, e.g. a campaign's and a grid study's)",
     ),
 ]
 "shared by table, compare, figures and sensitivity: the same numbers as the database it was exported from"

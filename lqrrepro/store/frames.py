@@ -391,11 +391,12 @@ class DatabaseResults:
 
 
 class ExportResults:
-    """:class:`Results` of an export directory (:func:`read_export`; traces from ``traces.jsonl``)."""
+    """:class:`Results` of one export directory, or of several read as one (:func:`read_exports`; traces
+    from each one's ``traces.jsonl``)."""
 
-    def __init__(self, directory: Path) -> None:
-        self.directory = directory
-        self.runs, self.episodes = read_export(directory)
+    def __init__(self, directories: Path | Sequence[Path]) -> None:
+        self.directories = [directories] if isinstance(directories, Path) else list(directories)
+        self.runs, self.episodes = read_exports(self.directories)
 
     def runs_frame(self, **where: Any) -> pd.DataFrame:
         return _select(self.runs, **where)[list(RUN_FRAME_COLUMNS)]
@@ -418,14 +419,17 @@ class ExportResults:
 
     def traces(self, *, run_id: int | None = None, test_index: int | None = None, **where: Any
                ) -> pd.DataFrame:  # fmt: skip
-        """The stored traces of the selected runs (none when the export has no ``traces.jsonl``)."""
-        path = self.directory / export_files.TRACES
+        """The stored traces of the selected runs (none from an export without ``traces.jsonl``)."""
         runs = _select(self.runs, **where)
         if run_id is not None:
             runs = runs[runs["run_id"] == run_id]
-        by_key = {r.run_key: r for r in runs.itertuples(index=False)}
         rows = []
-        if path.is_file() and by_key:
+        for source, directory in enumerate(self.directories):
+            path = directory / export_files.TRACES
+            # a run read from an earlier export keeps that export's traces only
+            by_key = {r.run_key: r for r in runs[runs[_SOURCE] == source].itertuples(index=False)}
+            if not (path.is_file() and by_key):
+                continue
             with path.open() as f:
                 for i, line in enumerate(f, start=1):
                     try:
@@ -440,9 +444,59 @@ class ExportResults:
         return traces_long(rows)
 
 
-def open_results(url: str, export: Path | None = None) -> Results:
-    """The results a command reads: the export directory when given (``--from-export``), else the database."""
-    return DatabaseResults(url) if export is None else ExportResults(export)
+_SOURCE = "export_index"
+"the column of ExportResults' frames that says which of its directories a run was read from"
+
+
+def read_exports(directories: Sequence[Path]) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """``(runs, test episodes)`` of several exports read as one, as if imported in this order into one
+    database (``--from-export A --from-export B``): each export's ``run_id`` is shifted past the ids of
+    those before it (the first keeps its own, so one export reads exactly as :func:`read_export`), and
+    a run key in more than one export is read once: where it is done, from the first export that has it
+    done. Two exports that hold the same run done with different test returns are refused, as ``import``
+    refuses them (:class:`BadExport`, one line). Both frames carry the column ``export_index``."""
+    if not directories:
+        raise BadExport("--from-export: no directory given (give one that lqrrepro export wrote)")
+    all_runs, all_episodes, offset = [], [], 0
+    for source, directory in enumerate(directories):
+        runs, episodes = read_export(directory)
+        runs = runs.assign(run_id=runs["run_id"] + offset, **{_SOURCE: source})
+        episodes = episodes.assign(run_id=episodes["run_id"] + offset, **{_SOURCE: source})
+        offset = int(runs["run_id"].max()) if len(runs) else offset
+        all_runs.append(runs)
+        all_episodes.append(episodes)
+    if len(directories) == 1:
+        return all_runs[0], all_episodes[0]
+    runs = pd.concat(all_runs, ignore_index=True)
+    episodes = pd.concat(all_episodes, ignore_index=True)
+    done = runs["state"] == "done"
+    # per key: the first done copy, else the first copy
+    chosen = runs.assign(_not_done=~done).sort_values(["_not_done", _SOURCE], kind="stable")
+    chosen = chosen.drop_duplicates("run_key", keep="first").drop(columns="_not_done")
+    returns = episodes.set_index(["run_id", "test_index"])["return"]
+    for key, copies in runs[done & runs["run_key"].duplicated(keep=False)].groupby("run_key"):
+        (first_id, *other_ids), sources = list(copies["run_id"]), list(copies[_SOURCE])
+        first = returns.loc[first_id].to_numpy()
+        for other_id, other in zip(other_ids, sources[1:], strict=True):
+            theirs = returns.loc[other_id].to_numpy()
+            if not (len(first) == len(theirs) and (first == theirs).all()):
+                a, b = directories[sources[0]], directories[other]
+                raise BadExport(
+                    f"--from-export {a} and {b}: run {key} is done in both with different test returns "
+                    "(read them one at a time)"
+                )
+    keep = set(chosen["run_id"])
+    runs = chosen.sort_values("run_id", kind="stable").reset_index(drop=True)
+    episodes = episodes[episodes["run_id"].isin(keep)]
+    return runs, episodes.sort_values(["run_id", "test_index"], kind="stable").reset_index(drop=True)
+
+
+def open_results(url: str, exports: Path | Sequence[Path] | None = None) -> Results:
+    """The results a command reads: the export directories when given (``--from-export``, repeatable: read
+    as one), else the database."""
+    if isinstance(exports, Path):
+        exports = [exports]
+    return ExportResults(exports) if exports else DatabaseResults(url)
 
 
 def figure_frames(
