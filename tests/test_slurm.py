@@ -121,7 +121,7 @@ def _wait_for(what: str, predicate, timeout: float, job: str):  # noqa: ANN001, 
 
 def test_array_job_does_every_run_once_and_survives_the_warning_signal(pg_url: str, tmp_path: Path) -> None:
     need_slurm()
-    episodes = 30
+    episodes = 20  # long enough that the warning lands mid-run (tests at every episode), short for the suite
     r = cli(pg_url, "queue", "--recipe", "smoke", "--variant", "DQN", "--variant", "DQN-LQR", "--env",
             "pendulum", "--set", f"pendulum.protocol.learning_episodes={episodes}")  # fmt: skip
     assert r.exit_code == 0, r.output
