@@ -8,7 +8,8 @@ the run's ``recipe`` and ``state``. Pass ``states=("done",)`` to keep finished r
 :class:`ExportResults`), so ``table``, ``compare``, ``figures`` and ``sensitivity`` read a database
 (``--db``) or an export directory (``--from-export``) through the same calls. An export's frames are
 those of the database it was exported from: :func:`read_export` parses its CSVs exactly (every float
-round-trips) and orders them as the database does; ``run_id`` is the source database's.
+round-trips) and orders them as the database does; ``run_id`` is the source database's. Several exports
+read as one (``--from-export`` given more than once) are :func:`read_exports`.
 """
 
 from __future__ import annotations
@@ -473,13 +474,13 @@ def read_exports(directories: Sequence[Path]) -> tuple[pd.DataFrame, pd.DataFram
     # per key: the first done copy, else the first copy
     chosen = runs.assign(_not_done=~done).sort_values(["_not_done", _SOURCE], kind="stable")
     chosen = chosen.drop_duplicates("run_key", keep="first").drop(columns="_not_done")
-    returns = episodes.set_index(["run_id", "test_index"])["return"]
-    for key, copies in runs[done & runs["run_key"].duplicated(keep=False)].groupby("run_key"):
+    twice = runs[done & runs["run_key"].duplicated(keep=False)]
+    shared = episodes[episodes["run_id"].isin(twice["run_id"])]
+    returns = {run_id: list(g) for run_id, g in shared.groupby("run_id")["return"]}  # in test order
+    for key, copies in twice.groupby("run_key"):
         (first_id, *other_ids), sources = list(copies["run_id"]), list(copies[_SOURCE])
-        first = returns.loc[first_id].to_numpy()
         for other_id, other in zip(other_ids, sources[1:], strict=True):
-            theirs = returns.loc[other_id].to_numpy()
-            if not (len(first) == len(theirs) and (first == theirs).all()):
+            if returns.get(first_id, []) != returns.get(other_id, []):
                 a, b = directories[sources[0]], directories[other]
                 raise BadExport(
                     f"--from-export {a} and {b}: run {key} is done in both with different test returns "
