@@ -48,6 +48,8 @@ def sensitivity(
     lqrrepro sensitivity --recipe smoke --key ddpg.actor_learning_rate --format csv
     lqrrepro sensitivity --from-export results/sensitivity-ddpg \\
         --recipe results/sensitivity-ddpg/recipe.json --key ddpg.warmup_transitions
+    lqrrepro sensitivity --from-export results/paper-seeds0-4 --from-export results/cartpole-gamma \\
+        --variant DQN --env cartpole --seeds 0-2 --key cartpole.protocol.gamma
     """
     from lqrrepro.analysis.compare import read_published
     from lqrrepro.analysis.sensitivity import (
