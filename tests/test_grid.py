@@ -131,9 +131,9 @@ def test_run_keys_of_0_1_0_survive_the_new_fields() -> None:
 def test_cli_target_init_changes_the_ddpg_run_and_is_deterministic(tmp_path: Path) -> None:
     def last_return(*extra: str) -> float:
         out = tmp_path / f"r{len(list(tmp_path.iterdir()))}.jsonl"
-        _cli("run", "DDPG", "pendulum", "--seeds", "0", "--episodes", "11", "--quiet", "--out", str(out),
+        _cli("run", "DDPG", "pendulum", "--seeds", "0", "--episodes", "5", "--quiet", "--out", str(out),
              "--set", "ddpg.warmup_transitions=16", "--set", "pendulum.steps_per_episode=40",
-             *extra)  # fmt: skip
+             "--set", "protocol.test_interval=4", *extra)  # fmt: skip
         return max(read_jsonl_records(out).items())[1]["return"]
 
     grl = last_return()
