@@ -181,11 +181,7 @@ def test_two_exports_read_as_one_print_what_the_database_they_were_imported_into
     imported, exported = grid_study.both("table", *SMOKE, "--format", "csv")
     assert exported == imported
     # the sweep's runs, in both exports, count once: the table is the sweep's own
-    assert exported == sweep_table(grid_study.sweep)
-
-
-def sweep_table(sweep: Sweep) -> str:
-    return _cli("table", *SMOKE, "--format", "csv", "--from-export", str(sweep.export))
+    assert exported == _cli("table", *SMOKE, "--format", "csv", "--from-export", str(grid_study.sweep.export))
 
 
 def test_two_exports_with_the_same_run_done_with_other_returns_are_refused_in_one_line(
