@@ -197,6 +197,27 @@ RSC_DIR := results/dqn-reward-scale-cartpole
 RSC_KEY := cartpole.protocol.reward_scale
 RSC_SELECT := --variant DQN --env cartpole
 
+# The DQN target copy interval on the cart-pole: GRL's only DQN config (the pendulum's) copies the target
+# every 1000 minibatch updates; the paper states no interval and GRL ships no cart-pole DQN config. A longer
+# interval moves DQN's value targets more slowly, and only DQN's. Plain DQN at 4000, seeds 0-2. About an
+# hour of one core. Page: docs/dqn-target-interval.md.
+TI_DB ?= sqlite:///dqn-target-interval.db
+TI_DIR := results/dqn-target-interval
+TI_KEY := dqn.target_interval
+TI_SELECT := --variant DQN --env cartpole
+
+.PHONY: dqn-target dqn-target-tables dqn-target-page
+dqn-target: setup
+	$(call grid_study,$(TI_DB),$(TI_DIR),$(TI_SELECT),$(TI_KEY)=4000,dqn-target-checkpoints)
+
+dqn-target-tables: setup
+	$(call grid_study_tables,$(TI_DIR),$(TI_SELECT),$(TI_KEY))
+
+# a block whose study has no export yet keeps its "Not yet run" line
+dqn-target-page: setup
+	if [ -f $(TI_DIR)/manifest.json ]; then $(BIN)/python bench/fill_page.py docs/dqn-target-interval.md \
+	  dqn-target-tables -- $(MAKE) -s dqn-target-tables; fi
+
 # The abstract option's action slot: decisions.md's neutral constant against GRL's split discretizer, which
 # puts LQR(s) there (embedding.abstract_action_slot). DQN-LQR-A and DQN-LQR-A-LD with "lqr". About an hour
 # of one core.

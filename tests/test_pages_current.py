@@ -62,7 +62,9 @@ def test_acrobot_table_is_the_committed_study_or_says_it_has_not_run() -> None:
      ("dqn-abstract-slot.md", "dqn-slot-tables", "dqn-abstract-slot", "dqn-slot-tables", "dqn-slot-page"),
      ("end-episodes.md", "end-episodes-tables", "end-episodes", "end-episodes-tables", "end-episodes-page"),
      ("discount.md", "cartpole-gamma-tables", "cartpole-gamma", "cartpole-gamma-tables", "discount-page"),
-     ("discount.md", "pendulum-gamma-tables", "pendulum-gamma", "pendulum-gamma-tables", "discount-page")],
+     ("discount.md", "pendulum-gamma-tables", "pendulum-gamma", "pendulum-gamma-tables", "discount-page"),
+     ("dqn-target-interval.md", "dqn-target-tables", "dqn-target-interval", "dqn-target-tables",
+      "dqn-target-page")],
 )  # fmt: skip
 def test_grid_study_tables_are_the_committed_exports_or_say_the_study_has_not_run(
     page: str, block: str, export: str, target: str, page_target: str
