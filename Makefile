@@ -199,12 +199,13 @@ RSC_SELECT := --variant DQN --env cartpole
 
 # The DQN target copy interval on the cart-pole: GRL's only DQN config (the pendulum's) copies the target
 # every 1000 minibatch updates; the paper states no interval and GRL ships no cart-pole DQN config. A longer
-# interval moves DQN's value targets more slowly, and only DQN's. Plain DQN at 4000, seeds 0-2. About an
-# hour of one core. Page: docs/dqn-target-interval.md.
+# interval moves DQN's value targets more slowly, and only DQN's. DQN, DQN-LQR and DQN-LQR-A at 4000 (does
+# it move the whole DQN column, which rises sooner than published in every cell?), seeds 0-2. About 2 h
+# 15 min of one core (STUDY_JOBS=2 halves it). Page: docs/dqn-target-interval.md.
 TI_DB ?= sqlite:///dqn-target-interval.db
 TI_DIR := results/dqn-target-interval
 TI_KEY := dqn.target_interval
-TI_SELECT := --variant DQN --env cartpole
+TI_SELECT := --variant DQN --variant DQN-LQR --variant DQN-LQR-A --env cartpole
 
 .PHONY: dqn-target dqn-target-tables dqn-target-page
 dqn-target: setup
