@@ -200,19 +200,28 @@ RSC_SELECT := --variant DQN --env cartpole
 # The DQN target copy interval on the cart-pole: GRL's only DQN config (the pendulum's) copies the target
 # every 1000 minibatch updates; the paper states no interval and GRL ships no cart-pole DQN config. A longer
 # interval moves DQN's value targets more slowly, and only DQN's. DQN, DQN-LQR and DQN-LQR-A at 4000 (does
-# it move the whole DQN column, which rises sooner than published in every cell?), seeds 0-2. About 2 h
-# 15 min of one core (STUDY_JOBS=2 halves it). Page: docs/dqn-target-interval.md.
+# it move the whole DQN column, which rises sooner than published in every cell?), and plain DQN at 4000
+# unscaled, seeds 0-2. About 3 h of one core (STUDY_JOBS=2 halves it). Page: docs/dqn-target-interval.md.
 TI_DB ?= sqlite:///dqn-target-interval.db
 TI_DIR := results/dqn-target-interval
 TI_KEY := dqn.target_interval
 TI_SELECT := --variant DQN --variant DQN-LQR --variant DQN-LQR-A --env cartpole
 
+# plain DQN at 4000 with GRL's unscaled DQN target as well (the scale alone is results/dqn-reward-scale-cartpole/)
+TI_BOTH := $(TI_KEY):$(RSC_KEY)
+
 .PHONY: dqn-target dqn-target-tables dqn-target-page
 dqn-target: setup
+	$(BIN)/lqrrepro --db $(TI_DB) queue --recipe paper --variant DQN --env cartpole --seeds 0-2 \
+	  --grid $(TI_BOTH)=4000:1.0
 	$(call grid_study,$(TI_DB),$(TI_DIR),$(TI_SELECT),$(TI_KEY)=4000,dqn-target-checkpoints)
 
+# the 2 x 2 of interval and scale on plain DQN: three exports read as one
 dqn-target-tables: setup
-	$(call grid_study_tables,$(TI_DIR),$(TI_SELECT),$(TI_KEY))
+	@$(BIN)/lqrrepro sensitivity --from-export $(CAMPAIGN_EXPORT) --from-export $(TI_DIR) --from-export $(RSC_DIR) \
+	  --recipe paper $(TI_SELECT) --seeds 0-2 --key $(TI_BOTH)
+	@echo; $(BIN)/python bench/end_tests_table.py $(TI_BOTH) --from-export $(CAMPAIGN_EXPORT) --from-export $(TI_DIR) \
+	  --from-export $(RSC_DIR) $(TI_SELECT) --seeds 0-2
 
 # a block whose study has no export yet keeps its "Not yet run" line
 dqn-target-page: setup
