@@ -172,12 +172,12 @@ define grid_study
 	$(BIN)/lqrrepro --db $(1) export --traces last $(2)
 	$(call export_provenance,$(2),paper)
 endef
-# $(1) export, $(2) the selection, $(3) KEY
+# $(1) the study's exports (read after the campaign's), $(2) the selection, $(3) KEY
 define grid_study_tables
-	@$(BIN)/lqrrepro sensitivity --from-export $(CAMPAIGN_EXPORT) --from-export $(1) --recipe paper $(2) \
-	  --seeds 0-2 --key $(3)
-	@echo; $(BIN)/python bench/end_tests_table.py $(3) --from-export $(CAMPAIGN_EXPORT) --from-export $(1) \
-	  $(2) --seeds 0-2
+	@$(BIN)/lqrrepro sensitivity --from-export $(CAMPAIGN_EXPORT) $(foreach e,$(1),--from-export $(e)) \
+	  --recipe paper $(2) --seeds 0-2 --key $(3)
+	@echo; $(BIN)/python bench/end_tests_table.py $(3) --from-export $(CAMPAIGN_EXPORT) \
+	  $(foreach e,$(1),--from-export $(e)) $(2) --seeds 0-2
 endef
 STUDY_JOBS ?= 1
 # HOURS=2.5 bounds a study's work as the campaign's (`work --for`): what is cut resumes from its checkpoints
@@ -201,7 +201,8 @@ RSC_SELECT := --variant DQN --env cartpole
 # every 1000 minibatch updates; the paper states no interval and GRL ships no cart-pole DQN config. A longer
 # interval moves DQN's value targets more slowly, and only DQN's. DQN, DQN-LQR and DQN-LQR-A at 4000 (does
 # it move the whole DQN column, which rises sooner than published in every cell?), and plain DQN at 4000
-# unscaled, seeds 0-2. About 3 h of one core (STUDY_JOBS=2 halves it). Page: docs/dqn-target-interval.md.
+# unscaled, seeds 0-2. About 2 h 35 min of one core quiet by `queue --dry-run` (4 cohorts; 3 h 56 min of
+# worker time beside the campaign); STUDY_JOBS=2 halves it. Page: docs/dqn-target-interval.md.
 TI_DB ?= sqlite:///dqn-target-interval.db
 TI_DIR := results/dqn-target-interval
 TI_KEY := dqn.target_interval
@@ -218,10 +219,7 @@ dqn-target: setup
 
 # the 2 x 2 of interval and scale on plain DQN: three exports read as one
 dqn-target-tables: setup
-	@$(BIN)/lqrrepro sensitivity --from-export $(CAMPAIGN_EXPORT) --from-export $(TI_DIR) --from-export $(RSC_DIR) \
-	  --recipe paper $(TI_SELECT) --seeds 0-2 --key $(TI_BOTH)
-	@echo; $(BIN)/python bench/end_tests_table.py $(TI_BOTH) --from-export $(CAMPAIGN_EXPORT) --from-export $(TI_DIR) \
-	  --from-export $(RSC_DIR) $(TI_SELECT) --seeds 0-2
+	$(call grid_study_tables,$(TI_DIR) $(RSC_DIR),$(TI_SELECT),$(TI_BOTH))
 
 # a block whose study has no export yet keeps its "Not yet run" line
 dqn-target-page: setup
