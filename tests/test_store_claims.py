@@ -124,6 +124,28 @@ def test_claim_takes_one_cohort_and_fences(any_db_url: str) -> None:
         assert store.heartbeat(a.token, 300.0) == {1, 2, 3, 4}
 
 
+def test_a_partly_done_run_is_claimed_before_the_queue_in_order(any_db_url: str) -> None:
+    """A run released mid-way (learning steps > 0) goes first, with the rest of its cohort after it; the
+    pricing of ``work --for`` (claimable_cohorts) lists the cohorts in the same order."""
+    with Store.open(any_db_url) as store:
+        store.queue(specs(30))  # cohort000: runs 1-10, cohort001: 11-20, cohort002: 21-30
+        late = store.claim(
+            worker="w", host="h", cohort_size=2, lease_s=300.0, provenance=PROV, cohort_keys={"cohort001"}
+        )
+        assert late is not None and [r.run_id for r in late.runs] == [11, 12]
+        assert store.write_records(late.token, {12: [Rec(1, 0, learning_steps=700)]}).accepted == {12}
+        store.release(late.token, [11, 12])
+        assert store.partly_done() == ["run0011"]  # run 12 (keys count from 0), seed 1
+        listed = store.claimable_cohorts(3)
+        assert [c.cohort_key for c in listed] == ["cohort001", "cohort000", "cohort002"]
+        assert [r.seed for r in listed[0].runs] == [1, 0, 2], "the partly done seed, then queue order"
+        first = claim(store, size=3)
+        assert first is not None and first.cohort_key == "cohort001"
+        assert sorted(r.run_id for r in first.runs) == [11, 12, 13]
+        second = claim(store, size=3)
+        assert second is not None and [r.run_id for r in second.runs] == [1, 2, 3], "then queue order"
+
+
 def test_records_upsert_is_idempotent(any_db_url: str) -> None:
     with Store.open(any_db_url) as store:
         store.queue(specs(1))

@@ -28,6 +28,7 @@ from typing import Any
 from sqlalchemy import (
     ColumnElement,
     and_,
+    case,
     func,
     literal_column,
     or_,
@@ -390,6 +391,15 @@ class Store:
             ),
         )
 
+    @staticmethod
+    def _claim_order() -> tuple[ColumnElement[Any], ...]:
+        """Partly done runs first, then queue order. A run released mid-way (Ctrl-C, ``work --for``'s
+        deadline, a lost lease) holds sunk work in its checkpoint: finishing it first costs only its rest,
+        frees the checkpoint, and does not leave it to a machine reset; a budget then goes to it before
+        a fresh cohort."""
+        started = case((func.coalesce(RunModel.learning_steps, 0) > 0, 0), else_=1)
+        return started, RunModel.run_id
+
     def claim(
         self,
         *,
@@ -410,7 +420,9 @@ class Store:
         pg = self.dialect == "postgresql"
         with self.session() as s:
             self._fail_exhausted(s)
-            pick = select(RunModel.cohort_key).where(self._claimable()).order_by(RunModel.run_id).limit(1)
+            pick = (
+                select(RunModel.cohort_key).where(self._claimable()).order_by(*self._claim_order()).limit(1)
+            )
             if cohort_keys is not None:
                 pick = pick.where(RunModel.cohort_key.in_(sorted(cohort_keys)))
             if pg:
@@ -418,7 +430,7 @@ class Store:
             targets = (
                 select(RunModel.run_id)
                 .where(self._claimable(), RunModel.cohort_key == pick.scalar_subquery())
-                .order_by(RunModel.run_id)
+                .order_by(*self._claim_order())
                 .limit(cohort_size)
             )
             if pg:
@@ -505,7 +517,7 @@ class Store:
                 select(RunModel.cohort_key, RunModel.recipe_content, RunModel.variant, RunModel.env)
                 .add_columns(RunModel.run_key, RunModel.seed, RunModel.learning_steps)
                 .where(self._claimable())
-                .order_by(RunModel.run_id)
+                .order_by(*self._claim_order())
             ).all()
         by_key: dict[str, list[Any]] = {}
         for r in rows:
