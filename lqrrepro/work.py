@@ -30,6 +30,8 @@ The pool reports to its caller through :class:`PoolEvent` callbacks; it never pr
 
 from __future__ import annotations
 
+import heapq
+import math
 import multiprocessing as mp
 import os
 import pickle
@@ -49,7 +51,7 @@ from lqrrepro import provenance
 from lqrrepro.duration import parse_duration, parse_until
 from lqrrepro.errors import LqrreproError
 from lqrrepro.paths import DEFAULT_CHECKPOINT_DIR, checkpoint_path, make_dir
-from lqrrepro.recipe import Recipe, recipe_from_content, run_length
+from lqrrepro.recipe import recipe_from_content, run_length
 from lqrrepro.records import LearnerWarning
 from lqrrepro.store import Claim, ClaimableCohort, Store, sweep
 from lqrrepro.store.errors import DatabaseUnavailable, StoreError
@@ -197,49 +199,140 @@ def partly_done_line(run_keys: Sequence[str], checkpoint_dir: Path) -> str:
     )
 
 
+@dataclass(frozen=True)
+class CohortPrice:
+    """What a claimable cohort costs one worker, at the rates ``queue --dry-run`` reads."""
+
+    rate: sweep.Rate | None
+    "its rate (:func:`sweep.rate_for`); None: nothing prices it here (or this lqrrepro cannot read it)"
+    steps_left: int
+    "the learning steps its furthest-behind run has left (from its checkpoint here, else from the start)"
+    resumes: int
+    "its runs with a checkpoint here"
+    runs: int
+
+    @property
+    def seconds(self) -> float | None:
+        if self.rate is None or not self.rate.seed_steps_per_s > 0:
+            return None
+        return sweep.cohort_seconds(self.rate, self.runs, self.steps_left)
+
+
+def price_cohort(
+    cohort: ClaimableCohort,
+    rates: Mapping[sweep.CostKey | sweep.VariantCostKey, sweep.Rate],
+    checkpoint_dir: Path,
+) -> CohortPrice:
+    """:class:`CohortPrice` of ``cohort`` (:meth:`Store.claimable_cohorts`): its rate in ``rates``
+    (:func:`sweep.rate_for` of what ``queue --dry-run`` uses: :func:`sweep.measured_rates` of the
+    database's finished cohorts, its variant's own where measured, else its algorithm's) for the steps its
+    furthest-behind run has left (a run with a checkpoint on disk resumes from its stored progress, any
+    other from the start)."""
+    with_checkpoint = [checkpoint_path(checkpoint_dir, r.run_key).exists() for r in cohort.runs]
+    try:
+        recipe = recipe_from_content(cohort.recipe_content)
+        rate = sweep.rate_for(rates, recipe, cohort.variant, cohort.env)
+        whole = run_length(recipe.task(cohort.env)).expected_steps
+    except (LqrreproError, KeyError, ValueError):
+        return CohortPrice(None, 0, sum(with_checkpoint), len(cohort.runs))  # the learner says why
+    steps = max(
+        whole - (r.learning_steps if ck else 0) for r, ck in zip(cohort.runs, with_checkpoint, strict=True)
+    )
+    return CohortPrice(rate, max(steps, 0), sum(with_checkpoint), len(cohort.runs))
+
+
 def budget_fit(
     cohorts: Sequence[ClaimableCohort],
     rates: Mapping[sweep.CostKey | sweep.VariantCostKey, sweep.Rate],
     seconds_left: float,
     checkpoint_dir: Path,
 ) -> tuple[list[str], list[OverBudget]]:
-    """Which of ``cohorts`` (:meth:`Store.claimable_cohorts`) a worker with ``seconds_left`` may claim.
-
-    A cohort's estimate is :func:`sweep.cohort_seconds` at its rate in ``rates`` (:func:`sweep.rate_for`
-    of what ``queue --dry-run`` uses: :func:`sweep.measured_rates` of the database's finished cohorts,
-    its variant's own where measured, else its algorithm's) for the
-    steps its furthest-behind run has left (a run with a checkpoint on disk resumes from its stored
-    progress, any other from the start). A cohort with no measured rate is claimed: the stop at the
-    deadline checkpoints it anyway. -> (the cohort keys to claim from, the cohorts that do not fit)."""
+    """Which of ``cohorts`` (:meth:`Store.claimable_cohorts`) a worker with ``seconds_left`` may claim,
+    each priced by :func:`price_cohort`. A cohort with no rate is claimed: the stop at the deadline
+    checkpoints it anyway. -> (the cohort keys to claim from, the cohorts that do not fit)."""
     fit: list[str] = []
     over: list[OverBudget] = []
-    recipes: dict[str, Recipe] = {}
     for c in cohorts:
-        try:
-            if c.recipe_content not in recipes:
-                recipes[c.recipe_content] = recipe_from_content(c.recipe_content)
-            recipe = recipes[c.recipe_content]
-            rate = sweep.rate_for(rates, recipe, c.variant, c.env)
-            whole = run_length(recipe.task(c.env)).expected_steps
-        except (LqrreproError, KeyError, ValueError):
-            rate = None  # a recipe or variant this lqrrepro cannot price: claim it, the learner says why
-        if rate is None or not rate.seed_steps_per_s > 0:
+        price = price_cohort(c, rates, checkpoint_dir)
+        seconds = price.seconds
+        if seconds is None or seconds <= seconds_left:
             fit.append(c.cohort_key)
             continue
-        steps = max(
-            whole - (r.learning_steps if checkpoint_path(checkpoint_dir, r.run_key).exists() else 0)
-            for r in c.runs
-        )
-        seconds = sweep.cohort_seconds(rate, len(c.runs), max(steps, 0))
-        if seconds <= seconds_left:
-            fit.append(c.cohort_key)
-            continue
+        assert price.rate is not None
         # How many of its runs would fit as a smaller cohort (a run's numbers do not depend on its
         # cohort). The rate per seed-step is taken as the whole cohort's: optimistic for fewer seeds,
         # which batch less; the stop at the deadline checkpoints whatever does not finish.
-        fits = [k for k in range(1, len(c.runs)) if sweep.cohort_seconds(rate, k, steps) <= seconds_left]
+        fits = [
+            k
+            for k in range(1, len(c.runs))
+            if sweep.cohort_seconds(price.rate, k, price.steps_left) <= seconds_left
+        ]
         over.append(OverBudget(c, seconds, seconds_left, max(fits, default=0)))
     return fit, over
+
+
+@dataclass(frozen=True)
+class WorkPlan:
+    """``work --dry-run``: the claims that would drain the queue, priced, on ``jobs`` workers."""
+
+    cohorts: tuple[tuple[ClaimableCohort, CohortPrice], ...]
+    "in the order the claims take them (:meth:`Store.claimable_cohorts` with ``every``)"
+    seconds: float
+    "wall seconds of ``work -j jobs`` for the priced cohorts"
+    worker_seconds: float
+    "their sum (what one worker alone would take)"
+
+    @property
+    def unpriced(self) -> int:
+        return sum(1 for _, p in self.cohorts if p.seconds is None)
+
+
+def plan_work(
+    cohorts: Sequence[ClaimableCohort],
+    rates: Mapping[sweep.CostKey | sweep.VariantCostKey, sweep.Rate],
+    jobs: int,
+    checkpoint_dir: Path,
+) -> WorkPlan:
+    """The wall time of ``work -j jobs`` for ``cohorts`` (every claim that drains the queue, in order):
+    each priced by :func:`price_cohort`, handed in order to the first free worker (as
+    :func:`sweep.wall_estimate` does for ``queue --dry-run``). A cohort with no rate is left out."""
+    priced = tuple((c, price_cohort(c, rates, checkpoint_dir)) for c in cohorts)
+    free = [0.0] * max(1, jobs)
+    seconds = [p.seconds for _, p in priced if p.seconds is not None]
+    for t in seconds:
+        heapq.heapreplace(free, free[0] + t)  # the first worker to become free takes it
+    return WorkPlan(priced, max(free), math.fsum(seconds))
+
+
+def calibrate_cohorts(
+    cohorts: Sequence[ClaimableCohort],
+    rates: Mapping[sweep.CostKey | sweep.VariantCostKey, sweep.Rate],
+    seconds: float,
+    device: str,
+    calibrated: dict[sweep.CostKey, sweep.Rate],
+    on_calibrate: Callable[[ClaimableCohort], None],
+) -> dict[sweep.CostKey, sweep.Rate]:
+    """Rates for the cost keys of ``cohorts`` that ``rates`` and ``calibrated`` lack, each measured once
+    (``queue --dry-run``'s calibration of the plain algorithm at the cohort's size, ``seconds`` long) and
+    added to ``calibrated``, which is returned: on a fresh database, or one whose finished cohorts were
+    imported or resumed (no whole-run rate), a budget would otherwise claim cohorts it cannot price."""
+    from lqrrepro.learn.calibrate import calibrate
+
+    for c in cohorts:
+        try:
+            recipe = recipe_from_content(c.recipe_content)
+            key = sweep.cost_key(recipe, c.variant, c.env)
+        except (LqrreproError, KeyError, ValueError):
+            continue  # priced as unpriced by price_cohort
+        if key in rates or key in calibrated:
+            continue
+        on_calibrate(c)
+        try:
+            measured = calibrate(recipe, key[0], c.env, len(c.runs), seconds, device)
+        except ValueError:
+            continue  # runs too short to calibrate on: cheap anyway, claimed unpriced
+        calibrated[key] = sweep.Rate(measured, len(c.runs), sweep.CALIBRATION_SOURCE.format(seconds=seconds))
+    return dict(calibrated)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -398,31 +491,14 @@ class _Worker:
         cohorts: Sequence[ClaimableCohort],
         rates: Mapping[sweep.CostKey | sweep.VariantCostKey, sweep.Rate],
     ) -> dict[sweep.CostKey, sweep.Rate]:
-        """Rates for the cost keys of ``cohorts`` that ``rates`` lacks, each measured once by this worker
-        (``queue --dry-run``'s calibration of the plain algorithm at the cohort's size): on a fresh
-        database, or one whose finished cohorts were imported or resumed (no whole-run rate), the
-        budget would otherwise claim cohorts it cannot price, and a part's last ones would not finish."""
-        from lqrrepro.learn.calibrate import calibrate
+        """:func:`calibrate_cohorts`, each cost key once per worker."""
 
-        for c in cohorts:
-            try:
-                recipe = recipe_from_content(c.recipe_content)
-                key = sweep.cost_key(recipe, c.variant, c.env)
-            except (LqrreproError, KeyError, ValueError):
-                continue  # priced as unpriced by budget_fit
-            if key in rates or key in self.calibrated:
-                continue
+        def say(c: ClaimableCohort) -> None:
             self.emit("calibrating", variant=c.variant, env=c.env, seconds=self.opts.calibrate_s)
-            try:
-                measured = calibrate(
-                    recipe, key[0], c.env, len(c.runs), self.opts.calibrate_s, self.opts.device
-                )
-            except ValueError:
-                continue  # runs too short to calibrate on: cheap anyway, claimed unpriced
-            self.calibrated[key] = sweep.Rate(
-                measured, len(c.runs), sweep.CALIBRATION_SOURCE.format(seconds=self.opts.calibrate_s)
-            )
-        return dict(self.calibrated)
+
+        return calibrate_cohorts(
+            cohorts, rates, self.opts.calibrate_s, self.opts.device, self.calibrated, say
+        )
 
     def report_over(self, over: Sequence[OverBudget]) -> None:
         for o in over:

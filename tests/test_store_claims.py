@@ -146,6 +146,21 @@ def test_a_partly_done_run_is_claimed_before_the_queue_in_order(any_db_url: str)
         assert second is not None and [r.run_id for r in second.runs] == [1, 2, 3], "then queue order"
 
 
+def test_claimable_cohorts_every_lists_the_claims_that_drain_the_queue_in_order(sqlite_url: str) -> None:
+    with Store.open(sqlite_url) as store:
+        store.queue(specs(25))  # cohort000: runs 1-10, cohort001: 11-20, cohort002: 21-25
+        planned = [
+            (c.cohort_key, [r.run_key for r in c.runs]) for c in store.claimable_cohorts(4, every=True)
+        ]
+        assert [len(keys) for _, keys in planned] == [4, 4, 2, 4, 4, 2, 4, 1]
+        assert [c.cohort_key for c in store.claimable_cohorts(4)] == ["cohort000", "cohort001", "cohort002"]
+        taken = []
+        while (c := claim(store, size=4)) is not None:  # the claims themselves, one after another
+            keys = {r.run_id: f"run{r.run_id - 1:04d}" for r in c.runs}
+            taken.append((c.cohort_key, [keys[i] for i in sorted(keys)]))
+        assert taken == planned
+
+
 def test_records_upsert_is_idempotent(any_db_url: str) -> None:
     with Store.open(any_db_url) as store:
         store.queue(specs(1))

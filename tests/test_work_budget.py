@@ -11,6 +11,7 @@ from __future__ import annotations
 import datetime as dt
 import json
 import os
+import re
 import signal
 import time
 from pathlib import Path
@@ -19,12 +20,12 @@ import pytest
 from typer.testing import CliRunner
 
 from lqrrepro.cli import app
-from lqrrepro.duration import parse_duration, parse_until
+from lqrrepro.duration import format_duration, parse_duration, parse_until
 from lqrrepro.errors import LqrreproError
 from lqrrepro.recipe import Recipe, load_recipe
 from lqrrepro.store import ClaimableCohort, ClaimableRun, Store, sweep
 from lqrrepro.store.frames import runs_frame, test_episodes_frame
-from lqrrepro.work import budget_fit
+from lqrrepro.work import budget_fit, plan_work
 from tests.test_work_crash import queue, start_work, wait
 
 
@@ -96,6 +97,78 @@ def test_budget_fit_prices_cohorts_by_the_measured_rate_and_their_progress(tmp_p
     fit, over = budget_fit(cohorts, rates, 5.0, tmp_path)
     assert fit == ["resumed", "unpriced"] and [o.seconds for o in over] == [20.0, 10.0]
     assert budget_fit(cohorts, rates, 20.0, tmp_path)[0] == ["fresh", "resumed", "no-ckpt", "unpriced"]
+
+
+def test_plan_work_prices_each_claim_and_hands_it_to_the_first_free_worker(tmp_path: Path) -> None:
+    recipe = load_recipe("smoke", ["pendulum.protocol.learning_episodes=10"])  # 1000 steps per run
+    rates = {sweep.cost_key(recipe, "DQN", "pendulum"): sweep.Rate(100.0, 2, "test")}
+    (tmp_path / "c.pt").write_bytes(b"")
+    cohorts = [
+        _cohort(recipe, "fresh", ("a", 0), ("b", 0)),  # 20 s
+        _cohort(recipe, "resumed", ("c", 900)),  # 1 s: its checkpoint leaves 100 steps
+        _cohort(recipe, "no-ckpt", ("e", 900)),  # 10 s: no checkpoint here, it starts over
+        _cohort(load_recipe("smoke", ["network.hidden=[32]"]), "unpriced", ("f", 0)),
+    ]
+    plan = plan_work(cohorts, rates, 2, tmp_path)
+    assert [p.seconds for _, p in plan.cohorts] == [20.0, 1.0, 10.0, None]
+    assert [(p.steps_left, p.resumes) for _, p in plan.cohorts][:3] == [(1000, 0), (100, 1), (1000, 0)]
+    # worker 1 takes the 20 s cohort, worker 2 the 1 s one and then the 10 s one: done at 20 s
+    assert (plan.seconds, plan.worker_seconds, plan.unpriced) == (20.0, 31.0, 1)
+    assert plan_work(cohorts, rates, 1, tmp_path).seconds == 31.0
+
+
+def test_work_dry_run_lists_what_is_left_priced_and_changes_nothing(tmp_path: Path) -> None:
+    url = f"sqlite:///{tmp_path / 'plan.db'}"
+    ckpt = tmp_path / "ck"
+    select = ("--recipe", "smoke", "--variant", "DQN", "--env", "pendulum")
+    runner = CliRunner()
+    for args in (["queue", *select, "--seeds", "0-1"], ["work", "--checkpoint-dir", str(ckpt)],
+                 ["queue", *select, "--seeds", "0-4"]):  # fmt: skip
+        res = runner.invoke(app, ["--db", url, *args])
+        assert res.exit_code == 0, res.output
+    before = runs_frame(url).to_csv()
+    plan = [
+        "work",
+        "-j",
+        "2",
+        "--cohort",
+        "2",
+        "--dry-run",
+        "--calibrate-s",
+        "0",
+        "--checkpoint-dir",
+        str(ckpt),
+    ]
+    res = runner.invoke(app, ["--db", url, *plan])
+    assert res.exit_code == 0, res.output
+    out = res.output
+    assert "3 claimable runs in 2 claims" in out, out
+    assert re.search(r"1  DQN +pendulum +seeds 2-3 +300 of 300 steps left: about", out), out
+    assert re.search(r"2  DQN +pendulum +seeds 4 +300 of 300 steps left: about", out), out
+    with Store.open(url) as store:
+        rate = sweep.measured_rates(store.cohort_rates())[
+            sweep.cost_key(load_recipe("smoke"), "DQN", "pendulum")
+        ]
+    assert f"{rate.seed_steps_per_s:,.1f} at cohort 2, work on" in out
+    # two workers: the cohort of 2 seeds is the longer one
+    wall = format_duration(2 * 300 / rate.seed_steps_per_s)
+    assert f"Wall time of work -j 2 --cohort 2: about {wall}" in out, out
+    assert runs_frame(url).to_csv() == before, "a dry run claims nothing"
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--for", "1h"], "--dry-run with --for: the dry run prices the whole queue"),
+        (["-j", "0"], "-j 0 --cohort 10: both must be at least 1"),
+        (["--calibrate-s", "-2"], "--calibrate-s -2: must be >= 0"),
+    ],
+)
+def test_work_dry_run_bad_options_are_one_line_errors(tmp_path: Path, args: list[str], message: str) -> None:
+    db = tmp_path / "x.db"
+    res = CliRunner().invoke(app, ["--db", f"sqlite:///{db}", "work", "--dry-run", *args])
+    assert res.exit_code == 2 and message in res.output and "Traceback" not in res.output, res.output
+    assert not db.exists()
 
 
 def _work_for(url: str, tmp_path: Path, name: str, budget: float) -> tuple[str, float]:

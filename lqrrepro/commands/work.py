@@ -13,17 +13,23 @@ from rich.table import Table
 from rich.text import Text
 
 from lqrrepro.commands._context import db_url
+from lqrrepro.commands.queue import platform_name
 from lqrrepro.duration import format_compact, format_duration
+from lqrrepro.errors import LqrreproError
 from lqrrepro.paths import DEFAULT_CHECKPOINT_DIR
-from lqrrepro.store import Store, StoreError, sweep
+from lqrrepro.recipe import recipe_from_content, run_length
+from lqrrepro.store import ClaimableCohort, Store, StoreError, sweep
 from lqrrepro.work import (
     DEFAULT_COHORT,
     DEFAULT_LEASE_S,
     Pool,
     PoolEvent,
+    WorkError,
     WorkOptions,
     budget_deadline,
+    calibrate_cohorts,
     partly_done_line,
+    plan_work,
 )
 
 
@@ -72,6 +78,65 @@ def _event_line(ev: PoolEvent) -> str | None:
     return None
 
 
+def _dry_run(url: str, jobs: int, cohort: int, device: str, checkpoint_dir: Path, calibrate_s: float) -> None:
+    """``work --dry-run``: :func:`lqrrepro.work.plan_work` of what is claimable now, printed."""
+    if jobs < 1 or cohort < 1:
+        raise WorkError(f"-j {jobs} --cohort {cohort}: both must be at least 1")
+    if calibrate_s < 0:
+        raise WorkError(f"--calibrate-s {calibrate_s:g}: must be >= 0 (0: no calibration)")
+    with Store.open(url, create=False) as store:  # a dry run never creates the database
+        cohorts = store.claimable_cohorts(cohort, every=True)
+        running = store.work_left()[1]
+        rates: dict = dict(sweep.measured_rates(store.cohort_rates()))
+        where = store.url
+
+    def say(c: ClaimableCohort) -> None:
+        typer.echo(f"no rate for {c.variant} {c.env} here yet: {calibrate_s:g} s of calibration")
+
+    if calibrate_s > 0:
+        rates = {**calibrate_cohorts(cohorts, rates, calibrate_s, device, {}, say), **rates}
+    plan = plan_work(cohorts, rates, jobs, checkpoint_dir)
+    runs = sum(len(c.runs) for c in cohorts)
+    busy = f"; {running} running under a live lease, not in it" if running else ""
+    typer.echo(
+        f"work -j {jobs} --cohort {cohort} on {where}: {runs} claimable runs in {len(cohorts)} claims, "
+        f"in the order they are taken (partly done runs first, then queue order){busy}"
+    )
+    used: dict[str, sweep.Rate] = {}
+    for i, (c, price) in enumerate(plan.cohorts, 1):
+        try:
+            recipe = recipe_from_content(c.recipe_content)
+            key = sweep.cost_key(recipe, c.variant, c.env)
+            whole = run_length(recipe.task(c.env)).expected_steps
+        except (LqrreproError, KeyError, ValueError):
+            left = "a recipe this lqrrepro cannot read"
+        else:
+            left = f"{price.steps_left:,} of {whole:,} steps left"
+            if price.rate is not None:
+                own = rates.get((key, c.variant)) is price.rate
+                label = (
+                    f"{c.variant} {c.env}" if own else f"{sweep.describe_cost_key(key)}, its variants pooled"
+                )
+                used.setdefault(label, price.rate)
+        resume = f", {price.resumes} resume here" if price.resumes else ""
+        took = "no rate" if price.seconds is None else f"about {format_duration(price.seconds)}"
+        seeds = sweep.format_seeds([r.seed for r in c.runs])
+        typer.echo(f"  {i:>3}  {c.variant:<15} {c.env:<9} seeds {seeds:<8} {left}{resume}: {took}")
+    if used:
+        typer.echo(f"Rates (seed-steps per second of one worker) on {platform_name()}:")
+        for label, rate in used.items():
+            typer.echo(f"  {label}: {rate.seed_steps_per_s:,.1f} at cohort {rate.cohort_size}, {rate.source}")
+    if not cohorts:
+        typer.echo("Nothing is claimable: the queue is empty" + (" (runs are running)" if running else ""))
+        return
+    priced = len(plan.cohorts) - plan.unpriced
+    partial = f" for the {priced} claims with a rate ({plan.unpriced} without)" if plan.unpriced else ""
+    typer.echo(
+        f"Wall time of work -j {jobs} --cohort {cohort}{partial}: about {format_duration(plan.seconds)} "
+        f"({format_duration(plan.worker_seconds)} of one worker)"
+    )
+
+
 def work(
     ctx: typer.Context,
     jobs: int = typer.Option(1, "-j", "--jobs", help="worker processes (one torch thread each)"),
@@ -103,6 +168,12 @@ def work(
         help="with --for/--until: seconds of training (queue --dry-run's calibration) that price a cohort "
         "with no measured rate on this database (0: such a cohort is claimed unpriced)",
     ),
+    dry_run: bool = typer.Option(
+        False,
+        "--dry-run",
+        help="train nothing: list the claims that would drain the queue, in order, each priced at the rates "
+        "measured here from the steps its checkpoints leave, and the wall time of work -j JOBS",
+    ),
 ) -> None:
     """Claim and train queued runs until none is left. Ctrl-C checkpoints and requeues what is running.
 
@@ -112,7 +183,17 @@ def work(
         lqrrepro work -j 8
         lqrrepro work -j 2 --for 2h30m    # stops by then; the next work resumes from the checkpoints
         lqrrepro --db postgresql+psycopg://lab@db/lqrrepro work -j 16 --checkpoint-dir /shared/ckpt
+        lqrrepro work -j 2 --cohort 3 --dry-run    # what is left, claim by claim, and how long it takes
     """
+    if dry_run:
+        given = [flag for flag, on in (("--for", for_), ("--until", until), ("--forever", forever)) if on]
+        if given:
+            raise WorkError(
+                f"--dry-run with {', '.join(given)}: the dry run prices the whole queue; give it alone "
+                "(work --for claims only the cohorts of it that fit)"
+            )
+        _dry_run(db_url(ctx), jobs, cohort, device, checkpoint_dir, calibrate_s)
+        return
     deadline = budget_deadline(for_, until, time.time())
     budget = f"--for {for_}" if for_ is not None else f"--until {until}"
     opts = WorkOptions(

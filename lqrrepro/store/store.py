@@ -247,6 +247,31 @@ def _first_line(text: str | None) -> str:
     return re.sub(r"^(?:[A-Za-z_]\w*\.)+(?=[A-Za-z_]\w*: )", "", line)
 
 
+def first_claims(rows: Sequence[Any], cohort_size: int) -> list[list[Any]]:
+    """The runs a claim of each cohort key would take from ``rows`` (claimable runs, in claim order):
+    its first ``cohort_size``, the keys in the order of their first run."""
+    by_key: dict[str, list[Any]] = {}
+    for r in rows:
+        group = by_key.setdefault(r.cohort_key, [])
+        if len(group) < cohort_size:
+            group.append(r)
+    return list(by_key.values())
+
+
+def successive_claims(rows: Sequence[Any], cohort_size: int) -> list[list[Any]]:
+    """The claims that drain ``rows`` (claimable runs, in claim order), one after another: each takes the
+    key of the first run left and that key's first ``cohort_size`` runs left, as :meth:`Store.claim`."""
+    left = list(rows)
+    claims: list[list[Any]] = []
+    while left:
+        key = left[0].cohort_key
+        taken = [r for r in left if r.cohort_key == key][:cohort_size]
+        claims.append(taken)
+        ids = {id(r) for r in taken}
+        left = [r for r in left if id(r) not in ids]
+    return claims
+
+
 class Store:
     """One experiment database (SQLite file or PostgreSQL database)."""
 
@@ -509,9 +534,13 @@ class Store:
                 ),
             )
 
-    def claimable_cohorts(self, cohort_size: int) -> list[ClaimableCohort]:
+    def claimable_cohorts(self, cohort_size: int, *, every: bool = False) -> list[ClaimableCohort]:
         """Every cohort claimable now, in the order claims take them, each with the (at most
-        ``cohort_size``) runs a claim would take; for pricing a claim before making it (``work --for``)."""
+        ``cohort_size``) runs a claim would take; for pricing a claim before making it (``work --for``).
+
+        ``every``: the claims that would drain the queue, one after another (``work --dry-run``): a
+        cohort key with more claimable runs than ``cohort_size`` comes as several cohorts, each where
+        the claim after the one before would take it."""
         with self.session(write=False) as s:
             rows = s.execute(
                 select(RunModel.cohort_key, RunModel.recipe_content, RunModel.variant, RunModel.env)
@@ -519,11 +548,7 @@ class Store:
                 .where(self._claimable())
                 .order_by(*self._claim_order())
             ).all()
-        by_key: dict[str, list[Any]] = {}
-        for r in rows:
-            group = by_key.setdefault(r.cohort_key, [])
-            if len(group) < cohort_size:
-                group.append(r)
+        groups = successive_claims(rows, cohort_size) if every else first_claims(rows, cohort_size)
         return [
             ClaimableCohort(
                 cohort_key=g[0].cohort_key,
@@ -532,7 +557,7 @@ class Store:
                 env=g[0].env,
                 runs=tuple(ClaimableRun(r.run_key, r.seed, int(r.learning_steps or 0)) for r in g),
             )
-            for g in by_key.values()
+            for g in groups
         ]
 
     @staticmethod
