@@ -358,7 +358,7 @@ cpu-check: setup
 
 # ---- the Table 1 campaign (issue 21): seeds 0-4 of all 36 cells, in parts ------------------------
 # One part: queue seeds 0-2 of every cell and then seeds 3-4 into a local database (idempotent; queue
-# order is claim order: the cart-pole first, then the flyer, then the pendulum; then the DDPG
+# order is claim order, after the partly done runs: the cart-pole first, then the flyer, then the pendulum; then the DDPG
 # target-interval grid below), import the committed export (idempotent; its runs fill their queued rows
 # in place, so a run queued anew, e.g. after a fix re-keyed it, keeps its place), work niced within HOURS (work --for: no
 # cohort is claimed that the measured rates say cannot finish; at the end the running ones checkpoint),
@@ -373,12 +373,12 @@ CAMPAIGN_EXPORT := results/paper-seeds0-4
 CAMPAIGN_COHORT ?= 3
 # Issue 21 item 5: DDPG's soft target update every 10 minibatches (the pendulum's published rise) against
 # GRL's shipped 50 (cart-pole) and 100 (flyer), seeds 0-2, queued after the table's runs (claim order is
-# queue order). Grid runs have their own run keys: the table and the page never read them;
+# queue order, partly done runs first). Grid runs have their own run keys: the table and the page never read them;
 # `lqrrepro sensitivity --from-export results/paper-seeds0-4 --key cartpole.protocol.ddpg_target_interval`.
 CAMPAIGN_TARGET_INTERVAL ?= 10
 CAMPAIGN_L = $(BIN)/lqrrepro --db $(CAMPAIGN_DB)
 
-.PHONY: campaign campaign-export
+.PHONY: campaign campaign-export campaign-left
 campaign: setup
 	mkdir -p $(CAMPAIGN_DIR)
 	for seeds in 0-2 3-4; do for env in cartpole flyer pendulum; do \
@@ -404,6 +404,11 @@ endef
 campaign-export: setup
 	$(CAMPAIGN_L) export --traces last $(CAMPAIGN_EXPORT)
 	$(call export_provenance,$(CAMPAIGN_EXPORT),paper)
+
+# What the campaign has left, claim by claim, each priced at the rates its parts measured here from the
+# steps its checkpoints leave, and the wall time on JOBS workers (work --dry-run: trains and changes nothing).
+campaign-left: setup
+	$(CAMPAIGN_L) work -j $(JOBS) --cohort $(CAMPAIGN_COHORT) --checkpoint-dir $(CAMPAIGN_DIR)/checkpoints --dry-run
 
 # While a part runs, from the same checkout in a second shell: export every SNAPSHOT_MIN minutes and commit
 # the export on this checkout's branch, so a machine lost mid-part (a preempted cloud machine; session 7's

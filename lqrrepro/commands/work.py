@@ -87,7 +87,9 @@ def _dry_run(url: str, jobs: int, cohort: int, device: str, checkpoint_dir: Path
     with Store.open(url, create=False) as store:  # a dry run never creates the database
         cohorts = store.claimable_cohorts(cohort, every=True)
         running = store.work_left()[1]
-        rates: dict = dict(sweep.measured_rates(store.cohort_rates()))
+        rates: dict[sweep.CostKey | sweep.VariantCostKey, sweep.Rate] = dict(
+            sweep.measured_rates(store.cohort_rates())
+        )
         where = store.url
 
     def say(c: ClaimableCohort) -> None:
