@@ -154,6 +154,9 @@ def test_work_dry_run_lists_what_is_left_priced_and_changes_nothing(tmp_path: Pa
     wall = format_duration(2 * 300 / rate.seed_steps_per_s)
     assert f"Wall time of work -j 2 --cohort 2: about {wall}" in out, out
     assert runs_frame(url).to_csv() == before, "a dry run claims nothing"
+    assert runner.invoke(app, ["--db", url, "cancel", "--variant", "DQN"]).exit_code == 0
+    res = runner.invoke(app, ["--db", url, *plan])
+    assert res.exit_code == 0 and "Nothing is claimable in" in res.output and "Wall time" not in res.output
 
 
 @pytest.mark.parametrize(

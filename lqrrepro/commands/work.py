@@ -97,6 +97,10 @@ def _dry_run(url: str, jobs: int, cohort: int, device: str, checkpoint_dir: Path
 
     if calibrate_s > 0:
         rates = {**calibrate_cohorts(cohorts, rates, calibrate_s, device, {}, say), **rates}
+    if not cohorts:
+        held = f" ({running} running under a live lease)" if running else ""
+        typer.echo(f"Nothing is claimable in {where}: the queue is empty{held}")
+        return
     plan = plan_work(cohorts, rates, jobs, checkpoint_dir)
     runs = sum(len(c.runs) for c in cohorts)
     busy = f"; {running} running under a live lease, not in it" if running else ""
@@ -128,9 +132,6 @@ def _dry_run(url: str, jobs: int, cohort: int, device: str, checkpoint_dir: Path
         typer.echo(f"Rates (seed-steps per second of one worker) on {platform_name()}:")
         for label, rate in used.items():
             typer.echo(f"  {label}: {rate.seed_steps_per_s:,.1f} at cohort {rate.cohort_size}, {rate.source}")
-    if not cohorts:
-        typer.echo("Nothing is claimable: the queue is empty" + (" (runs are running)" if running else ""))
-        return
     priced = len(plan.cohorts) - plan.unpriced
     partial = f" for the {priced} claims with a rate ({plan.unpriced} without)" if plan.unpriced else ""
     typer.echo(
