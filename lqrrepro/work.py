@@ -30,6 +30,7 @@ The pool reports to its caller through :class:`PoolEvent` callbacks; it never pr
 
 from __future__ import annotations
 
+import functools
 import heapq
 import math
 import multiprocessing as mp
@@ -51,7 +52,7 @@ from lqrrepro import provenance
 from lqrrepro.duration import parse_duration, parse_until
 from lqrrepro.errors import LqrreproError
 from lqrrepro.paths import DEFAULT_CHECKPOINT_DIR, checkpoint_path, make_dir
-from lqrrepro.recipe import recipe_from_content, run_length
+from lqrrepro.recipe import Recipe, recipe_from_content, run_length
 from lqrrepro.records import LearnerWarning
 from lqrrepro.store import Claim, ClaimableCohort, Store, sweep
 from lqrrepro.store.errors import DatabaseUnavailable, StoreError
@@ -218,6 +219,13 @@ class CohortPrice:
         return sweep.cohort_seconds(self.rate, self.runs, self.steps_left)
 
 
+@functools.lru_cache(maxsize=64)
+def _stored_recipe(content: str) -> Recipe:
+    """:func:`recipe_from_content`, once per content: a budget prices every claimable cohort before each
+    claim, and a queue holds few recipe contents (a Recipe is frozen)."""
+    return recipe_from_content(content)
+
+
 def price_cohort(
     cohort: ClaimableCohort,
     rates: Mapping[sweep.CostKey | sweep.VariantCostKey, sweep.Rate],
@@ -230,7 +238,7 @@ def price_cohort(
     other from the start)."""
     with_checkpoint = [checkpoint_path(checkpoint_dir, r.run_key).exists() for r in cohort.runs]
     try:
-        recipe = recipe_from_content(cohort.recipe_content)
+        recipe = _stored_recipe(cohort.recipe_content)
         rate = sweep.rate_for(rates, recipe, cohort.variant, cohort.env)
         whole = run_length(recipe.task(cohort.env)).expected_steps
     except (LqrreproError, KeyError, ValueError):
