@@ -358,8 +358,8 @@ cpu-check: setup
 
 # ---- the Table 1 campaign (issue 21): seeds 0-4 of all 36 cells, in parts ------------------------
 # One part: queue seeds 0-2 of every cell and then seeds 3-4 into a local database (idempotent; queue
-# order is claim order, after the partly done runs: the cart-pole first, then the flyer, then the pendulum; then the DDPG
-# target-interval grid below), import the committed export (idempotent; its runs fill their queued rows
+# order is claim order, after the partly done runs: the cart-pole first, then the flyer, then the
+# pendulum; then the DDPG target-interval grid below), import the committed export (idempotent; its runs fill their queued rows
 # in place, so a run queued anew, e.g. after a fix re-keyed it, keeps its place), work niced within HOURS (work --for: no
 # cohort is claimed that the measured rates say cannot finish; at the end the running ones checkpoint),
 # and export again with each run's last
@@ -373,7 +373,8 @@ CAMPAIGN_EXPORT := results/paper-seeds0-4
 CAMPAIGN_COHORT ?= 3
 # Issue 21 item 5: DDPG's soft target update every 10 minibatches (the pendulum's published rise) against
 # GRL's shipped 50 (cart-pole) and 100 (flyer), seeds 0-2, queued after the table's runs (claim order is
-# queue order, partly done runs first). Grid runs have their own run keys: the table and the page never read them;
+# queue order, partly done runs first). Grid runs have their own run keys: the table and the page never
+# read them;
 # `lqrrepro sensitivity --from-export results/paper-seeds0-4 --key cartpole.protocol.ddpg_target_interval`.
 CAMPAIGN_TARGET_INTERVAL ?= 10
 CAMPAIGN_L = $(BIN)/lqrrepro --db $(CAMPAIGN_DB)
