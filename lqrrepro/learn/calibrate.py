@@ -7,8 +7,12 @@ someone else's machine. :func:`calibrate` trains the recipe's own networks on th
 updates from the first step (the warm-up of a long run is a rounding error of it), and returns the
 seed-steps per wall second after the first progress mark (allocation and the first updates excluded).
 What it leaves out, and the estimate therefore too: test episodes, the database writes and
-checkpoints (together a few percent of a run at the paper's test cadence, see the README), and other
-workers sharing the machine's memory bandwidth.
+checkpoints (together a few percent of a run at the paper's test cadence, see the README), other
+workers sharing the machine's memory bandwidth, and the slower steps of a long run whose replay buffer
+has grown: the flyer's DDPG and DDPG-LQR seeds 0-2 in the Table 1 campaign (part 10, cohorts of 3, two
+workers, no study beside them) trained at about 150 seed-steps/s over their second tenth and 129-131
+over their last fifth (``results/paper-seeds0-4/test_episodes.csv``, wall times), so on long runs the
+estimate is optimistic by 15 % or more.
 """
 
 from __future__ import annotations
