@@ -359,11 +359,11 @@ cpu-check: setup
 # ---- the Table 1 campaign (issue 21): seeds 0-4 of all 36 cells, in parts ------------------------
 # One part: queue seeds 0-2 of every cell and then seeds 3-4 into a local database (idempotent; queue
 # order is claim order, after the partly done runs: the cart-pole first, then the flyer, then the
-# pendulum; then the DDPG target-interval grid below), import the committed export (idempotent; its runs fill their queued rows
-# in place, so a run queued anew, e.g. after a fix re-keyed it, keeps its place), work niced within HOURS (work --for: no
-# cohort is claimed that the measured rates say cannot finish; at the end the running ones checkpoint),
-# and export again with each run's last
-# trace, the resolved recipe and the commits that ran the runs. The database and the checkpoints live in
+# pendulum; then the DDPG target-interval grid below), import the committed export (idempotent; its runs
+# fill their queued rows in place, so a run queued anew, e.g. after a fix re-keyed it, keeps its place),
+# work niced within HOURS (work --for: no cohort is claimed that the measured rates say cannot finish; at
+# the end the running ones checkpoint), and export again with each run's last trace, the resolved
+# recipe and the commits that ran the runs. The database and the checkpoints live in
 # CAMPAIGN_DIR, outside the checkout, so a stopped part resumes there. In the background:
 #     nohup make campaign HOURS=2.5 > campaign.log 2>&1 &
 HOURS ?= 2.5
@@ -374,8 +374,7 @@ CAMPAIGN_COHORT ?= 3
 # Issue 21 item 5: DDPG's soft target update every 10 minibatches (the pendulum's published rise) against
 # GRL's shipped 50 (cart-pole) and 100 (flyer), seeds 0-2, queued after the table's runs (claim order is
 # queue order, partly done runs first). Grid runs have their own run keys: the table and the page never
-# read them;
-# `lqrrepro sensitivity --from-export results/paper-seeds0-4 --key cartpole.protocol.ddpg_target_interval`.
+# read them; `lqrrepro sensitivity --from-export results/paper-seeds0-4 --key cartpole.protocol.ddpg_target_interval`.
 CAMPAIGN_TARGET_INTERVAL ?= 10
 CAMPAIGN_L = $(BIN)/lqrrepro --db $(CAMPAIGN_DB)
 

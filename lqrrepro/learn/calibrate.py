@@ -11,8 +11,9 @@ checkpoints (together a few percent of a run at the paper's test cadence, see th
 workers sharing the machine's memory bandwidth, and the slower steps of a long run whose replay buffer
 has grown: the flyer's DDPG and DDPG-LQR seeds 0-2 in the Table 1 campaign (part 10, cohorts of 3, two
 workers, no study beside them) trained at about 150 seed-steps/s over their second tenth and 129-131
-over their last fifth (``results/paper-seeds0-4/test_episodes.csv``, wall times), so on long runs the
-estimate is optimistic by 15 % or more.
+over their last fifth, 138-140 over the whole run (``results/paper-seeds0-4/test_episodes.csv``, wall
+times): an early rate prices such a run about 8 % short, and a few seconds on a near-empty buffer
+probably more.
 """
 
 from __future__ import annotations
