@@ -28,7 +28,7 @@ test-all: setup
 
 lint: setup
 	$(BIN)/ruff check lqrrepro tests bench examples
-	$(BIN)/ruff format --check lqrrepro tests bench examples
+	$(BIN)/ruff format --check lqrrepro tests bench examples docs
 
 clean:
 	rm -rf $(VENV) build *.egg-info
