@@ -358,12 +358,14 @@ cpu-check: setup
 
 # ---- the Table 1 campaign (issue 21): seeds 0-4 of all 36 cells, in parts ------------------------
 # One part: queue seeds 0-2 of every cell and then seeds 3-4 into a local database (idempotent; queue
-# order is claim order, after the partly done runs: the cart-pole first, then the flyer, then the
-# pendulum; then the DDPG target-interval grid below), import the committed export (idempotent; its runs
-# fill their queued rows in place, so a run queued anew, e.g. after a fix re-keyed it, keeps its place),
-# work niced within HOURS (work --for: no cohort is claimed that the measured rates say cannot finish; at
-# the end the running ones checkpoint), and export again with each run's last trace, the resolved
-# recipe and the commits that ran the runs. The database and the checkpoints live in
+# order: the cart-pole first, then the flyer, then the pendulum; then the DDPG target-interval grid
+# below), import the committed export (idempotent; its runs fill their queued rows in place, so a run
+# queued anew, e.g. after a fix re-keyed it, keeps its place), work niced within HOURS (work --for: no
+# cohort is claimed that the measured rates say cannot finish; at the end the running ones checkpoint),
+# and export again with each run's last trace, the resolved recipe and the commits that ran the runs.
+# Claim order (CAMPAIGN_ORDER): the partly done runs, then every run of seeds 0-2 in queue order (the
+# table's 3-seed cells, then the grid, whose answer decides whether the DDPG cells need a recipe of their
+# own), then seeds 3-4. The database and the checkpoints live in
 # CAMPAIGN_DIR, outside the checkout, so a stopped part resumes there. In the background:
 #     nohup make campaign HOURS=2.5 > campaign.log 2>&1 &
 HOURS ?= 2.5
@@ -371,9 +373,10 @@ CAMPAIGN_DIR ?= $(HOME)/.cache/lqrrepro/campaign
 CAMPAIGN_DB ?= sqlite:///$(CAMPAIGN_DIR)/campaign.db
 CAMPAIGN_EXPORT := results/paper-seeds0-4
 CAMPAIGN_COHORT ?= 3
+CAMPAIGN_ORDER ?= --seeds 0-2 --then-rest
 # Issue 21 item 5: DDPG's soft target update every 10 minibatches (the pendulum's published rise) against
-# GRL's shipped 50 (cart-pole) and 100 (flyer), seeds 0-2, queued after the table's runs (claim order is
-# queue order, partly done runs first). Grid runs have their own run keys: the table and the page never
+# GRL's shipped 50 (cart-pole) and 100 (flyer), seeds 0-2, queued after the table's runs and claimed after
+# the table's seeds 0-2 (CAMPAIGN_ORDER). Grid runs have their own run keys: the table and the page never
 # read them; `lqrrepro sensitivity --from-export results/paper-seeds0-4 --key cartpole.protocol.ddpg_target_interval`.
 CAMPAIGN_TARGET_INTERVAL ?= 10
 CAMPAIGN_L = $(BIN)/lqrrepro --db $(CAMPAIGN_DB)
@@ -388,7 +391,7 @@ campaign: setup
 	# after the queue, so that its order holds: the export's runs fill the queued rows in place
 	if [ -f $(CAMPAIGN_EXPORT)/manifest.json ]; then $(CAMPAIGN_L) import $(CAMPAIGN_EXPORT); fi
 	nice -n 19 $(CAMPAIGN_L) work -j $(JOBS) --cohort $(CAMPAIGN_COHORT) --for $(HOURS)h \
-	  --checkpoint-dir $(CAMPAIGN_DIR)/checkpoints
+	  --checkpoint-dir $(CAMPAIGN_DIR)/checkpoints $(CAMPAIGN_ORDER)
 	$(MAKE) campaign-export
 
 # An export built part by part ($(1)) with its resolved recipe $(2) (recipe.json) and the commits whose
@@ -408,7 +411,8 @@ campaign-export: setup
 # What the campaign has left, claim by claim, each priced at the rates its parts measured here from the
 # steps its checkpoints leave, and the wall time on JOBS workers (work --dry-run: trains and changes nothing).
 campaign-left: setup
-	$(CAMPAIGN_L) work -j $(JOBS) --cohort $(CAMPAIGN_COHORT) --checkpoint-dir $(CAMPAIGN_DIR)/checkpoints --dry-run
+	$(CAMPAIGN_L) work -j $(JOBS) --cohort $(CAMPAIGN_COHORT) --checkpoint-dir $(CAMPAIGN_DIR)/checkpoints \
+	  $(CAMPAIGN_ORDER) --dry-run
 
 # While a part runs, from the same checkout in a second shell: export every SNAPSHOT_MIN minutes and commit
 # the export on this checkout's branch, so a machine lost mid-part (a preempted cloud machine; session 7's

@@ -54,7 +54,7 @@ from lqrrepro.errors import LqrreproError
 from lqrrepro.paths import DEFAULT_CHECKPOINT_DIR, checkpoint_path, make_dir
 from lqrrepro.recipe import Recipe, recipe_from_content, run_length
 from lqrrepro.records import LearnerWarning
-from lqrrepro.store import Claim, ClaimableCohort, Store, sweep
+from lqrrepro.store import Claim, ClaimableCohort, ClaimScope, Store, sweep
 from lqrrepro.store.errors import DatabaseUnavailable, StoreError
 from lqrrepro.store.progress import SweepProgress, sweep_progress
 
@@ -120,6 +120,8 @@ class WorkOptions:
     calibrate_s: float = sweep.DEFAULT_CALIBRATE_S
     """with a deadline: seconds of a calibration (``queue --dry-run``'s) that price a cohort of a cost key
     with no measured rate (0: such a cohort is claimed unpriced); the default is ``work --calibrate-s``'s"""
+    scope: ClaimScope = ClaimScope()
+    "which queued runs the workers claim, in which order (``work --variant ... [--then-rest]``)"
 
     @property
     def heartbeat_s(self) -> float:
@@ -470,10 +472,11 @@ class _Worker:
                         lease_s=self.opts.lease_s,
                         provenance=self.prov,
                         cohort_keys=keys,
+                        scope=self.opts.scope,
                     )
                 )
                 if claim is None:
-                    claimable, running = self.db(self.store.work_left)
+                    claimable, running = self.db(lambda: self.store.work_left(self.opts.scope))
                     if claimable == 0 and running == 0 and not self.opts.forever:
                         break
                     self.emit("idle", claimable=claimable, running=running)
@@ -488,7 +491,7 @@ class _Worker:
         """:func:`budget_fit` of what is claimable now, at the rates measured on the database."""
         assert self.opts.deadline is not None
         rates = sweep.measured_rates(self.store.cohort_rates())
-        cohorts = self.store.claimable_cohorts(self.opts.cohort_size)
+        cohorts = self.store.claimable_cohorts(self.opts.cohort_size, scope=self.opts.scope)
         if self.opts.calibrate_s > 0:
             rates = {**self.calibrations(cohorts, rates), **rates}
         left = self.opts.deadline - time.time()
@@ -714,13 +717,16 @@ class Pool:
         self._counts: dict[str, int] | None = None
         self._progress: SweepProgress | None = None
         self._progress_at = 0.0
+        # the bar counts what the workers may take: a restricted scope's runs, else the whole queue
+        self._shown = None if opts.scope.then_rest else opts.scope.runs
         self.counts()  # a database that cannot be read fails here, before any worker starts
         self._signals = 0
 
     def counts(self) -> dict[str, int]:
-        """Runs by state; while the database is unavailable, the last counts that could be read."""
+        """Runs by state (of the scope's selection when it restricts the claims); while the database is
+        unavailable, the last counts that could be read."""
         try:
-            self._counts = self.store.counts()
+            self._counts = self.store.counts(self._shown)
         except DatabaseUnavailable:
             if self._counts is None:
                 raise
@@ -735,7 +741,7 @@ class Pool:
         stale = self._progress is None or self._progress.counts != self._counts
         if stale or now - self._progress_at >= max_age_s:
             try:
-                self._progress = sweep_progress(self.store, max_failed=0)
+                self._progress = sweep_progress(self.store, self._shown, max_failed=0)
                 self._progress_at = now
             except DatabaseUnavailable:
                 pass

@@ -13,12 +13,13 @@ from rich.table import Table
 from rich.text import Text
 
 from lqrrepro.commands._context import db_url
+from lqrrepro.commands._options import EnvFilter, RecipeFilter, SeedsFilter, VariantFilter
 from lqrrepro.commands.queue import platform_name
 from lqrrepro.duration import format_compact, format_duration
 from lqrrepro.errors import LqrreproError
 from lqrrepro.paths import DEFAULT_CHECKPOINT_DIR
 from lqrrepro.recipe import recipe_from_content, run_length
-from lqrrepro.store import ClaimableCohort, Store, StoreError, sweep
+from lqrrepro.store import ClaimableCohort, ClaimScope, Store, StoreError, sweep
 from lqrrepro.work import (
     DEFAULT_COHORT,
     DEFAULT_LEASE_S,
@@ -78,15 +79,26 @@ def _event_line(ev: PoolEvent) -> str | None:
     return None
 
 
-def _dry_run(url: str, jobs: int, cohort: int, device: str, checkpoint_dir: Path, calibrate_s: float) -> None:
-    """``work --dry-run``: :func:`lqrrepro.work.plan_work` of what is claimable now, printed."""
+def _scope_words(scope: ClaimScope) -> str:
+    """How the claims are ordered, for the dry run's header."""
+    if scope == ClaimScope():
+        return "partly done runs first, then queue order"
+    if scope.then_rest:
+        return "partly done runs first, then the selected runs, then the rest, each in queue order"
+    return "the selected runs only: partly done ones first, then queue order"
+
+
+def _dry_run(
+    url: str, jobs: int, cohort: int, device: str, checkpoint_dir: Path, calibrate_s: float, scope: ClaimScope
+) -> None:
+    """``work --dry-run``: :func:`lqrrepro.work.plan_work` of what ``scope`` may claim now, printed."""
     if jobs < 1 or cohort < 1:
         raise WorkError(f"-j {jobs} --cohort {cohort}: both must be at least 1")
     if calibrate_s < 0:
         raise WorkError(f"--calibrate-s {calibrate_s:g}: must be >= 0 (0: no calibration)")
     with Store.open(url, create=False) as store:  # a dry run never creates the database
-        cohorts = store.claimable_cohorts(cohort, every=True)
-        running = store.work_left()[1]
+        cohorts = store.claimable_cohorts(cohort, every=True, scope=scope)
+        running = store.work_left(scope)[1]
         rates: dict[sweep.CostKey | sweep.VariantCostKey, sweep.Rate] = dict(
             sweep.measured_rates(store.cohort_rates())
         )
@@ -99,14 +111,15 @@ def _dry_run(url: str, jobs: int, cohort: int, device: str, checkpoint_dir: Path
         rates = {**calibrate_cohorts(cohorts, rates, calibrate_s, device, {}, say), **rates}
     if not cohorts:
         held = f" ({running} running under a live lease)" if running else ""
-        typer.echo(f"Nothing is claimable in {where}: the queue is empty{held}")
+        what = "the queue is empty" if scope == ClaimScope() else "none of the selected runs is queued"
+        typer.echo(f"Nothing is claimable in {where}: {what}{held}")
         return
     plan = plan_work(cohorts, rates, jobs, checkpoint_dir)
     runs = sum(len(c.runs) for c in cohorts)
     busy = f"; {running} running under a live lease, not in it" if running else ""
     typer.echo(
         f"work -j {jobs} --cohort {cohort} on {where}: {runs} claimable runs in {len(cohorts)} claims, "
-        f"in the order they are taken (partly done runs first, then queue order){busy}"
+        f"in the order they are taken ({_scope_words(scope)}){busy}"
     )
     used: dict[str, sweep.Rate] = {}
     for i, (c, price) in enumerate(plan.cohorts, 1):
@@ -177,6 +190,16 @@ def work(
         help="train nothing: list the claims that would drain the queue, in order, each priced at the rates "
         "measured here from the steps its checkpoints leave, and the wall time of work -j JOBS",
     ),
+    recipe: RecipeFilter = None,
+    variant: VariantFilter = [],  # noqa: B006 - never mutated
+    env: EnvFilter = [],  # noqa: B006
+    seeds: SeedsFilter = None,
+    then_rest: bool = typer.Option(
+        False,
+        "--then-rest",
+        help="with --recipe/--variant/--env/--seeds: claim the selected runs first, then the rest of the "
+        "queue (without it, only the selected runs)",
+    ),
 ) -> None:
     """Claim and train queued runs until none is left. Ctrl-C checkpoints and requeues what is running.
 
@@ -187,7 +210,18 @@ def work(
         lqrrepro work -j 2 --for 2h30m    # stops by then; the next work resumes from the checkpoints
         lqrrepro --db postgresql+psycopg://lab@db/lqrrepro work -j 16 --checkpoint-dir /shared/ckpt
         lqrrepro work -j 2 --cohort 3 --dry-run    # what is left, claim by claim, and how long it takes
+        lqrrepro work -j 2 --env flyer             # only the flyer's runs
+        lqrrepro work -j 2 --seeds 0-2 --then-rest # seeds 0-2 of every cell first, then the rest
+
+    A partly done run goes before a fresh one (its checkpoint holds sunk work), with --then-rest also one
+    outside the selection.
     """
+    selected = bool(recipe or variant or env or seeds)
+    if then_rest and not selected:
+        raise WorkError(
+            "--then-rest: nothing selected to go first; add --recipe, --variant, --env or --seeds"
+        )
+    scope = ClaimScope(sweep.run_filter(recipe, variant, env, seeds), then_rest) if selected else ClaimScope()
     if dry_run:
         given = [flag for flag, on in (("--for", for_), ("--until", until), ("--forever", forever)) if on]
         if given:
@@ -195,14 +229,14 @@ def work(
                 f"--dry-run with {', '.join(given)}: the dry run prices the whole queue; give it alone "
                 "(work --for claims only the cohorts of it that fit)"
             )
-        _dry_run(db_url(ctx), jobs, cohort, device, checkpoint_dir, calibrate_s)
+        _dry_run(db_url(ctx), jobs, cohort, device, checkpoint_dir, calibrate_s, scope)
         return
     deadline = budget_deadline(for_, until, time.time())
     budget = f"--for {for_}" if for_ is not None else f"--until {until}"
     opts = WorkOptions(
         url=db_url(ctx), jobs=jobs, cohort_size=cohort, device=device, checkpoint_dir=checkpoint_dir,
         forever=forever, lease_s=lease, keep_checkpoints=keep_checkpoints, deadline=deadline,
-        calibrate_s=calibrate_s,
+        calibrate_s=calibrate_s, scope=scope,
     )  # fmt: skip
     pool = Pool(opts)
     console = Console(stderr=True)
@@ -262,6 +296,7 @@ def work(
     line = (
         f"{counts['done']} done, {counts['failed']} failed, {counts['queued']} queued, "
         f"{counts['running']} running, {counts['cancelled']} cancelled"
+        + (" (of the selected runs)" if scope != ClaimScope() and not scope.then_rest else "")
         + ("; failures: lqrrepro status" if counts["failed"] else "")
     )
     if deadline is not None and counts["queued"]:

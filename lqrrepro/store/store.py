@@ -33,6 +33,7 @@ from sqlalchemy import (
     literal_column,
     or_,
     select,
+    true,
     update,
 )
 from sqlalchemy.dialects import postgresql, sqlite
@@ -145,6 +146,25 @@ class RunFilter:
         if self.seeds:
             parts.append(RunModel.seed.in_(self.seeds))
         return and_(True, *parts)
+
+
+@dataclass(frozen=True)
+class ClaimScope:
+    """Which queued runs ``work`` claims: only those ``runs`` selects, or (``then_rest``) those first and
+    then the rest of the queue. Either way a partly done run goes before a fresh one
+    (:meth:`Store._claim_order`); with ``then_rest`` that includes one outside the selection, whose
+    checkpoint holds sunk work. The default scope is the whole queue in queue order."""
+
+    runs: RunFilter = RunFilter()
+    then_rest: bool = False
+
+    def where(self) -> ColumnElement[bool]:
+        """The runs a claim may take."""
+        return true() if self.then_rest else self.runs.clause()
+
+    def first(self) -> ColumnElement[int]:
+        """0 for a run of the selection, 1 for the rest (an order term)."""
+        return case((self.runs.clause(), 0), else_=1)
 
 
 @dataclass(frozen=True)
@@ -417,13 +437,15 @@ class Store:
         )
 
     @staticmethod
-    def _claim_order() -> tuple[ColumnElement[Any], ...]:
-        """Partly done runs first, then queue order. A run released mid-way (Ctrl-C, ``work --for``'s
-        deadline, a lost lease) holds sunk work in its checkpoint: finishing it first costs only its rest,
-        frees the checkpoint, and does not leave it to a machine reset; a budget then goes to it before
-        a fresh cohort."""
+    def _claim_order(scope: ClaimScope | None = None) -> tuple[ColumnElement[Any], ...]:
+        """Partly done runs first, then the scope's selection (``work --then-rest``), then queue order. A
+        run released mid-way (Ctrl-C, ``work --for``'s deadline, a lost lease) holds sunk work in its
+        checkpoint: finishing it first costs only its rest, frees the checkpoint, and does not leave it to
+        a machine reset; a budget then goes to it before a fresh cohort."""
         started = case((func.coalesce(RunModel.learning_steps, 0) > 0, 0), else_=1)
-        return started, RunModel.run_id
+        if scope is None:
+            return started, RunModel.run_id
+        return started, scope.first(), RunModel.run_id
 
     def claim(
         self,
@@ -434,28 +456,30 @@ class Store:
         lease_s: float,
         provenance: Provenance,
         cohort_keys: Collection[str] | None = None,
+        scope: ClaimScope | None = None,
     ) -> Claim | None:
         """Atomically claim up to ``cohort_size`` runs of one cohort; None if nothing is claimable.
 
         ``cohort_keys``: claim only a cohort of these keys (``work --for`` passes the cohorts that fit
-        its time left); None: the first claimable cohort."""
+        its time left); None: the first claimable cohort. ``scope``: which runs, in which order
+        (:class:`ClaimScope`); None: the whole queue in queue order."""
         if cohort_keys is not None and not cohort_keys:
             return None
         token = secrets.token_hex(16)
         pg = self.dialect == "postgresql"
+        claimable = and_(self._claimable(), scope.where()) if scope is not None else self._claimable()
+        order = self._claim_order(scope)
         with self.session() as s:
             self._fail_exhausted(s)
-            pick = (
-                select(RunModel.cohort_key).where(self._claimable()).order_by(*self._claim_order()).limit(1)
-            )
+            pick = select(RunModel.cohort_key).where(claimable).order_by(*order).limit(1)
             if cohort_keys is not None:
                 pick = pick.where(RunModel.cohort_key.in_(sorted(cohort_keys)))
             if pg:
                 pick = pick.with_for_update(skip_locked=True)
             targets = (
                 select(RunModel.run_id)
-                .where(self._claimable(), RunModel.cohort_key == pick.scalar_subquery())
-                .order_by(*self._claim_order())
+                .where(claimable, RunModel.cohort_key == pick.scalar_subquery())
+                .order_by(*order)
                 .limit(cohort_size)
             )
             if pg:
@@ -534,19 +558,23 @@ class Store:
                 ),
             )
 
-    def claimable_cohorts(self, cohort_size: int, *, every: bool = False) -> list[ClaimableCohort]:
-        """Every cohort claimable now, in the order claims take them, each with the (at most
-        ``cohort_size``) runs a claim would take; for pricing a claim before making it (``work --for``).
+    def claimable_cohorts(
+        self, cohort_size: int, *, every: bool = False, scope: ClaimScope | None = None
+    ) -> list[ClaimableCohort]:
+        """Every cohort claimable now (within ``scope``, as :meth:`claim`), in the order claims take them,
+        each with the (at most ``cohort_size``) runs a claim would take; for pricing a claim before making
+        it (``work --for``).
 
         ``every``: the claims that would drain the queue, one after another (``work --dry-run``): a
         cohort key with more claimable runs than ``cohort_size`` comes as several cohorts, each where
         the claim after the one before would take it."""
+        claimable = and_(self._claimable(), scope.where()) if scope is not None else self._claimable()
         with self.session(write=False) as s:
             rows = s.execute(
                 select(RunModel.cohort_key, RunModel.recipe_content, RunModel.variant, RunModel.env)
                 .add_columns(RunModel.run_key, RunModel.seed, RunModel.learning_steps)
-                .where(self._claimable())
-                .order_by(*self._claim_order())
+                .where(claimable)
+                .order_by(*self._claim_order(scope))
             ).all()
         groups = successive_claims(rows, cohort_size) if every else first_claims(rows, cohort_size)
         return [
@@ -754,13 +782,14 @@ class Store:
     # ----------------------------------------------------------------------------------------
     # Status, retry, cancel.
 
-    def work_left(self) -> tuple[int, int]:
-        """(runs claimable now, runs running under a live lease)."""
+    def work_left(self, scope: ClaimScope | None = None) -> tuple[int, int]:
+        """(runs claimable now, runs running under a live lease), of those ``scope`` may claim."""
+        within = scope.where() if scope is not None else true()
         with self.session(write=False) as s:
-            claimable = s.execute(select(func.count()).where(self._claimable())).scalar_one()
+            claimable = s.execute(select(func.count()).where(self._claimable(), within)).scalar_one()
             running = s.execute(
                 select(func.count()).where(
-                    RunModel.state == RunState.running, RunModel.lease_expires >= self._now()
+                    RunModel.state == RunState.running, RunModel.lease_expires >= self._now(), within
                 )
             ).scalar_one()
         return int(claimable), int(running)
