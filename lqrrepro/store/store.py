@@ -426,8 +426,10 @@ class Store:
     # ----------------------------------------------------------------------------------------
     # Claims and leases.
 
-    def _claimable(self) -> ColumnElement[bool]:
-        return or_(
+    def _claimable(self, scope: ClaimScope | None = None) -> ColumnElement[bool]:
+        """Runs a claim may take now (queued, or running under a lapsed lease with attempts left), of those
+        ``scope`` selects."""
+        claimable = or_(
             RunModel.state == RunState.queued,
             and_(
                 RunModel.state == RunState.running,
@@ -435,6 +437,7 @@ class Store:
                 RunModel.attempts < RunModel.max_attempts,
             ),
         )
+        return claimable if scope is None else and_(claimable, scope.where())
 
     @staticmethod
     def _claim_order(scope: ClaimScope | None = None) -> tuple[ColumnElement[Any], ...]:
@@ -467,7 +470,7 @@ class Store:
             return None
         token = secrets.token_hex(16)
         pg = self.dialect == "postgresql"
-        claimable = and_(self._claimable(), scope.where()) if scope is not None else self._claimable()
+        claimable = self._claimable(scope)
         order = self._claim_order(scope)
         with self.session() as s:
             self._fail_exhausted(s)
@@ -568,12 +571,11 @@ class Store:
         ``every``: the claims that would drain the queue, one after another (``work --dry-run``): a
         cohort key with more claimable runs than ``cohort_size`` comes as several cohorts, each where
         the claim after the one before would take it."""
-        claimable = and_(self._claimable(), scope.where()) if scope is not None else self._claimable()
         with self.session(write=False) as s:
             rows = s.execute(
                 select(RunModel.cohort_key, RunModel.recipe_content, RunModel.variant, RunModel.env)
                 .add_columns(RunModel.run_key, RunModel.seed, RunModel.learning_steps)
-                .where(claimable)
+                .where(self._claimable(scope))
                 .order_by(*self._claim_order(scope))
             ).all()
         groups = successive_claims(rows, cohort_size) if every else first_claims(rows, cohort_size)
@@ -786,7 +788,7 @@ class Store:
         """(runs claimable now, runs running under a live lease), of those ``scope`` may claim."""
         within = scope.where() if scope is not None else true()
         with self.session(write=False) as s:
-            claimable = s.execute(select(func.count()).where(self._claimable(), within)).scalar_one()
+            claimable = s.execute(select(func.count()).where(self._claimable(scope))).scalar_one()
             running = s.execute(
                 select(func.count()).where(
                     RunModel.state == RunState.running, RunModel.lease_expires >= self._now(), within
