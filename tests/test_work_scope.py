@@ -131,3 +131,16 @@ def test_bad_scopes_are_one_line_errors_and_write_nothing(tmp_path: Path) -> Non
         assert res.output.startswith("Error: ") and res.output.count("\n") == 1, (args, res.output)
         assert message in res.output and "Traceback" not in res.output, (args, res.output)
     assert db.read_bytes() == before, "nothing claimed or written"
+
+
+def test_the_dry_run_names_the_grid_point_of_a_grid_claim(tmp_path: Path) -> None:
+    url = f"sqlite:///{tmp_path / 'grid.db'}"
+    select = ("queue", "--recipe", "smoke", "--variant", "DQN", "--env", "pendulum", "--seeds", "0")
+    _invoke(url, *select)
+    _invoke(url, *select, "--grid", "dqn.target_interval=5,7")
+    plan = _invoke(url, "work", "--dry-run", "--calibrate-s", "0", "--checkpoint-dir", str(tmp_path))
+    lines = [line for line in plan.splitlines() if "DQN" in line and "pendulum" in line]
+    assert len(lines) == 3, plan
+    assert "(" not in lines[0], "the recipe's own run names no grid point"
+    assert "seeds 0        (dqn.target_interval=5) 300 of 300 steps left" in lines[1], plan
+    assert "(dqn.target_interval=7)" in lines[2], plan

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import time
 from pathlib import Path
 
@@ -79,6 +80,11 @@ def _event_line(ev: PoolEvent) -> str | None:
     return None
 
 
+def _point_words(grid_point: str) -> str:
+    """A stored grid point, ``{"a.b": 10}``, as ``a.b=10``."""
+    return ", ".join(f"{k}={json.dumps(v)}" for k, v in json.loads(grid_point).items())
+
+
 def _scope_words(scope: ClaimScope) -> str:
     """How the claims are ordered, for the dry run's header."""
     if scope == ClaimScope():
@@ -140,7 +146,8 @@ def _dry_run(
         resume = f", {price.resumes} resume here" if price.resumes else ""
         took = "no rate" if price.seconds is None else f"about {format_duration(price.seconds)}"
         seeds = sweep.format_seeds([r.seed for r in c.runs])
-        typer.echo(f"  {i:>3}  {c.variant:<15} {c.env:<9} seeds {seeds:<8} {left}{resume}: {took}")
+        point = f"({_point_words(c.grid_point)}) " if c.grid_point else ""
+        typer.echo(f"  {i:>3}  {c.variant:<15} {c.env:<9} seeds {seeds:<8} {point}{left}{resume}: {took}")
     if used:
         typer.echo(f"Rates (seed-steps per second of one worker) on {platform_name()}:")
         for label, rate in used.items():

@@ -124,6 +124,8 @@ class ClaimableCohort:
     env: str
     runs: tuple[ClaimableRun, ...]
     "in claim order, at most the cohort size asked for"
+    grid_point: str | None = None
+    "the ``queue --grid`` point of its runs (JSON, as stored), None outside a grid"
 
 
 @dataclass(frozen=True)
@@ -574,7 +576,7 @@ class Store:
         with self.session(write=False) as s:
             rows = s.execute(
                 select(RunModel.cohort_key, RunModel.recipe_content, RunModel.variant, RunModel.env)
-                .add_columns(RunModel.run_key, RunModel.seed, RunModel.learning_steps)
+                .add_columns(RunModel.run_key, RunModel.seed, RunModel.learning_steps, RunModel.grid_point)
                 .where(self._claimable(scope))
                 .order_by(*self._claim_order(scope))
             ).all()
@@ -586,6 +588,7 @@ class Store:
                 variant=g[0].variant,
                 env=g[0].env,
                 runs=tuple(ClaimableRun(r.run_key, r.seed, int(r.learning_steps or 0)) for r in g),
+                grid_point=g[0].grid_point,
             )
             for g in groups
         ]
