@@ -365,7 +365,7 @@ cpu-check: setup
 # and export again with each run's last trace, the resolved recipe and the commits that ran the runs.
 # Claim order (CAMPAIGN_ORDER): the partly done runs, then every run of seeds 0-2 in queue order (the
 # table's 3-seed cells, then the grid, whose answer decides whether the DDPG cells need a recipe of their
-# own), then seeds 3-4. The database and the checkpoints live in
+# own; then the flyer's DQN grid), then seeds 3-4. The database and the checkpoints live in
 # CAMPAIGN_DIR, outside the checkout, so a stopped part resumes there. In the background:
 #     nohup make campaign HOURS=2.5 > campaign.log 2>&1 &
 HOURS ?= 2.5
@@ -379,6 +379,12 @@ CAMPAIGN_ORDER ?= --seeds 0-2 --then-rest
 # the table's seeds 0-2 (CAMPAIGN_ORDER). Grid runs have their own run keys: the table and the page never
 # read them; `lqrrepro sensitivity --from-export results/paper-seeds0-4 --key cartpole.protocol.ddpg_target_interval`.
 CAMPAIGN_TARGET_INTERVAL ?= 10
+# Issue 21 item 5, the flyer's DQN column (no seed of plain DQN or DQN-LQR-IA rose; their greedy policies
+# collapse to crashing out, docs/flyer.md): DQN's target copy every 4000 minibatch updates against the
+# pendulum config's 1000, the value that moved the cart-pole's DQN rises towards the paper's
+# (docs/dqn-target-interval.md), seeds 0-2, queued and claimed after the DDPG grid;
+# `lqrrepro sensitivity --from-export results/paper-seeds0-4 --key dqn.target_interval`.
+CAMPAIGN_DQN_TARGET_INTERVAL ?= 4000
 CAMPAIGN_L = $(BIN)/lqrrepro --db $(CAMPAIGN_DB)
 
 .PHONY: campaign campaign-export campaign-left
@@ -388,6 +394,8 @@ campaign: setup
 	  $(CAMPAIGN_L) queue --all --env $$env --seeds $$seeds || exit 1; done; done
 	for env in cartpole flyer; do $(CAMPAIGN_L) queue --variant DDPG --env $$env --seeds 0-2 \
 	  --grid $$env.protocol.ddpg_target_interval=$(CAMPAIGN_TARGET_INTERVAL) || exit 1; done
+	$(CAMPAIGN_L) queue --variant DQN --variant DQN-LQR-IA --env flyer --seeds 0-2 \
+	  --grid dqn.target_interval=$(CAMPAIGN_DQN_TARGET_INTERVAL)
 	# after the queue, so that its order holds: the export's runs fill the queued rows in place
 	if [ -f $(CAMPAIGN_EXPORT)/manifest.json ]; then $(CAMPAIGN_L) import $(CAMPAIGN_EXPORT); fi
 	nice -n 19 $(CAMPAIGN_L) work -j $(JOBS) --cohort $(CAMPAIGN_COHORT) --for $(HOURS)h \
