@@ -8,12 +8,15 @@ updates from the first step (the warm-up of a long run is a rounding error of it
 seed-steps per wall second after the first progress mark (allocation and the first updates excluded).
 What it leaves out, and the estimate therefore too: test episodes, the database writes and
 checkpoints (together a few percent of a run at the paper's test cadence, see the README), other
-workers sharing the machine's memory bandwidth, and the slower steps of a long run whose replay buffer
-has grown: the flyer's DDPG and DDPG-LQR seeds 0-2 in the Table 1 campaign (part 10, cohorts of 3, two
-workers, no study beside them) trained at about 150 seed-steps/s over their second tenth and 129-131
-over their last fifth, 138-140 over the whole run (``results/paper-seeds0-4/test_episodes.csv``, wall
-times): an early rate prices such a run about 8 % short, and a few seconds on a near-empty buffer
-probably more.
+workers sharing the machine's memory bandwidth, and the slower steps late in a long run: the flyer's
+DDPG and DDPG-LQR seeds 0-2 in the Table 1 campaign (part 10, cohorts of 3, two workers, no study beside
+them) trained at about 150 seed-steps/s over their second tenth and 129-131 over their last fifth,
+138-140 over the whole run (``results/paper-seeds0-4/test_episodes.csv``, wall times): an early rate
+prices such a run about 8 % short, and a few seconds on a near-empty buffer probably more. Why the late
+steps are slower is not known. Not the test episodes (6 600-8 400 test steps in every tenth of the
+DDPG runs), not replay sampling (the buffer grows by doubling; 48 rows drawn from 3 x 240 000 take about
+9 us, from 3 x 10 000 about 8) and probably not a growing Python heap (a flyer DQN-LQR-LD cohort's
+object count stayed flat over its first 6 000 steps).
 """
 
 from __future__ import annotations
