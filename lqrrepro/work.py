@@ -718,7 +718,7 @@ class Pool:
         self._progress: SweepProgress | None = None
         self._progress_at = 0.0
         # the bar counts what the workers may take: a restricted scope's runs, else the whole queue
-        self._shown = None if opts.scope.then_rest else opts.scope.runs
+        self._shown = opts.scope.runs if opts.scope.restricts else None
         self.counts()  # a database that cannot be read fails here, before any worker starts
         self._signals = 0
 

@@ -117,7 +117,7 @@ def _dry_run(
         rates = {**calibrate_cohorts(cohorts, rates, calibrate_s, device, {}, say), **rates}
     if not cohorts:
         held = f" ({running} running under a live lease)" if running else ""
-        what = "the queue is empty" if scope == ClaimScope() else "none of the selected runs is queued"
+        what = "none of the selected runs is queued" if scope.restricts else "the queue is empty"
         typer.echo(f"Nothing is claimable in {where}: {what}{held}")
         return
     plan = plan_work(cohorts, rates, jobs, checkpoint_dir)
@@ -303,7 +303,7 @@ def work(
     line = (
         f"{counts['done']} done, {counts['failed']} failed, {counts['queued']} queued, "
         f"{counts['running']} running, {counts['cancelled']} cancelled"
-        + (" (of the selected runs)" if scope != ClaimScope() and not scope.then_rest else "")
+        + (" (of the selected runs)" if scope.restricts else "")
         + ("; failures: lqrrepro status" if counts["failed"] else "")
     )
     if deadline is not None and counts["queued"]:

@@ -16,7 +16,8 @@ prices such a run about 8 % short, and a few seconds on a near-empty buffer prob
 steps are slower is not known. Not the test episodes (6 600-8 400 test steps in every tenth of the
 DDPG runs), not replay sampling (the buffer grows by doubling; 48 rows drawn from 3 x 240 000 take about
 9 us, from 3 x 10 000 about 8) and probably not a growing Python heap (a flyer DQN-LQR-LD cohort's
-object count stayed flat over its first 6 000 steps).
+object count stayed flat over its first 6 000 steps); one-off measurements on the AMD EPYC in session 17,
+not in bench/.
 """
 
 from __future__ import annotations

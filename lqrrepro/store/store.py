@@ -160,6 +160,11 @@ class ClaimScope:
     runs: RunFilter = RunFilter()
     then_rest: bool = False
 
+    @property
+    def restricts(self) -> bool:
+        """Whether some queued runs are out of reach (a selection without ``then_rest``)."""
+        return not self.then_rest and self.runs != RunFilter()
+
     def where(self) -> ColumnElement[bool]:
         """The runs a claim may take."""
         return true() if self.then_rest else self.runs.clause()
