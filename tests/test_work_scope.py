@@ -85,6 +85,24 @@ def test_then_rest_takes_the_selection_first_and_a_partly_done_run_before_both(a
         assert take(store, first_ddpg) == []
 
 
+def test_then_rest_fills_a_cohort_with_room_from_the_same_cell(any_db_url: str) -> None:
+    """The campaign's ``--seeds 0-2 --then-rest`` at ``--cohort 3``: a cell whose seed 0 is taken claims seeds
+    1-2 with its seed 3 (same cohort key), and the dry run's listing says so before the claim does."""
+    seeds_0_2 = ClaimScope(RunFilter(seeds=(0, 1, 2)), then_rest=True)
+    specs = [
+        RunSpec(run_key=f"DQN-{seed}", cohort_key="DQN", recipe_name="test", recipe_content="{}",
+                variant="DQN", env="pendulum", seed=seed, max_attempts=3)
+        for seed in range(5)
+    ]  # fmt: skip
+    with Store.open(any_db_url) as store:
+        store.queue(specs)
+        assert take(store, None, size=1) == ["DQN-0"]
+        assert listed(store, seeds_0_2) == [["DQN-1", "DQN-2", "DQN-3"]], "seed 3 fills the room"
+        assert listed(store, ClaimScope(RunFilter(seeds=(0, 1, 2)))) == [["DQN-1", "DQN-2"]]
+        assert take(store, seeds_0_2) == ["DQN-1", "DQN-2", "DQN-3"]
+        assert take(store, seeds_0_2) == ["DQN-4"]
+
+
 def _invoke(url: str, *args: str) -> str:
     res = CliRunner().invoke(app, ["--db", url, *args])
     assert res.exit_code == 0, res.output

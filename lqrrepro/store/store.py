@@ -155,7 +155,9 @@ class ClaimScope:
     """Which queued runs ``work`` claims: only those ``runs`` selects, or (``then_rest``) those first and
     then the rest of the queue. Either way a partly done run goes before a fresh one
     (:meth:`Store._claim_order`); with ``then_rest`` that includes one outside the selection, whose
-    checkpoint holds sunk work. The default scope is the whole queue in queue order."""
+    checkpoint holds sunk work. With ``then_rest`` a claim whose cohort has room left takes the same
+    cohort's runs outside the selection too (a cohort is one variant, task and recipe: its next seeds).
+    The default scope is the whole queue in queue order."""
 
     runs: RunFilter = RunFilter()
     then_rest: bool = False
