@@ -96,6 +96,7 @@ def page(export: Path, recipe: str | None, seeds: str, figures: Path | None, lin
                 fig = figure_rise_vs_threshold(rise, published, env, marks)
                 threshold_links[env] = _save(fig, figures, base, f"rise_threshold_{env}.png", style)
     gains = _gain_lines(export, r, set(campaign))
+    grids = _grid_lines(source, export, r, published)
     learning_end = _learning_end_lines(export, r, set(campaign))
     commits = (export / "commit.txt").read_text().split() if (export / "commit.txt").is_file() else []
     ran = f", runs by commit {', '.join(c[:10] for c in commits)}" if commits else ""
@@ -107,7 +108,18 @@ def page(export: Path, recipe: str | None, seeds: str, figures: Path | None, lin
         threshold_figures=threshold_links,
         gains=gains,
         learning_end=learning_end,
+        grids=grids,
     )
+
+
+def _grid_lines(source, export: Path, recipe, published) -> list[str]:  # noqa: ANN001
+    """The campaign's grid studies of the export's finished runs (``lqrrepro sensitivity`` per grid)."""
+    from lqrrepro.analysis.reproduction import render_grids
+    from lqrrepro.analysis.sensitivity import grid_membership, grid_studies
+
+    runs = grid_membership(source.runs_frame(recipe=recipe.name, states=("done",)), recipe)
+    episodes = source.test_episodes_frame(recipe=recipe.name, states=("done",))
+    return render_grids(grid_studies(runs, episodes, recipe, published), str(export))
 
 
 def _gain_lines(export: Path, recipe, seeds: set[int]) -> list[str]:  # noqa: ANN001

@@ -236,12 +236,39 @@ def test_the_reproduction_page_from_the_export_alone(sweep: Sweep, tmp_path: Pat
         "rise_threshold_pendulum.png",
     ]
     assert "![pendulum swing-up: learning curves](figs/learning_curves_pendulum.png)" in out.stdout
+    assert "## The campaign's grids\n\nNo grid run is in yet" in out.stdout  # the sweep queued no grid
     # the table beside the paper is `table`'s: the DQN end cell as `table --format csv` gives it
     csv_out = _cli("table", *SMOKE, "--format", "csv", "--from-export", str(sweep.export))
     dqn = next(line for line in csv_out.splitlines() if line.startswith("DQN,pendulum,"))
     mean, ci = format_mean_ci(*(float(x) for x in dqn.split(",")[4:6]))
     row = next(line for line in out.stdout.splitlines() if line.startswith("| DQN | 2 |"))
     assert row.split(" | ")[5].replace("**", "") == f"{mean} ± {ci}"
+
+
+def test_the_reproduction_page_shows_each_grid_as_sensitivity_prints_it_at_the_grids_seeds(
+    tmp_path: Path,
+) -> None:
+    """A campaign-like export: DDPG's own runs at seeds 0-2 and a grid point at seeds 0-1 (a grid with
+    fewer seeds than the table's cell): the page's table for the key is ``sensitivity --from-export
+    --key K --seeds 0,1``, the recipe's row read at the grid's seeds only."""
+    db, export = f"sqlite:///{tmp_path / 'grid.db'}", tmp_path / "export"
+    key = "pendulum.protocol.ddpg_target_interval"
+    base = ["--db", db, "queue", "--recipe", "smoke", "--variant", "DDPG", "--env", "pendulum"]
+    _cli(*base, "--seeds", "0-2")
+    _cli(*base, "--seeds", "0-1", "--grid", f"{key}=10")
+    _cli("--db", db, "work", "-j", "1", "--checkpoint-dir", str(tmp_path / "ckpt"))
+    _cli("--db", db, "export", str(export))
+    (export / "recipe.json").write_text(json.dumps(load_recipe("smoke").to_dict()))
+    out = _page(str(export), "--resamples", "20")
+    assert out.returncode == 0, out.stderr
+    section = out.stdout.split("## The campaign's grids\n")[1].split("\n## ")[0]
+    printed = _cli("sensitivity", "--recipe", "smoke", "--from-export", str(export), "--key", key,
+                   "--seeds", "0,1")  # fmt: skip
+    assert f"#### `{key}`, seeds 0,1\n\n{printed}" in section
+    rows = [line for line in printed.splitlines() if line.startswith("| DDPG |")]
+    assert [row.split(" | ")[2:4] for row in rows] == [["10", "2"], ["50 (recipe)", "2"]]
+    every_seed = _cli("sensitivity", "--recipe", "smoke", "--from-export", str(export), "--key", key)
+    assert "| 50 (recipe) | 3 |" in every_seed and every_seed not in section
 
 
 def test_the_reproduction_page_of_a_directory_that_is_not_an_export_is_a_one_line_error(

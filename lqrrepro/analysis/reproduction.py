@@ -15,6 +15,8 @@ number comes from the analysis modules the commands use, none is computed here a
   open (with what would settle it), or not yet examined;
 * the seed spread (:func:`seed_spread`): where our seeds scatter more widely than the paper's 20 did (its
   standard deviation recovered from its CI), which a consistent mean can hide;
+* the campaign's grids (:func:`render_grids`): settings the paper does not state, measured on its own runs
+  (``sensitivity.grid_studies``);
 * the end tests (:func:`end_tests`): the test episodes behind each end-performance cell pooled over its
   seeds, their median beside their mean, which tells a gap carried by every test from one carried by a
   few failed ones.
@@ -35,6 +37,7 @@ import pandas as pd
 
 from lqrrepro.analysis.compare import BOUND_UNDECIDED, INCONSISTENT, SLOWER_BOUND, Comparison, compare
 from lqrrepro.analysis.learning_episodes import run_end_readings, seed_effects
+from lqrrepro.analysis.sensitivity import GridStudy, render_sensitivity
 from lqrrepro.analysis.stats import (
     END_FRACTION,
     METRIC_TITLES,
@@ -420,6 +423,22 @@ def _render_gains(gains: Sequence[str]) -> list[str]:
             "the learned model."]  # fmt: skip
 
 
+def render_grids(studies: Sequence[GridStudy], export: str) -> list[str]:
+    """The campaign's grid studies (:func:`~lqrrepro.analysis.sensitivity.grid_studies`), a table each."""
+    if not studies:
+        return ["No grid run is in yet (the grids `make campaign` queues: the README, "
+                '"Table 1, reproduced: the campaign").']  # fmt: skip
+    out = ["Settings the paper does not state, measured on the campaign's own runs (issue 21, item 5): each "
+           "grid's runs beside the recipe's runs of the same variants, tasks and seeds. Each table is "
+           f"`lqrrepro sensitivity --from-export {export} --key KEY --seeds SEEDS`; the p columns test "
+           "each value's seeds against the recipe's (rank tests; analysis.sensitivity)."]  # fmt: skip
+    for study in studies:
+        key = ":".join(study.keys)
+        out += ["", f"#### `{key}`, seeds {seeds_text(study.seeds)}", ""]
+        out += render_sensitivity(study.table, "markdown").rstrip("\n").split("\n")
+    return out
+
+
 def _sd(x: float, metric: str) -> str:
     return f"{x:.0f} s" if metric == "rise" else f"{x:.3g}"
 
@@ -779,19 +798,22 @@ def render_page(
     threshold_figures: Mapping[str, str] | None = None,
     gains: Sequence[str] = (),
     learning_end: Sequence[str] = (),
+    grids: Sequence[str] = (),
 ) -> str:
     """The generated block of docs/reproduction.md. ``source`` names the data (export and commits);
     the figure maps give, per task, the link of its learning-curve and rise-vs-threshold PNGs; ``gains``
     is the -LD runs' learned-gain table (``learned_gains.render_cell_gains``, from their diagnostics);
     ``learning_end`` the end cells read from the learning episodes too
-    (``learning_episodes.render_end_readings``)."""
+    (``learning_episodes.render_end_readings``); ``grids`` the campaign's grid studies
+    (:func:`render_grids`)."""
     curve_figures = curve_figures or {}
     out = [f"Generated from {source} alone (no database, no rerun).", "", "## Progress", ""]
     out += render_progress(rep) + ["", "## Table 1, side by side with the paper", ""]
     out += render_side_by_side(rep) + ["", "## The paper's claims", ""]
     out += render_claims(rep) + ["", "## Rank agreement", ""]
     out += render_ranks(rep) + ["", "## Disagreements, explained or open", ""]
-    out += render_disagreements(rep) + ["", "## Seed spread", ""]
+    out += render_disagreements(rep) + ["", "## The campaign's grids", ""]
+    out += list(grids or render_grids((), "")) + ["", "## Seed spread", ""]
     out += render_spread(rep) + ["", "## End tests", ""]
     out += render_end_tests(rep) + ["", "## The end from the learning episodes", ""]
     out += _render_learning_end(learning_end) + ["", "## The learned LQR gains", ""]

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import pandas as pd
@@ -177,6 +178,36 @@ def sensitivity_table(
     out["_s"] = out["_sort"].map(_sortable)
     out = out.sort_values(["_v", "_e", "_s"], kind="stable")
     return out.drop(columns=["_sort", "_v", "_e", "_s"]).reset_index(drop=True)
+
+
+@dataclass(frozen=True)
+class GridStudy:
+    """One grid of a run set, as ``sensitivity --key KEYS --seeds SEEDS`` shows it (:func:`grid_studies`)."""
+
+    keys: tuple[str, ...]
+    seeds: tuple[int, ...]
+    "the seeds of the grid's runs; the recipe's own row is read at the same seeds"
+    table: pd.DataFrame
+    ":func:`sensitivity_table` of the grid's variants and tasks at those seeds"
+
+
+def grid_studies(
+    runs: pd.DataFrame, episodes: pd.DataFrame, recipe: Recipe, published: pd.DataFrame
+) -> list[GridStudy]:
+    """Every grid among ``runs`` (a :func:`grid_membership` frame of finished runs), in the order its first
+    run comes: the runs whose points vary the same keys, beside the recipe's own runs of the same variants,
+    tasks and seeds (like for like, where the recipe's cells have more seeds than the grid's)."""
+    studies = []
+    for keys in dict.fromkeys(tuple(p) for p in runs["point"] if p):
+        grid = runs[[tuple(p) == keys for p in runs["point"]]]
+        seeds = tuple(sorted(int(s) for s in set(grid["seed"])))
+        cells = set(zip(grid["variant"], grid["env"], strict=True))
+        of_cells = pd.Series([(v, e) in cells for v, e in zip(runs["variant"], runs["env"], strict=True)],
+                             index=runs.index)  # fmt: skip
+        sel = runs[runs["seed"].isin(seeds) & of_cells]
+        eps = episodes[episodes["run_id"].isin(sel["run_id"])]
+        studies.append(GridStudy(keys, seeds, sensitivity_table(sel, eps, recipe, keys, published)))
+    return studies
 
 
 def _against_recipe(
