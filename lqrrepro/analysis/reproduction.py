@@ -813,7 +813,7 @@ def render_page(
     out += render_claims(rep) + ["", "## Rank agreement", ""]
     out += render_ranks(rep) + ["", "## Disagreements, explained or open", ""]
     out += render_disagreements(rep) + ["", "## The campaign's grids", ""]
-    out += list(grids or render_grids((), "")) + ["", "## Seed spread", ""]
+    out += (list(grids) if grids else render_grids((), "")) + ["", "## Seed spread", ""]  # none: says so
     out += render_spread(rep) + ["", "## End tests", ""]
     out += render_end_tests(rep) + ["", "## The end from the learning episodes", ""]
     out += _render_learning_end(learning_end) + ["", "## The learned LQR gains", ""]
