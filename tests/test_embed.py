@@ -617,3 +617,46 @@ def test_run_command_accepts_every_variant_and_refuses_ddpg_abstract(tmp_path):
     result = runner.invoke(app, ["run", "dqn-lqr-ia-ld", "pendulum", *args])
     assert result.exit_code == 0, result.output
     assert out.read_text().count("\n") == 1
+
+
+# ---- test episodes: an unsolved seed's random LQR action is its own (issue 20) --------------------------
+
+
+def _test_policy(variant: str, env: str):
+    recipe, task, algo, hooks, state = _setup(variant, env)
+    policy = algo.test_nets(state.learner, torch.arange(2))
+    assert not policy.lqr["solved"].any()  # -LD, before its first refit: LQR(s) is a random action
+    return task, algo, policy
+
+
+def _states(policy) -> list:
+    return [copy.deepcopy(g.bit_generator.state) for g in policy.rngs]
+
+
+@pytest.mark.parametrize("variant", ["DQN-LQR-LD", "DDPG-LQR-LD"])
+def test_a_captured_seed_draws_its_test_action_without_moving_the_generator_of_a_seed_outside(variant):
+    # Before the fix a test step with any seed in the box drew for every seed of the cohort, so a seed's
+    # later test actions depended on when its cohort-mates were captured (the cart-pole's DQN-LQR-LD seed 0
+    # scored -1452.98 in its first test alone and -1477.78 in its cohort of 3).
+    task, algo, policy = _test_policy(variant, "pendulum")
+    obs = np.array([task.goal_obs + [2.5, 0.0], task.goal_obs])  # seed 0 outside the box, seed 1 inside
+    assert list(task.in_capture(obs)) == [False, True]
+    before = _states(policy)
+    algo.greedy(policy, obs, torch.as_tensor(task.features(obs), dtype=torch.float32))
+    after = _states(policy)
+    assert after[0] == before[0]  # seed 0's LQR did not act: its test generator did not move
+    assert after[1] != before[1]  # seed 1's did, with a random action
+
+
+def test_choosing_the_lqr_option_in_a_test_draws_only_for_the_seeds_that_chose_it():
+    task, algo, policy = _test_policy("DQN-LQR-A-LD", "cartpole")
+    obs = np.repeat(task.goal_obs[None], 2, axis=0)
+    options = algo.inner.options  # the DQN inside the wrapper that keeps the LQR state
+    cand = options.test(policy, obs)
+    k = len(task.discrete_actions)
+    before = _states(policy)
+    choice = np.array([0, k])  # seed 0 a discrete action, seed 1 the LQR option
+    applied = options.test_applied(policy, cand, choice, obs)
+    after = _states(policy)
+    assert after[0] == before[0] and after[1] != before[1]
+    np.testing.assert_array_equal(applied[0], task.discrete_actions[0])

@@ -114,8 +114,10 @@ def test_stop_and_resume_is_bit_identical_with_the_embedding_state(variant, tmp_
         assert second.diagnostics[seed] == reference.diagnostics[seed]
 
 
+# the cart-pole's DQN-LQR-A-LD: seeds unsolved in their tests choose the LQR option at other steps (issue 20)
 @pytest.mark.parametrize(("variant", "env"), [("DQN-LQR-A-LD", "flyer"), ("DDPG-LQR-IA-LD", "pendulum"),
-                                             ("DDPG-LQR", "pendulum")])  # fmt: skip
+                                             ("DDPG-LQR", "pendulum"),
+                                             ("DQN-LQR-A-LD", "cartpole")])  # fmt: skip
 def test_cohort_invariance_with_the_embeddings(variant, env):
     recipe = tiny(WIDE_BOX, "ddpg.warmup_transitions=20")
     alone, together = ListSink(), ListSink()

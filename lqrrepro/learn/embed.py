@@ -479,10 +479,14 @@ class _Setting(NamedTuple):
         o = torch.as_tensor(obs, dtype=torch.float64, device=self.device).unsqueeze(1)
         return lqr_actions(lqr_view(learner), o, self.space, rngs, draw).squeeze(1)
 
-    def policy_lqr_at(self, policy: TestPolicy, obs: np.ndarray) -> Tensor:
-        """LQR(s) (S', m) of a test policy (random from the test generators while unsolved)."""
+    def policy_lqr_at(self, policy: TestPolicy, obs: np.ndarray, draw: np.ndarray | None = None) -> Tensor:
+        """LQR(s) (S', m) of a test policy, random from the test generators for unsolved seeds with ``draw``
+        (default: every seed). A seed's draws must follow from its own episode alone, so a caller that needs
+        LQR(s) for some seeds passes exactly those: drawing for the others too would advance their
+        generators at steps set by their cohort, and their tests would depend on it."""
         o = torch.as_tensor(obs, dtype=torch.float64, device=self.device).unsqueeze(1)
-        draw = np.ones(len(obs), dtype=bool)
+        if draw is None:
+            draw = np.ones(len(obs), dtype=bool)
         return lqr_actions(policy_lqr(policy), o, self.space, policy.rngs, draw).squeeze(1)
 
 
@@ -507,7 +511,8 @@ class Capture(Wrapper):
         captured = self._cx.task.in_capture(obs)
         if not captured.any():
             return action
-        return np.where(captured[:, None], self._cx.policy_lqr_at(policy, obs).cpu().numpy(), action)
+        u = self._cx.policy_lqr_at(policy, obs, captured).cpu().numpy()
+        return np.where(captured[:, None], u, action)
 
 
 class AbstractOptions:
@@ -571,7 +576,7 @@ class AbstractOptions:
     def test_applied(
         self, policy: TestPolicy, cand: Tensor, choice: np.ndarray, obs: np.ndarray
     ) -> np.ndarray:
-        return self._applied(choice, lambda pick: self._cx.policy_lqr_at(policy, obs).cpu().numpy())
+        return self._applied(choice, lambda pick: self._cx.policy_lqr_at(policy, obs, pick).cpu().numpy())
 
     def target(self, learner: LqrDqnLearner) -> dqn.Candidates:
         lqr = lqr_view(learner)
