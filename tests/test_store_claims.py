@@ -252,6 +252,33 @@ def test_retry_and_cancel(sqlite_url: str) -> None:
         assert store.counts() == {"queued": 2, "running": 0, "done": 0, "failed": 0, "cancelled": 2}
 
 
+def test_retry_done_starts_the_runs_over_and_keeps_their_attempts(sqlite_url: str) -> None:
+    with Store.open(sqlite_url) as store:
+        store.queue(specs(3, per_cohort=3))
+        c = claim(store, size=3)
+        assert c is not None
+        for r in c.runs:
+            store.write_records(c.token, {r.run_id: [Rec(r.seed, 0), Rec(r.seed, 1, learning_steps=2000)]})
+            store.write_trace(c.token, r.run_id, 1, {"obs": [[0.0]], "action": [], "reward": []})
+            store.write_diagnostics(c.token, r.run_id, {"steps": 2000})
+        store.complete(c.token, [r.run_id for r in c.runs])
+        r = store.retry(RunFilter(seeds=(1,)), states=[RunState.failed, RunState.done])
+        assert (r.requeued, r.redone, r.exhausted) == (1, 1, 0)
+        assert store.counts() == {"queued": 1, "running": 0, "done": 2, "failed": 0, "cancelled": 0}
+        assert store.partly_done() == []  # it starts over: no progress left to resume
+        attempts = store.attempts()
+    runs = runs_frame(sqlite_url).set_index("seed")
+    assert runs.loc[1, "state"] == "queued" and runs.loc[1, "learning_steps"] != runs.loc[1, "learning_steps"]
+    assert runs.loc[0, "learning_steps"] == 2000  # the others keep everything
+    episodes = test_episodes_frame(sqlite_url)
+    assert sorted(episodes["seed"].unique()) == [0, 2]
+    assert set(traces(sqlite_url)["run_id"]) == {int(runs.loc[0, "run_id"]), int(runs.loc[2, "run_id"])}
+    assert sum(1 for a in attempts if a["run_id"] == runs.loc[1, "run_id"] and a["outcome"] == "done") == 1
+    with Store.open(sqlite_url) as store:
+        again = claim(store, size=3)
+    assert again is not None and [r.seed for r in again.runs] == [1]
+
+
 def test_schema_newer_is_refused(sqlite_url: str) -> None:
     with Store.open(sqlite_url) as store:
         with store.session() as s:

@@ -129,6 +129,20 @@ def filled(tmp_path: Path) -> Path:
 BAD_RECIPE = "name = 'bad'\n[sweep\nvariants = ["
 
 
+def test_retry_done_requeues_only_the_selected_done_runs(sqlite_url: str) -> None:
+    cli(sqlite_url, "queue", "--recipe", "smoke", "--variant", "DQN", "--env", "pendulum", "--seeds", "0-1")
+    with Store.open(sqlite_url) as store:
+        c = store.claim(worker="w", host="h", cohort_size=2, lease_s=60, provenance=PROV)
+        assert c is not None
+        store.complete(c.token, [r.run_id for r in c.runs])
+    r = cli(sqlite_url, "retry", "--done", "--seeds", "1")
+    assert r.exit_code == 0
+    assert r.stdout.strip() == "Requeued 1 runs (1 done ones start over, their results deleted)", r.stdout
+    assert cli(sqlite_url, "retry", "--seeds", "0").stdout.strip() == "Requeued 0 runs", "done needs --done"
+    with Store.open(sqlite_url) as store:
+        assert store.counts()["done"] == 1 and store.counts()["queued"] == 1
+
+
 @pytest.mark.parametrize(
     ("args", "fragments"),
     [
@@ -142,6 +156,7 @@ BAD_RECIPE = "name = 'bad'\n[sweep\nvariants = ["
         (["queue", "--recipe", "smoke"], ["nothing selected: pass --all"]),
         (["cancel"], ["cancel what?"]),
         (["retry", "--variant", "DQNN"], ["no variant 'DQNN'; known: DQN"]),
+        (["retry", "--done"], ["retry --done without a selection would redo every done run"]),
         (["status", "--env", "moon"], ["no task 'moon'"]),
     ],
 )  # fmt: skip

@@ -29,6 +29,7 @@ from sqlalchemy import (
     ColumnElement,
     and_,
     case,
+    delete,
     func,
     literal_column,
     or_,
@@ -230,6 +231,8 @@ class RetryResult:
     requeued: int
     exhausted: int
     "runs of the selection that used all their attempts (not requeued)"
+    redone: int = 0
+    "done runs among the requeued, whose results gave way"
 
 
 @dataclass
@@ -844,7 +847,11 @@ class Store:
     def retry(
         self, flt: RunFilter, *, states: Sequence[RunState], max_attempts: int | None = None
     ) -> RetryResult:
-        """Requeue runs in ``states`` that have attempts left (optionally raising their limit first)."""
+        """Requeue runs in ``states`` that have attempts left (optionally raising their limit first).
+
+        A done run among them starts over: its test episodes, traces and diagnostics are deleted and its
+        progress is cleared, so the next claim trains it from scratch and nothing of the old run mixes
+        with the new one; its ``attempts`` rows stay, as history (what made the old numbers)."""
         if max_attempts is not None and max_attempts < 1:
             raise StoreError(f"--max-attempts {max_attempts}: a run needs at least one attempt")
         with self.session() as s:
@@ -852,6 +859,19 @@ class Store:
             self._lock(s, sel)
             if max_attempts is not None:
                 s.execute(update(RunModel).where(sel).values(max_attempts=max_attempts))
+            redo = list(s.execute(
+                select(RunModel.run_id).where(
+                    sel, RunModel.state == RunState.done, RunModel.attempts < RunModel.max_attempts
+                )
+            ).scalars())  # fmt: skip
+            for i in range(0, len(redo), _CHUNK):
+                ids = redo[i : i + _CHUNK]
+                for model in (TestEpisodeModel, TraceModel, DiagnosticModel):
+                    s.execute(delete(model).where(model.run_id.in_(ids)))
+                s.execute(update(RunModel).where(RunModel.run_id.in_(ids)).values(
+                    test_index=None, learning_episodes=None, learning_steps=None, learning_time=None,
+                    started_at=None, finished_at=None, last_error=None,
+                ))  # fmt: skip
             requeued = s.execute(
                 update(RunModel)
                 .where(sel, RunModel.attempts < RunModel.max_attempts)
@@ -859,7 +879,7 @@ class Store:
                 .returning(RunModel.run_id)
             ).all()
             exhausted = s.execute(select(func.count()).where(sel)).scalar_one()
-        return RetryResult(requeued=len(requeued), exhausted=int(exhausted))
+        return RetryResult(requeued=len(requeued), exhausted=int(exhausted), redone=len(redo))
 
     def cancel(self, flt: RunFilter) -> int:
         """Cancel queued and running runs; a running run's worker loses its lease at its next write."""
