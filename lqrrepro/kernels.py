@@ -61,6 +61,25 @@ def pin(name: str | None = None) -> str:
     return name
 
 
+def started_unpinned(name: str) -> list[str]:
+    """The libraries this process started before the pin ``name`` could reach them (imported, or for torch
+    used, before ``lqrrepro``) that took a wider path than it asks for: they keep it, so a run here may
+    differ in its last bits from the pinned path. NumPy fixes its path at import, ATen at its first
+    operation (importing torch alone is early enough for the pin)."""
+    if name != "avx2":
+        return []
+    late = []
+    numpy = sys.modules.get("numpy")
+    umath = getattr(getattr(numpy, "_core", None), "_multiarray_umath", None)
+    if getattr(umath, "__cpu_features__", {}).get("X86_V4"):
+        late.append("NumPy (its AVX-512 loops are on)")
+    torch = sys.modules.get("torch")
+    backends = getattr(torch, "backends", None)
+    if backends is not None and backends.cpu.get_cpu_capability() not in ("AVX2", "DEFAULT"):
+        late.append(f"torch (ATen's {backends.cpu.get_cpu_capability()} kernels are on)")
+    return late
+
+
 def kernel_path() -> str:
     """What is in effect in this process, one line: the pin asked for, MKL's branch, ATen's capability,
     NumPy's dispatch ceiling, e.g. ``avx2 mkl=AVX2 aten=AVX2 numpy=X86_V3``."""

@@ -14,6 +14,9 @@ from pathlib import Path
 
 import pytest
 
+# before any test module imports NumPy, so that the kernel pin reaches it (lqrrepro.kernels)
+import lqrrepro  # noqa: F401
+
 PG_ENV = "LQRREPRO_TEST_PG_URL"
 
 

@@ -146,12 +146,15 @@ def test_the_engine_computes_a_lone_seed_as_a_cohort_would_for_every_unit_dimens
     assert torch.equal(nets.dense(b[:1], x[:1], w[:1])[0], nets.dense(b, x, w)[0])
 
 
-def _in_subprocess(code: str, **env: str) -> str:
+def _run_python(code: str, **env: str) -> subprocess.CompletedProcess:
     full = {k: v for k, v in os.environ.items() if not k.startswith(("MKL_", "ATEN_", "ONEDNN_", "NPY_"))}
     full.pop(kernels.KERNELS_ENV, None)
     full.update(env)
-    out = subprocess.run([sys.executable, "-c", code], env=full, capture_output=True, text=True, check=True)
-    return out.stdout.strip()
+    return subprocess.run([sys.executable, "-c", code], env=full, capture_output=True, text=True, check=True)
+
+
+def _in_subprocess(code: str, **env: str) -> str:
+    return _run_python(code, **env).stdout.strip()
 
 
 def test_import_pins_the_avx2_path_unless_told_otherwise():
@@ -166,6 +169,21 @@ def test_import_pins_the_avx2_path_unless_told_otherwise():
     assert native.startswith("None native mkl=auto aten=")
     mine = _in_subprocess(probe, MKL_CBWR="COMPATIBLE")  # a variable the user set wins
     assert mine.startswith("COMPATIBLE avx2 mkl=COMPATIBLE")
+
+
+def test_importing_lqrrepro_after_numpy_warns_where_numpy_kept_its_avx512_loops():
+    # NumPy fixes its loops at import: imported first, it keeps AVX-512 where the CPU has it (the suite's
+    # first test module did so until conftest.py imported lqrrepro first, and two pinned runs moved)
+    path = "from lqrrepro import kernels; print(kernels.kernel_path())"
+    late = _run_python(f"import numpy, lqrrepro; {path}")
+    kept = "numpy=X86_V4" in late.stdout
+    assert kept == ("avx512" in kernels.cpu_isa().split())
+    warned = "lqrrepro was imported after NumPy (its AVX-512 loops are on)" in late.stderr
+    assert warned == kept, late.stderr
+    first = _run_python(f"import lqrrepro, numpy; {path}")
+    assert "numpy=X86_V4" not in first.stdout and first.stderr == ""
+    meant = _run_python(f"import numpy, lqrrepro; {path}", LQRREPRO_KERNELS="native")
+    assert meant.stderr == ""
 
 
 def test_an_unknown_kernel_path_is_one_line_and_exit_2(tmp_path):
