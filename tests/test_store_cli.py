@@ -42,14 +42,19 @@ def assert_one_line_error(result, *fragments: str) -> None:
         assert f in lines[0], lines[0]
 
 
+def _claim_and_complete(url: str, size: int) -> None:
+    """One worker's claim of ``size`` runs, reported done without training (the queue's bookkeeping only)."""
+    with Store.open(url) as store:
+        c = store.claim(worker="w", host="h", cohort_size=size, lease_s=60, provenance=PROV)
+        assert c is not None
+        store.complete(c.token, [run.run_id for run in c.runs])
+
+
 def test_queue_all_is_idempotent(any_db_url: str) -> None:
     r = cli(any_db_url, "queue", "--all", "--recipe", "smoke")
     assert r.exit_code == 0, r.output
     assert "Queued 72 new runs of recipe smoke (12 variants x 3 tasks x 2 seeds = 72 runs)" in r.stdout
-    with Store.open(any_db_url) as store:
-        c = store.claim(worker="w", host="h", cohort_size=2, lease_s=60, provenance=PROV)
-        assert c is not None
-        store.complete(c.token, [run.run_id for run in c.runs])
+    _claim_and_complete(any_db_url, 2)
     r = cli(any_db_url, "queue", "--all", "--recipe", "smoke")
     assert r.exit_code == 0
     assert "Queued 0 new runs" in r.stdout
@@ -131,10 +136,7 @@ BAD_RECIPE = "name = 'bad'\n[sweep\nvariants = ["
 
 def test_retry_done_requeues_only_the_selected_done_runs(sqlite_url: str) -> None:
     cli(sqlite_url, "queue", "--recipe", "smoke", "--variant", "DQN", "--env", "pendulum", "--seeds", "0-1")
-    with Store.open(sqlite_url) as store:
-        c = store.claim(worker="w", host="h", cohort_size=2, lease_s=60, provenance=PROV)
-        assert c is not None
-        store.complete(c.token, [r.run_id for r in c.runs])
+    _claim_and_complete(sqlite_url, 2)
     r = cli(sqlite_url, "retry", "--done", "--seeds", "1")
     assert r.exit_code == 0
     assert r.stdout.strip() == "Requeued 1 runs (1 done ones start over, their results deleted)", r.stdout
