@@ -75,8 +75,9 @@ def started_unpinned(name: str) -> list[str]:
         late.append("NumPy (its AVX-512 loops are on)")
     torch = sys.modules.get("torch")
     backends = getattr(torch, "backends", None)
-    if backends is not None and backends.cpu.get_cpu_capability() not in ("AVX2", "DEFAULT"):
-        late.append(f"torch (ATen's {backends.cpu.get_cpu_capability()} kernels are on)")
+    aten = backends.cpu.get_cpu_capability() if backends is not None else "DEFAULT"
+    if aten not in ("AVX2", "DEFAULT"):
+        late.append(f"torch (ATen's {aten} kernels are on)")
     return late
 
 

@@ -479,14 +479,12 @@ class _Setting(NamedTuple):
         o = torch.as_tensor(obs, dtype=torch.float64, device=self.device).unsqueeze(1)
         return lqr_actions(lqr_view(learner), o, self.space, rngs, draw).squeeze(1)
 
-    def policy_lqr_at(self, policy: TestPolicy, obs: np.ndarray, draw: np.ndarray | None = None) -> Tensor:
-        """LQR(s) (S', m) of a test policy, random from the test generators for unsolved seeds with ``draw``
-        (default: every seed). A seed's draws must follow from its own episode alone, so a caller that needs
-        LQR(s) for some seeds passes exactly those: drawing for the others too would advance their
-        generators at steps set by their cohort, and their tests would depend on it."""
+    def policy_lqr_at(self, policy: TestPolicy, obs: np.ndarray, draw: np.ndarray) -> Tensor:
+        """LQR(s) (S', m) of a test policy, random from the test generators for unsolved seeds with ``draw``.
+        A seed's draws must follow from its own episode alone, so a caller passes exactly the seeds whose
+        LQR(s) it uses: drawing for the others too would advance their generators at steps set by their
+        cohort, and their tests would depend on it."""
         o = torch.as_tensor(obs, dtype=torch.float64, device=self.device).unsqueeze(1)
-        if draw is None:
-            draw = np.ones(len(obs), dtype=bool)
         return lqr_actions(policy_lqr(policy), o, self.space, policy.rngs, draw).squeeze(1)
 
 
@@ -617,7 +615,8 @@ class IntegratedOptions:
         return pick(cand, choice)
 
     def test(self, policy: TestPolicy, obs: np.ndarray) -> Tensor:
-        return self._with(self._cx.policy_lqr_at(policy, obs))
+        # every seed's LQR(s) is a candidate at every step, so every unsolved seed draws
+        return self._with(self._cx.policy_lqr_at(policy, obs, np.ones(len(obs), dtype=bool)))
 
     def test_applied(
         self, policy: TestPolicy, cand: Tensor, choice: np.ndarray, obs: np.ndarray
@@ -649,7 +648,7 @@ class DdpgIntegratedOptions:
         return self._cx.lqr_at(learner, obs, rngs, active).unsqueeze(1)  # (S, 1, m) f64
 
     def test(self, policy: TestPolicy, obs: np.ndarray) -> Tensor:
-        return self._cx.policy_lqr_at(policy, obs).unsqueeze(1)
+        return self._cx.policy_lqr_at(policy, obs, np.ones(len(obs), dtype=bool)).unsqueeze(1)
 
     def target(self, learner: LqrDdpgLearner, batch: Transitions) -> ddpg.ExtraCandidates:
         lqr, space = lqr_view(learner), self._cx.space
