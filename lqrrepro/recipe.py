@@ -597,10 +597,14 @@ def load_recipe(name_or_path: str | Path = "paper", overrides: list[str] | None 
             raise RecipeError(f"recipe {path}: not a readable JSON recipe: {e}") from None
     else:
         raw = _read_with_base(path, seen=())
+    # The file alone first, then each override on top of the ones before it: an error names what the
+    # user got wrong (the file, or the one `--set` item), not the file for a mistyped override.
+    recipe = _build_recipe(raw, str(path))
     for item in overrides or []:
         key, value = parse_override(item)
-        _set_path(raw, key, value, str(path))
-    recipe = _build_recipe(raw, str(path))
+        source = f"override {item!r} on {path}"
+        _set_path(raw, key, value, source)
+        recipe = _build_recipe(raw, source)
     return dataclasses.replace(recipe, source=str(path))
 
 
@@ -658,7 +662,7 @@ def _set_path(raw: dict[str, Any], path: str, value: Any, source: str) -> None:
         if nxt is None:
             nxt = node[part] = {}
         if not isinstance(nxt, dict):
-            raise RecipeError(f"{source}: override {path!r}: {'.'.join(parts[: i + 1])} is not a table")
+            raise RecipeError(f"{source}: {'.'.join(parts[: i + 1])} is not a table")
         node = nxt
     node[parts[-1]] = value
 

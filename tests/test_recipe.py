@@ -112,6 +112,17 @@ def test_overrides_apply_and_are_validated():
         load_recipe("paper", ["flyer.obstacle.x=1"])
 
 
+def test_a_bad_override_is_named_and_not_blamed_on_the_file():
+    # The user mistyped a --set item, not the recipe file: the error says which item, after good ones.
+    with pytest.raises(RecipeError) as bad:
+        load_recipe("paper", ["flyer.obstacle=false", "pendulum.protocol.gama=0.9"])
+    message = str(bad.value)
+    assert message.startswith("override 'pendulum.protocol.gama=0.9' on ")
+    assert "unknown key 'pendulum.protocol.gama'; valid keys here: " in message and " gamma," in message
+    with pytest.raises(RecipeError, match=r"^override 'flyer.obstacle=maybe' on .*must be true or false"):
+        load_recipe("paper", ["flyer.obstacle=maybe"])
+
+
 def test_replace_and_task_lookup():
     r = load_recipe("paper")
     assert r.replace({"flyer.obstacle": False}).flyer.obstacle is False
