@@ -378,8 +378,9 @@ CAMPAIGN_ORDER ?= --seeds 0-2 --then-rest
 # GRL's shipped 50 (cart-pole, pendulum) and 100 (flyer), seeds 0-2, queued after the table's runs and
 # claimed after the table's seeds 0-2 (CAMPAIGN_ORDER); the pendulum's at full length settles its end,
 # which docs/sensitivity.md's 300-episode runs cannot; the pendulum's DDPG-LQR and DDPG-LQR-IA too (part
-# 14: they rise 3-4x late like plain DDPG, and DDPG-LQR ends low on every seed). Grid runs have their own
-# run keys: the table and the page never read them; `lqrrepro sensitivity --from-export results/paper-seeds0-4 --key cartpole.protocol.ddpg_target_interval`.
+# 14: they rise 3-4x late like plain DDPG, and DDPG-LQR ends low on every seed), at seeds 0-4 (part 15:
+# at 3 seeds a rank test cannot go below p 0.1; seeds 3-4 are claimed with the table's). Grid runs have
+# their own run keys: the table and the page never read them; `lqrrepro sensitivity --from-export results/paper-seeds0-4 --key cartpole.protocol.ddpg_target_interval`.
 CAMPAIGN_TARGET_INTERVAL ?= 10
 # Issue 21 item 5, the flyer's DQN column (no seed of plain DQN or DQN-LQR-IA rose; their greedy policies
 # collapse to crashing out, docs/flyer.md): DQN's target copy every 4000 minibatch updates against the
@@ -398,7 +399,7 @@ campaign: setup
 	  --grid $$env.protocol.ddpg_target_interval=$(CAMPAIGN_TARGET_INTERVAL) || exit 1; done
 	$(CAMPAIGN_L) queue --variant DQN --variant DQN-LQR-IA --env flyer --seeds 0-2 \
 	  --grid dqn.target_interval=$(CAMPAIGN_DQN_TARGET_INTERVAL)
-	$(CAMPAIGN_L) queue --variant DDPG --variant DDPG-LQR --variant DDPG-LQR-IA --env pendulum --seeds 0-2 \
+	$(CAMPAIGN_L) queue --variant DDPG --variant DDPG-LQR --variant DDPG-LQR-IA --env pendulum --seeds 0-4 \
 	  --grid pendulum.protocol.ddpg_target_interval=$(CAMPAIGN_TARGET_INTERVAL)
 	# after the queue, so that its order holds: the export's runs fill the queued rows in place
 	if [ -f $(CAMPAIGN_EXPORT)/manifest.json ]; then $(CAMPAIGN_L) import $(CAMPAIGN_EXPORT); fi
