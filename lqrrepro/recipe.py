@@ -11,6 +11,7 @@ is parsed as TOML (so ``[1, 2]``, ``true`` and ``0.5`` work) and falls back to a
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import hashlib
 import json
@@ -597,15 +598,28 @@ def load_recipe(name_or_path: str | Path = "paper", overrides: list[str] | None 
             raise RecipeError(f"recipe {path}: not a readable JSON recipe: {e}") from None
     else:
         raw = _read_with_base(path, seen=())
-    # The file alone first, then each override on top of the ones before it: an error names what the
-    # user got wrong (the file, or the one `--set` item), not the file for a mistyped override.
+    # The file alone first, so that its own mistakes are blamed on it; then all overrides together (some
+    # are valid only with others, e.g. a new sweep env and its section).
     recipe = _build_recipe(raw, str(path))
-    for item in overrides or []:
-        key, value = parse_override(item)
-        source = f"override {item!r} on {path}"
-        _set_path(raw, key, value, source)
-        recipe = _build_recipe(raw, source)
+    if overrides:
+        items = [(item, *parse_override(item)) for item in overrides]
+        file_raw = copy.deepcopy(raw)
+        for item, key, value in items:
+            _set_path(raw, key, value, f"override {item!r} on {path}")
+        try:
+            recipe = _build_recipe(raw, str(path))
+        except RecipeError:
+            _blame_override(file_raw, items, path)
+            raise
     return dataclasses.replace(recipe, source=str(path))
+
+
+def _blame_override(raw: dict[str, Any], items: list[tuple[str, str, Any]], path: Path) -> None:
+    """Raise the error of the first override after which the recipe no longer builds, named after it
+    (``override 'k=v' on FILE: ...``): the user mistyped that ``--set`` item, not the file."""
+    for item, key, value in items:
+        _set_path(raw, key, value, str(path))
+        _build_recipe(raw, f"override {item!r} on {path}")
 
 
 def _read_toml(path: Path) -> dict[str, Any]:

@@ -123,6 +123,18 @@ def test_a_bad_override_is_named_and_not_blamed_on_the_file():
         load_recipe("paper", ["flyer.obstacle=maybe"])
 
 
+def test_overrides_valid_only_together_are_applied_together():
+    # From episodes to steps takes two items; the first alone sets both lengths, which a recipe may not.
+    r = load_recipe(
+        "paper", ["pendulum.protocol.learning_steps=1000", "pendulum.protocol.learning_episodes=0"]
+    )
+    assert (r.pendulum.protocol.learning_steps, r.pendulum.protocol.learning_episodes) == (1000, 0)
+    with pytest.raises(
+        RecipeError, match=r"^override 'pendulum.protocol.learning_steps=1000' on .*sets both"
+    ):
+        load_recipe("paper", ["pendulum.protocol.learning_steps=1000"])
+
+
 def test_replace_and_task_lookup():
     r = load_recipe("paper")
     assert r.replace({"flyer.obstacle": False}).flyer.obstacle is False
