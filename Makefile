@@ -362,7 +362,8 @@ cpu-check: setup
 # below), import the committed export (idempotent; its runs fill their queued rows in place, so a run
 # queued anew, e.g. after a fix re-keyed it, keeps its place), work niced within HOURS (work --for: no
 # cohort is claimed that the measured rates say cannot finish; at the end the running ones checkpoint),
-# and export again with each run's last trace, the resolved recipe and the commits that ran the runs.
+# and export again with each run's last trace, the resolved recipe and the commits that ran the runs
+# (traces and diagnostics gzipped: at 180 runs their plain text alone would pass 20 MB).
 # Claim order (CAMPAIGN_ORDER): the partly done runs, then every run of seeds 0-2 in queue order (the
 # table's 3-seed cells, then the grid, whose answer decides whether the DDPG cells need a recipe of their
 # own; then the flyer's DQN grid), then seeds 3-4. The database and the checkpoints live in
@@ -418,7 +419,7 @@ define export_provenance
 endef
 
 campaign-export: setup
-	$(CAMPAIGN_L) export --traces last $(CAMPAIGN_EXPORT)
+	$(CAMPAIGN_L) export --traces last --compress $(CAMPAIGN_EXPORT)
 	$(call export_provenance,$(CAMPAIGN_EXPORT),paper)
 
 # What the campaign has left, claim by claim, each priced at the rates its parts measured here from the

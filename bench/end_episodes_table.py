@@ -32,6 +32,7 @@ from lqrrepro.analysis.learning_episodes import (
 from lqrrepro.analysis.stats import published_cells
 from lqrrepro.analysis.table import ENV_TITLES, table_spec
 from lqrrepro.recipe import load_recipe
+from lqrrepro.store import export_files
 
 
 def _num(x: float, digits: int = 1) -> str:
@@ -81,7 +82,7 @@ def main(argv: list[str] | None = None) -> None:
     args = ap.parse_args(argv)
     runs = _done(args.export)
     tests = pd.read_csv(args.export / "test_episodes.csv")
-    lines = (args.export / "diagnostics.jsonl").read_text().splitlines()
+    lines = export_files.read_lines(args.export, export_files.DIAGNOSTICS)
     diagnostics = latest_diagnostics(json.loads(line) for line in lines)
     per_run = run_end_readings(tests, runs, diagnostics)
     if args.campaign is not None:

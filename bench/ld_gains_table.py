@@ -16,6 +16,7 @@ from lqrrepro.analysis.learned_gains import gain_summary, render_gains
 from lqrrepro.control.lqr import known_model_lqr
 from lqrrepro.envs import make_task
 from lqrrepro.recipe import Recipe
+from lqrrepro.store import export_files
 
 
 def main() -> None:
@@ -23,7 +24,7 @@ def main() -> None:
         raise SystemExit("usage: ld_gains_table.py EXPORT_DIR")
     export = Path(sys.argv[1])
     runs = pd.read_csv(export / "runs.csv", dtype={"grid_point": str})
-    diagnostics = [json.loads(line) for line in (export / "diagnostics.jsonl").read_text().splitlines()]
+    diagnostics = [json.loads(line) for line in export_files.read_lines(export, export_files.DIAGNOSTICS)]
     recipe = Recipe.from_dict(json.loads((export / "recipe.json").read_text()))
     norms = {env: float(np.linalg.norm(known_model_lqr(make_task(recipe, env)).K)) for env in set(runs.env)}
     print("\n".join(render_gains(gain_summary(runs, diagnostics, norms), norms)))

@@ -133,13 +133,14 @@ def _gain_lines(export: Path, recipe, seeds: set[int]) -> list[str]:  # noqa: AN
     from lqrrepro.analysis.learned_gains import cell_gains, gain_summary, render_cell_gains
     from lqrrepro.control.lqr import known_model_lqr
     from lqrrepro.envs import make_task
+    from lqrrepro.store import export_files
 
-    if not (export / "diagnostics.jsonl").is_file():
+    if not export_files.find(export, export_files.DIAGNOSTICS).is_file():
         return []
     runs = pd.read_csv(export / "runs.csv", dtype={"grid_point": str})
     own = runs["grid_point"].isna() | (runs["grid_point"] == "")
     runs = runs[own & (runs["state"] == "done") & runs["seed"].isin(seeds) & (runs["recipe"] == recipe.name)]
-    diagnostics = [json.loads(line) for line in (export / "diagnostics.jsonl").read_text().splitlines()]
+    diagnostics = [json.loads(line) for line in export_files.read_lines(export, export_files.DIAGNOSTICS)]
     ld_envs = set(runs.loc[runs["variant"].str.endswith("-LD"), "env"])
     norms = {e: float(np.linalg.norm(known_model_lqr(make_task(recipe, e)).K)) for e in ld_envs}
     summary = gain_summary(runs, diagnostics, norms)
@@ -161,13 +162,14 @@ def _learning_end_lines(export: Path, recipe, seeds: set[int]) -> list[str]:  # 
         run_end_readings,
     )
     from lqrrepro.analysis.stats import published_cells
+    from lqrrepro.store import export_files
 
-    if not (export / "diagnostics.jsonl").is_file():
+    if not export_files.find(export, export_files.DIAGNOSTICS).is_file():
         return []
     runs = pd.read_csv(export / "runs.csv", dtype={"grid_point": str})
     own = runs["grid_point"].isna() | (runs["grid_point"] == "")
     runs = runs[own & (runs["state"] == "done") & runs["seed"].isin(seeds) & (runs["recipe"] == recipe.name)]
-    lines = (export / "diagnostics.jsonl").read_text().splitlines()
+    lines = export_files.read_lines(export, export_files.DIAGNOSTICS)
     diagnostics = latest_diagnostics(json.loads(line) for line in lines)
     per_run = run_end_readings(pd.read_csv(export / "test_episodes.csv"), runs, diagnostics)
     cells = cell_end_readings(per_run, published_cells(read_published()))

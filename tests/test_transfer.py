@@ -18,6 +18,7 @@ from typer.testing import CliRunner
 
 from lqrrepro.cli import app
 from lqrrepro.store import Provenance, Store
+from lqrrepro.store.frames import ExportResults
 from lqrrepro.store.models import AttemptModel, DiagnosticModel, RunModel, TestEpisodeModel, TraceModel
 from lqrrepro.store.transfer import IMPORTED
 
@@ -268,7 +269,7 @@ def test_conflicting_done_run_refuses_the_whole_import(tmp_path: Path) -> None:
                 d.mkdir(),
                 (d / "manifest.json").write_text('{"format": "lqrrepro-export", "version": 99}'),
             ),
-            "export format version 99; this lqrrepro reads up to 1",
+            "export format version 99; this lqrrepro reads up to 2",
         ),
         (
             lambda d: (
@@ -334,3 +335,38 @@ def test_export_traces_last_keeps_each_runs_last_trace_only(tmp_path: Path) -> N
     bad = cli(url, "export", "--traces", "some", str(tmp_path / "x"))
     assert bad.exit_code == 2 and "--traces 'some'" in bad.stderr and "valid: all, last" in bad.stderr
     assert not (tmp_path / "x").exists()
+
+
+def test_export_compress_gzips_the_json_files_and_import_reads_them_as_plain(tmp_path: Path) -> None:
+    """``export --compress``: traces.jsonl and diagnostics.jsonl gzipped (their plain forms removed, the
+    CSVs as before), the same bytes when nothing changed (so a re-export leaves git nothing to commit);
+    an import of it restores the same rows as one of the plain export; a plain export over it takes the
+    .gz files away again, so a directory never holds both forms."""
+    import gzip
+
+    url = f"sqlite:///{tmp_path / 'a.db'}"
+    fill(url)
+    plain, packed = tmp_path / "plain", tmp_path / "packed"
+    assert cli(url, "export", str(plain)).exit_code == 0
+    r = cli(url, "export", "--compress", str(packed))
+    assert r.exit_code == 0, r.output
+    for name in ("traces.jsonl", "diagnostics.jsonl"):
+        assert not (packed / name).exists()
+        assert gzip.decompress((packed / f"{name}.gz").read_bytes()) == (plain / name).read_bytes(), name
+    for name in ("runs.csv", "test_episodes.csv", "attempts.csv", "recipes.jsonl"):
+        assert (packed / name).read_bytes() == (plain / name).read_bytes(), name
+    manifest = json.loads((packed / "manifest.json").read_text())
+    assert manifest["version"] == 2 and manifest["compressed"] == ["traces.jsonl.gz", "diagnostics.jsonl.gz"]
+    assert json.loads((plain / "manifest.json").read_text())["version"] == 1  # older lqrrepro reads it
+    before = (packed / "diagnostics.jsonl.gz").read_bytes()
+    assert cli(url, "export", "--compress", str(packed)).exit_code == 0
+    assert (packed / "diagnostics.jsonl.gz").read_bytes() == before
+    from_plain, from_packed = f"sqlite:///{tmp_path / 'b.db'}", f"sqlite:///{tmp_path / 'c.db'}"
+    assert cli(from_plain, "import", str(plain)).exit_code == 0
+    assert cli(from_packed, "import", str(packed)).exit_code == 0
+    a, b = comparable(snapshot(from_plain)), comparable(snapshot(from_packed))
+    assert a["traces"] and a["diagnostics"] and a == b
+    traces = ExportResults(plain).traces()  # --from-export reads the traces of either form
+    assert len(traces) and traces.equals(ExportResults(packed).traces())
+    assert cli(url, "export", str(packed)).exit_code == 0
+    assert sorted(p.name for p in packed.iterdir()) == sorted(p.name for p in plain.iterdir())

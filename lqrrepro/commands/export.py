@@ -16,6 +16,9 @@ def export(
     traces: str = typer.Option(
         "all", "--traces", help="all: every stored trace; last: each run's last one (what figures draw)"
     ),
+    compress: bool = typer.Option(
+        False, "--compress", help="write traces.jsonl and diagnostics.jsonl gzipped (.gz; import reads both)"
+    ),
 ) -> None:
     """Write runs.csv (one row per run), test_episodes.csv (one row per test episode), attempts.csv
     (provenance), recipes.jsonl, traces.jsonl, diagnostics.jsonl and manifest.json.
@@ -29,10 +32,11 @@ def export(
         lqrrepro export results/
         lqrrepro --db sqlite:///laptop.db export laptop-runs/   # elsewhere: lqrrepro import laptop-runs/
         lqrrepro export --traces last results/paper-seeds0-4/   # small: only the traces figures draw
+        lqrrepro export --traces last --compress results/paper-seeds0-4/   # a quarter of that again
     """
     from lqrrepro.store.transfer import export_dir
 
-    report = export_dir(db_url(ctx), directory, traces=traces)
+    report = export_dir(db_url(ctx), directory, traces=traces, compress=compress)
     c = report.counts
     typer.echo(
         f"Wrote {directory / f.RUNS} ({c[f.RUNS]} runs) and {directory / f.TEST_EPISODES} "

@@ -426,12 +426,12 @@ class ExportResults:
             runs = runs[runs["run_id"] == run_id]
         rows = []
         for source, directory in enumerate(self.directories):
-            path = directory / export_files.TRACES
+            path = export_files.find(directory, export_files.TRACES)
             # a run read from an earlier export keeps that export's traces only
             by_key = {r.run_key: r for r in runs[runs[_SOURCE] == source].itertuples(index=False)}
             if not (path.is_file() and by_key):
                 continue
-            with path.open() as f:
+            with export_files.open_text(path) as f:
                 for i, line in enumerate(f, start=1):
                     try:
                         t = json.loads(line)

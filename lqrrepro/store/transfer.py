@@ -16,6 +16,10 @@
 ``manifest.json``             written last: format, source, lqrrepro and git version, row counts
 ============================  =====================================================================
 
+``export_dir(compress=True)`` (``lqrrepro export --compress``) writes ``traces.jsonl`` and
+``diagnostics.jsonl`` gzipped, as ``traces.jsonl.gz`` and ``diagnostics.jsonl.gz`` (format version 2, so
+an lqrrepro that cannot read them says so); every reader takes either form (``export_files.find``).
+
 Numbers are written exactly (Python's shortest round-trip ``repr``), so an import restores every
 value bit for bit; an empty CSV field is NULL.
 
@@ -73,7 +77,8 @@ from lqrrepro.store.models import (
 from lqrrepro.store.store import Store
 
 EXPORT_FORMAT = "lqrrepro-export"
-EXPORT_VERSION = 1
+EXPORT_VERSION = 2
+"the newest format this lqrrepro reads and writes: 2 has gzipped JSON files (``--compress``); 1 has none"
 "bump when a file or column changes meaning; import refuses a newer version"
 IMPORTED = "imported"
 "the ``attempts.outcome`` of the row an import adds to each run it brought in"
@@ -178,9 +183,9 @@ _ATTEMPT_SKIP = {"attempt_id", "run_id"}
 # Export.
 
 
-def _write_csv(path: Path, header: list[str], rows: Iterable[list[Any]]) -> int:
+def _write_csv(directory: Path, name: str, header: list[str], rows: Iterable[list[Any]]) -> int:
     n = 0
-    with path.open("w", newline="") as f:
+    with export_files.create_text(directory, name, compress=False) as f:
         w = csv.writer(f)
         w.writerow(header)
         for row in rows:
@@ -189,9 +194,10 @@ def _write_csv(path: Path, header: list[str], rows: Iterable[list[Any]]) -> int:
     return n
 
 
-def _write_jsonl(path: Path, rows: Iterable[dict[str, Any]]) -> int:
+def _write_jsonl(directory: Path, name: str, rows: Iterable[dict[str, Any]], *, compress: bool = False
+                 ) -> int:  # fmt: skip
     n = 0
-    with path.open("w") as f:
+    with export_files.create_text(directory, name, compress=compress) as f:
         for row in rows:
             f.write(json.dumps(row, separators=(",", ":")) + "\n")
             n += 1
@@ -202,11 +208,12 @@ EXPORT_TRACES = ("all", "last")
 "``export_dir(traces=)``: every stored trace, or only each run's last one (what ``figures`` draws)"
 
 
-def export_dir(url: str, directory: Path, *, traces: str = "all") -> ExportReport:
+def export_dir(url: str, directory: Path, *, traces: str = "all", compress: bool = False) -> ExportReport:
     """Write the whole database into ``directory`` (see the module docstring); manifest.json last.
 
     ``traces="last"`` keeps only each run's last stored trace, the one the figures draw (a campaign's
-    export stays small: a full-length flyer run stores dozens)."""
+    export stays small: a full-length flyer run stores dozens). ``compress`` gzips the JSON-lines files
+    of ``export_files.COMPRESSIBLE`` (a quarter of their size) and removes their plain forms."""
     if traces not in EXPORT_TRACES:
         raise StoreError(f"--traces {traces!r}: valid: {', '.join(EXPORT_TRACES)}")
     counts: dict[str, int] = {}
@@ -228,8 +235,8 @@ def export_dir(url: str, directory: Path, *, traces: str = "all") -> ExportRepor
                 values = dict(r, recipe=r["recipe_name"], recipe_sha=sha)
                 yield [values[n] for n in header]
 
-        counts[export_files.RUNS] = _write_csv(directory / export_files.RUNS, header, run_rows())
-        counts[export_files.RECIPES] = _write_jsonl(directory / export_files.RECIPES, recipes.values())
+        counts[export_files.RUNS] = _write_csv(directory, export_files.RUNS, header, run_rows())
+        counts[export_files.RECIPES] = _write_jsonl(directory, export_files.RECIPES, recipes.values())
 
         t = TestEpisodeModel.__table__
         run_cols = {r["run_id"]: r for r in runs}
@@ -243,13 +250,14 @@ def export_dir(url: str, directory: Path, *, traces: str = "all") -> ExportRepor
                 yield [values[n] for n in episode_header]
 
         counts[export_files.TEST_EPISODES] = _write_csv(
-            directory / export_files.TEST_EPISODES, episode_header, episode_rows()
+            directory, export_files.TEST_EPISODES, episode_header, episode_rows()
         )
 
         a = AttemptModel.__table__
         attempt_header = ["run_key"] + [c.name for c in a.columns if c.name not in _ATTEMPT_SKIP]
         counts[export_files.ATTEMPTS] = _write_csv(
-            directory / export_files.ATTEMPTS,
+            directory,
+            export_files.ATTEMPTS,
             attempt_header,
             ([key_of[row["run_id"]]] + [row[n] for n in attempt_header[1:]]
              for row in s.execute(select(a).order_by(a.c.attempt_id)).mappings()),
@@ -262,21 +270,25 @@ def export_dir(url: str, directory: Path, *, traces: str = "all") -> ExportRepor
             )
             chosen = chosen.join(last, (tr.c.run_id == last.c.run_id) & (tr.c.test_index == last.c.last))
         counts[export_files.TRACES] = _write_jsonl(
-            directory / export_files.TRACES,
+            directory,
+            export_files.TRACES,
             ({"run_key": key_of[row.run_id], "test_index": row.test_index, "data": row.data}
              for row in s.execute(chosen.order_by(tr.c.run_id, tr.c.test_index))),
+            compress=compress,
         )  # fmt: skip
         d = DiagnosticModel.__table__
         counts[export_files.DIAGNOSTICS] = _write_jsonl(
-            directory / export_files.DIAGNOSTICS,
+            directory,
+            export_files.DIAGNOSTICS,
             ({"run_key": key_of[row.run_id], "attempt": row.attempt, "written_at": row.written_at,
               "data": row.data} for row in s.execute(select(d).order_by(d.c.run_id))),
+            compress=compress,
         )  # fmt: skip
         source = store.url
     prov = collect_provenance("cpu")
     manifest = {
         "format": EXPORT_FORMAT,
-        "version": EXPORT_VERSION,
+        "version": EXPORT_VERSION if compress else 1,
         "export_id": secrets.token_hex(8),
         "source": source,
         "schema_version": SCHEMA_VERSION,
@@ -286,6 +298,7 @@ def export_dir(url: str, directory: Path, *, traces: str = "all") -> ExportRepor
         "git_commit": prov.git_commit,
         "git_dirty": prov.git_dirty,
         "traces": traces,
+        "compressed": [f"{n}{export_files.GZIP_SUFFIX}" for n in export_files.COMPRESSIBLE if compress],
         "files": counts,
     }
     (directory / export_files.MANIFEST).write_text(json.dumps(manifest, indent=2) + "\n")
@@ -309,14 +322,14 @@ class _SourceRun:
 def _read_csv(path: Path) -> Iterator[tuple[int, dict[str, str]]]:
     if not path.exists():
         raise BadExport(f"{path} is missing: the export is incomplete")
-    with path.open(newline="") as f:
+    with export_files.open_text(path) as f:
         yield from enumerate(csv.DictReader(f), start=2)
 
 
 def _read_jsonl(path: Path) -> Iterator[dict[str, Any]]:
     if not path.exists():
         raise BadExport(f"{path} is missing: the export is incomplete")
-    with path.open() as f:
+    with export_files.open_text(path) as f:
         for i, line in enumerate(f, start=1):
             try:
                 yield json.loads(line)
@@ -388,11 +401,11 @@ def read_export(directory: Path) -> tuple[dict[str, Any], dict[str, _SourceRun]]
         owner(row["run_key"], where).attempts.append(
             {n: _value(a[n], v, where) for n, v in row.items() if n != "run_key" and n in a}
         )
-    for row in _read_jsonl(directory / export_files.TRACES):
+    for row in _read_jsonl(export_files.find(directory, export_files.TRACES)):
         owner(row["run_key"], export_files.TRACES).traces.append(
             {"test_index": int(row["test_index"]), "data": row["data"]}
         )
-    for row in _read_jsonl(directory / export_files.DIAGNOSTICS):
+    for row in _read_jsonl(export_files.find(directory, export_files.DIAGNOSTICS)):
         owner(row["run_key"], export_files.DIAGNOSTICS).diagnostics.append(
             {"attempt": int(row["attempt"]), "written_at": float(row["written_at"]), "data": row["data"]}
         )
