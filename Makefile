@@ -389,6 +389,11 @@ CAMPAIGN_TARGET_INTERVAL ?= 10
 # (docs/dqn-target-interval.md), seeds 0-2, queued and claimed after the DDPG grid;
 # `lqrrepro sensitivity --from-export results/paper-seeds0-4 --key dqn.target_interval`.
 CAMPAIGN_DQN_TARGET_INTERVAL ?= 4000
+# Issue 21 item 5, the pendulum's DDPG-LQR end (-838 against -728): in 3 of 5 last tests the policy holds
+# the pendulum still outside the capture box and the LQR never acts (docs/reproduction.md, "The capture box
+# in the last test"); session 21 queues GRL's bootstrap through the sMDP pseudo-end against the paper's
+# absorbing end, seeds 0-2; `lqrrepro sensitivity --from-export results/paper-seeds0-4 --key
+# embedding.capture_terminal_absorbing`.
 CAMPAIGN_L = $(BIN)/lqrrepro --db $(CAMPAIGN_DB)
 
 .PHONY: campaign campaign-export campaign-left
@@ -402,6 +407,8 @@ campaign: setup
 	  --grid dqn.target_interval=$(CAMPAIGN_DQN_TARGET_INTERVAL)
 	$(CAMPAIGN_L) queue --variant DDPG --variant DDPG-LQR --variant DDPG-LQR-IA --env pendulum --seeds 0-4 \
 	  --grid pendulum.protocol.ddpg_target_interval=$(CAMPAIGN_TARGET_INTERVAL)
+	$(CAMPAIGN_L) queue --variant DDPG-LQR --env pendulum --seeds 0-2 \
+	  --grid embedding.capture_terminal_absorbing=false
 	# after the queue, so that its order holds: the export's runs fill the queued rows in place
 	if [ -f $(CAMPAIGN_EXPORT)/manifest.json ]; then $(CAMPAIGN_L) import $(CAMPAIGN_EXPORT); fi
 	nice -n 19 $(CAMPAIGN_L) work -j $(JOBS) --cohort $(CAMPAIGN_COHORT) --for $(HOURS)h \

@@ -96,6 +96,7 @@ def page(export: Path, recipe: str | None, seeds: str, figures: Path | None, lin
                 fig = figure_rise_vs_threshold(rise, published, env, marks)
                 threshold_links[env] = _save(fig, figures, base, f"rise_threshold_{env}.png", style)
     gains = _gain_lines(export, r, set(campaign))
+    capture = _capture_lines(source, r, set(campaign))
     grids = _grid_lines(source, export, r, published)
     learning_end = _learning_end_lines(export, r, set(campaign))
     commits = (export / "commit.txt").read_text().split() if (export / "commit.txt").is_file() else []
@@ -107,6 +108,7 @@ def page(export: Path, recipe: str | None, seeds: str, figures: Path | None, lin
         curve_figures=curve_links,
         threshold_figures=threshold_links,
         gains=gains,
+        capture=capture,
         learning_end=learning_end,
         grids=grids,
     )
@@ -120,6 +122,24 @@ def _grid_lines(source, export: Path, recipe, published) -> list[str]:  # noqa: 
     runs = grid_membership(source.runs_frame(recipe=recipe.name, states=("done",)), recipe)
     episodes = source.test_episodes_frame(recipe=recipe.name, states=("done",))
     return render_grids(grid_studies(runs, episodes, recipe, published), str(export))
+
+
+def _capture_lines(source, recipe, seeds: set[int]) -> list[str]:  # noqa: ANN001
+    """Where the capture runs' last test episodes went (analysis.capture), from the export's traces: the
+    recipe's own runs and its grids', of the campaign's seeds."""
+    from lqrrepro.analysis.capture import capture_entries, cell_capture, render_cell_capture
+    from lqrrepro.analysis.table import ENV_TITLES
+    from lqrrepro.envs import make_task
+
+    runs = source.runs_frame(recipe=recipe.name, seeds=sorted(seeds), states=("done",))
+    runs = runs[runs["variant"].str.fullmatch(r"(DQN|DDPG)-LQR(-LD)?")]
+    if not len(runs):
+        return []
+    traces = source.traces(recipe=recipe.name, seeds=sorted(seeds), states=("done",),
+                           variants=sorted(set(runs["variant"])))  # fmt: skip
+    tasks = {env: make_task(recipe, env) for env in sorted(set(runs["env"]))}
+    entries = capture_entries(traces, runs, tasks)
+    return render_cell_capture(cell_capture(entries), ENV_TITLES) if len(entries) else []
 
 
 def _gain_lines(export: Path, recipe, seeds: set[int]) -> list[str]:  # noqa: ANN001

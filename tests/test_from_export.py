@@ -237,6 +237,7 @@ def test_the_reproduction_page_from_the_export_alone(sweep: Sweep, tmp_path: Pat
     ]
     assert "![pendulum swing-up: learning curves](figs/learning_curves_pendulum.png)" in out.stdout
     assert "## The campaign's grids\n\nNo grid run is in yet" in out.stdout  # the sweep queued no grid
+    assert "## The capture box in the last test\n\nNo capture run" in out.stdout  # DQN and DDPG only
     # the table beside the paper is `table`'s: the DQN end cell as `table --format csv` gives it
     csv_out = _cli("table", *SMOKE, "--format", "csv", "--from-export", str(sweep.export))
     dqn = next(line for line in csv_out.splitlines() if line.startswith("DQN,pendulum,"))

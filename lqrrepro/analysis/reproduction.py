@@ -423,6 +423,19 @@ def _render_gains(gains: Sequence[str]) -> list[str]:
             "the learned model."]  # fmt: skip
 
 
+def _render_capture(capture: Sequence[str]) -> list[str]:
+    if not capture:
+        return ["No capture run (-LQR, -LQR-LD) is in yet, or the export has no traces."]
+    return [*capture, "",
+            "Each capture run's last stored trace (its last greedy test episode, the one the export keeps): "
+            "whether the learned policy brought the system into the capture box, where the LQR takes over, "
+            "and at which control step; the mean test return of the runs whose last test did and did not; "
+            "for those that did not, how far from the goal the episode ended, in capture-box half-widths "
+            "(the largest over the state's dimensions; `lqrrepro.analysis.capture`). A capture cell "
+            "whose policy stops short of the box ends on what the RL agent does there, not on the LQR."
+            ]  # fmt: skip
+
+
 def render_grids(studies: Sequence[GridStudy], export: str) -> list[str]:
     """The campaign's grid studies (:func:`~lqrrepro.analysis.sensitivity.grid_studies`), a table each."""
     if not studies:
@@ -799,13 +812,15 @@ def render_page(
     gains: Sequence[str] = (),
     learning_end: Sequence[str] = (),
     grids: Sequence[str] = (),
+    capture: Sequence[str] = (),
 ) -> str:
     """The generated block of docs/reproduction.md. ``source`` names the data (export and commits);
     the figure maps give, per task, the link of its learning-curve and rise-vs-threshold PNGs; ``gains``
     is the -LD runs' learned-gain table (``learned_gains.render_cell_gains``, from their diagnostics);
     ``learning_end`` the end cells read from the learning episodes too
     (``learning_episodes.render_end_readings``); ``grids`` the campaign's grid studies
-    (:func:`render_grids`)."""
+    (:func:`render_grids`); ``capture`` where the capture runs' last tests went
+    (``capture.render_cell_capture``, from their traces)."""
     curve_figures = curve_figures or {}
     out = [f"Generated from {source} alone (no database, no rerun).", "", "## Progress", ""]
     out += render_progress(rep) + ["", "## Table 1, side by side with the paper", ""]
@@ -817,7 +832,8 @@ def render_page(
     out += render_spread(rep) + ["", "## End tests", ""]
     out += render_end_tests(rep) + ["", "## The end from the learning episodes", ""]
     out += _render_learning_end(learning_end) + ["", "## The learned LQR gains", ""]
-    out += _render_gains(gains) + ["", "## Learning curves (Figure 3)", ""]
+    out += _render_gains(gains) + ["", "## The capture box in the last test", ""]
+    out += _render_capture(capture) + ["", "## Learning curves (Figure 3)", ""]
     if curve_figures:
         for env, link in curve_figures.items():
             out += [f"![{_title(env)}: learning curves]({link})", ""]
