@@ -78,8 +78,9 @@ from lqrrepro.store.store import Store
 
 EXPORT_FORMAT = "lqrrepro-export"
 EXPORT_VERSION = 2
-"the newest format this lqrrepro reads and writes: 2 has gzipped JSON files (``--compress``); 1 has none"
-"bump when a file or column changes meaning; import refuses a newer version"
+"""the newest format this lqrrepro reads and writes (2: gzipped JSON-lines files, ``--compress``; a plain
+export is written as 1, which older lqrrepro reads); bump when a file or column changes meaning; import
+refuses a newer version"""
 IMPORTED = "imported"
 "the ``attempts.outcome`` of the row an import adds to each run it brought in"
 
