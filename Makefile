@@ -449,6 +449,24 @@ campaign-snapshots: setup
 	  git add $(CAMPAIGN_EXPORT) && git commit -q -m "campaign: snapshot export at $$(date -u +%H:%M) UTC" \
 	  -- $(CAMPAIGN_EXPORT) && echo "$$(date -u +%H:%M) committed"; done
 
+# ---- why the pendulum's DDPG-LQR holds short of the capture box (issue 21, item 5; docs/capture-hold.md) --
+# The campaign's DDPG-LQR pendulum seed 0 again (bit-identical to the campaign's run; about 9 min of one
+# core), keeping its last checkpoint in CAMPAIGN_DIR, then its critic read at rest states beside the box
+# and on its replay memory (bench/capture_probe.py; lqrrepro.analysis.probe.capture_probe) into
+# results/capture-hold/; capture-hold-page fills the page's tables from those files alone.
+CAPTURE_DIR := results/capture-hold
+CAPTURE_RUN ?= $(CAMPAIGN_DIR)/capture-hold
+.PHONY: capture-hold capture-hold-page
+capture-hold: setup
+	mkdir -p $(CAPTURE_RUN)
+	$(BIN)/lqrrepro run DDPG-LQR pendulum --seeds 0 --checkpoint-dir $(CAPTURE_RUN)/ckpt \
+	  --out $(CAPTURE_RUN)/records.jsonl --quiet
+	$(BIN)/python bench/capture_probe.py probe $(CAPTURE_RUN) --campaign $(CAMPAIGN_EXPORT) --out $(CAPTURE_DIR)
+
+capture-hold-page: setup
+	$(BIN)/python bench/fill_page.py docs/capture-hold.md capture-hold -- \
+	  $(BIN)/python bench/capture_probe.py page $(CAPTURE_DIR)
+
 # ---- the acrobot study (issue 23, item 5; docs/tasks.md) ---------------------------------------------
 # The example plug-in task: DQN against DQN-LQR-IA and DDPG against DDPG-LQR-IA, seeds 0-2, at the
 # example recipe's length (500 episodes), in its own database beside the campaign's, in parts as the

@@ -91,3 +91,10 @@ def test_ld_rules_tables_are_the_committed_export() -> None:
     assert printed == _block("ld-rules.md", "ld-rules-tables"), (
         "docs/ld-rules.md is not results/ld-rules/'s: make ld-rules-page"
     )
+
+
+def test_capture_hold_tables_are_the_committed_probe() -> None:
+    printed = _run(sys.executable, "bench/capture_probe.py", "page", "results/capture-hold")
+    assert printed == _block("capture-hold.md", "capture-hold"), (
+        "docs/capture-hold.md is not what results/capture-hold/ gives: run make capture-hold-page"
+    )

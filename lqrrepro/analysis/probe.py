@@ -331,4 +331,74 @@ def probe_folder(
     return frame.sort_values(["seed", "learning_steps"], kind="stable").reset_index(drop=True)
 
 
-__all__ = ["left_area", "probe_checkpoint", "probe_folder", "probe_states", "td_targets"]
+def capture_probe(
+    ckpt: dict[str, Any], recipe: Recipe, offsets: Sequence[float]
+) -> tuple[pd.DataFrame, dict[str, Any]]:
+    """What a DDPG capture run's (-LQR) networks say about holding outside the box against entering it.
+
+    ``offsets``: displacements of observation dimension 0 from the goal (the pendulum's angle error, rad),
+    each at rest (the other dimensions at the goal). -> ``(states, memory)``:
+
+    - ``states``, one row per offset: ``in_box``, mu(s), Q(s, mu(s)) and the target's max Q'(s', mu'(s'))
+      (what a transition into s bootstraps on);
+    - ``memory``, the replay memory in five numbers each for its capture ends (the RL transition that
+      entered the box and was still inside at the episode's end: absorbing, an exact target ``scale R``,
+      by default), for its capture transitions that left the box, and for its one-step rows outside the
+      box at rest within the largest offset of the goal (|dim 1| < 0.05: the hold): count, the TD
+      target's mean, the online Q(s, a)'s mean, the stored steps' mean, the absorbing share, the mean
+      scaled (sMDP) reward;
+      ``reward_max`` the largest stored reward (<= 0: every true Q is <= 0 then); the last test's return,
+      final observation and the critic's Q there.
+    """
+    variant = parse_variant(ckpt["variant"])
+    if variant.algorithm != "ddpg" or variant.embedding != "capture":
+        raise ValueError(f"capture_probe reads DDPG capture runs, not {variant.name}")
+    task = make_task(recipe, ckpt["env"])
+    learner = ckpt["learner"]
+    actor, crit = _nets(learner, "actor"), _nets(learner, "critic")
+    rows = []
+    for d in offsets:
+        obs = task.goal_obs.astype(np.float64).copy()[None, :]
+        obs[0, 0] += d
+        mu = _mu(actor, task, obs)
+        rows.append({
+            "offset": float(d), "in_box": bool(task.in_capture(obs)[0]), "mu": float(mu[0, 0]),
+            "q_mu": float(_q_ddpg(crit, task, obs, mu[:, None])[0, 0]),
+            "target_value": float(_value(learner, variant, task, obs, "target")[0]),
+        })  # fmt: skip
+    replay = ckpt["replay"]
+    obs = replay["obs"].double().numpy()
+    action = replay["action"].double().numpy()
+    reward = replay["reward"].double().numpy()
+    n_steps = replay["n_steps"].double().numpy()
+    absorbing = replay["absorbing"].numpy().astype(bool)
+    next_obs = replay["next_obs"].double().numpy()
+    y, _ = td_targets(learner, variant, task, reward, n_steps, next_obs, absorbing)
+    q_sa = _q_of(learner, variant, task, obs, action, "online")
+    band = max(abs(d) for d in offsets)  # the hold: near the goal, outside the box, at rest
+    at_rest = (n_steps == 1) & ~task.in_capture(obs) & (np.abs(obs[:, 1] - task.goal_obs[1]) < 0.05)
+    at_rest &= np.abs(obs[:, 0] - task.goal_obs[0]) <= band
+    memory: dict[str, Any] = {"learning_steps": int(ckpt["learning_steps"]), "rows": len(reward),
+                              "reward_max": float(reward.max()) if len(reward) else float("nan")}  # fmt: skip
+    # a row whose next obs lies inside the box ended there: the capture transitions still inside at the
+    # episode's end (absorbing or, with capture_terminal_absorbing off, bootstrapped); one that lasted
+    # more than the RL step and ends outside left the box
+    ends_inside = task.in_capture(next_obs)
+    for tag, sel in (("capture_end", ends_inside), ("capture_left", (n_steps > 1) & ~ends_inside),
+                     ("outside_at_rest", at_rest)):  # fmt: skip
+        memory[f"{tag}_rows"] = int(sel.sum())
+        scaled = task.config.protocol.reward_scale * reward
+        for name, values in (("target", y), ("q", q_sa), ("steps", n_steps), ("absorbing", absorbing),
+                             ("scaled_reward", scaled)):  # fmt: skip
+            memory[f"{tag}_{name}_mean"] = float(values[sel].mean()) if sel.any() else float("nan")
+    last = ckpt.get("last_trace")
+    if last is not None:
+        final = np.asarray(last["trace"]["obs"][-1:], dtype=np.float64)
+        memory["last_test_return"] = float(last["return"])
+        memory["last_test_final_offset"] = float(final[0, 0] - task.goal_obs[0])
+        memory["last_test_final_in_box"] = bool(task.in_capture(final)[0])
+        memory["last_test_final_q"] = float(_value(learner, variant, task, final, "online")[0])
+    return pd.DataFrame(rows), memory
+
+
+__all__ = ["capture_probe", "left_area", "probe_checkpoint", "probe_folder", "probe_states", "td_targets"]
