@@ -451,17 +451,24 @@ campaign-snapshots: setup
 
 # ---- why the pendulum's DDPG-LQR holds short of the capture box (issue 21, item 5; docs/capture-hold.md) --
 # The campaign's DDPG-LQR pendulum seed 0 again (bit-identical to the campaign's run; about 9 min of one
-# core), keeping its last checkpoint in CAMPAIGN_DIR, then its critic read at rest states beside the box
+# core), keeping its last checkpoint in CAMPAIGN_DIR, and the same seed with GRL's bootstrap through the
+# sMDP pseudo-end (the campaign's grid point); then each one's critic read at rest states beside the box
 # and on its replay memory (bench/capture_probe.py; lqrrepro.analysis.probe.capture_probe) into
-# results/capture-hold/; capture-hold-page fills the page's tables from those files alone.
+# results/capture-hold/<absorbing|bootstrap>/; capture-hold-page fills the page from those files alone.
 CAPTURE_DIR := results/capture-hold
 CAPTURE_RUN ?= $(CAMPAIGN_DIR)/capture-hold
+CAPTURE_BOOTSTRAP := embedding.capture_terminal_absorbing=false
 .PHONY: capture-hold capture-hold-page
 capture-hold: setup
 	mkdir -p $(CAPTURE_RUN)
-	$(BIN)/lqrrepro run DDPG-LQR pendulum --seeds 0 --checkpoint-dir $(CAPTURE_RUN)/ckpt \
-	  --out $(CAPTURE_RUN)/records.jsonl --quiet
-	$(BIN)/python bench/capture_probe.py probe $(CAPTURE_RUN) --campaign $(CAMPAIGN_EXPORT) --out $(CAPTURE_DIR)
+	$(BIN)/lqrrepro run DDPG-LQR pendulum --seeds 0 --checkpoint-dir $(CAPTURE_RUN)/absorbing/ckpt \
+	  --out $(CAPTURE_RUN)/absorbing/records.jsonl --quiet
+	$(BIN)/lqrrepro run DDPG-LQR pendulum --seeds 0 --set $(CAPTURE_BOOTSTRAP) \
+	  --checkpoint-dir $(CAPTURE_RUN)/bootstrap/ckpt --out $(CAPTURE_RUN)/bootstrap/records.jsonl --quiet
+	$(BIN)/python bench/capture_probe.py probe $(CAPTURE_RUN)/absorbing --campaign $(CAMPAIGN_EXPORT) \
+	  --out $(CAPTURE_DIR)/absorbing
+	$(BIN)/python bench/capture_probe.py probe $(CAPTURE_RUN)/bootstrap --campaign $(CAMPAIGN_EXPORT) \
+	  --set $(CAPTURE_BOOTSTRAP) --out $(CAPTURE_DIR)/bootstrap
 
 capture-hold-page: setup
 	$(BIN)/python bench/fill_page.py docs/capture-hold.md capture-hold -- \
