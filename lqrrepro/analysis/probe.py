@@ -346,9 +346,8 @@ def capture_probe(
       by default), for its capture transitions that left the box, and for its one-step rows outside the
       box at rest within the largest offset of the goal (|dim 1| < 0.05: the hold): count, the TD
       target's mean, the online Q(s, a)'s mean, the stored steps' mean, the absorbing share, the mean
-      scaled (sMDP) reward;
-      ``reward_max`` the largest stored reward (<= 0: every true Q is <= 0 then); the last test's return,
-      final observation and the critic's Q there.
+      scaled (sMDP) reward; ``reward_max`` the largest stored reward (<= 0: every true Q is <= 0 then);
+      the last test's return, final observation and the critic's Q there.
     """
     variant = parse_variant(ckpt["variant"])
     if variant.algorithm != "ddpg" or variant.embedding != "capture":
@@ -384,10 +383,10 @@ def capture_probe(
     # episode's end (absorbing or, with capture_terminal_absorbing off, bootstrapped); one that lasted
     # more than the RL step and ends outside left the box
     ends_inside = task.in_capture(next_obs)
+    scaled = task.config.protocol.reward_scale * reward
     for tag, sel in (("capture_end", ends_inside), ("capture_left", (n_steps > 1) & ~ends_inside),
                      ("outside_at_rest", at_rest)):  # fmt: skip
         memory[f"{tag}_rows"] = int(sel.sum())
-        scaled = task.config.protocol.reward_scale * reward
         for name, values in (("target", y), ("q", q_sa), ("steps", n_steps), ("absorbing", absorbing),
                              ("scaled_reward", scaled)):  # fmt: skip
             memory[f"{tag}_{name}_mean"] = float(values[sel].mean()) if sel.any() else float("nan")
