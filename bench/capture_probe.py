@@ -41,7 +41,8 @@ def probe(run_dir: Path, campaign: Path, out: Path, overrides: list[str]) -> Non
     key = recipe.run_key(VARIANT, ENV, SEED)
     ckpt = torch.load(run_dir / "ckpt" / f"{key}.pt", map_location="cpu", weights_only=True)
     states, memory = capture_probe(ckpt, recipe, OFFSETS)
-    records = pd.read_json(run_dir / "records.jsonl", lines=True).sort_values("test_index")
+    records = pd.read_json(run_dir / "records.jsonl", lines=True)  # run --out appends: a rerun repeats tests
+    records = records.drop_duplicates("test_index", keep="last").sort_values("test_index")
     published = pd.read_csv(campaign / "test_episodes.csv")
     theirs = published[published["run_key"] == key].sort_values("test_index")
     same = records.merge(theirs[["test_index", "return"]], on="test_index", suffixes=("", "_campaign"))

@@ -37,7 +37,8 @@ def capture_entries(traces: pd.DataFrame, runs: pd.DataFrame, tasks: Mapping[str
     """
     grid_of = {int(r.run_id): _grid(r.grid_point) for r in runs.itertuples(index=False)}
     rows = []
-    capture = traces[[parse_variant(v).embedding == "capture" for v in traces["variant"]]]
+    kinds = {v: parse_variant(v).embedding for v in traces["variant"].unique()}
+    capture = traces[traces["variant"].isin([v for v, kind in kinds.items() if kind == "capture"])]
     for run_id, run in capture.groupby("run_id", sort=True):
         if int(run_id) not in grid_of:
             continue

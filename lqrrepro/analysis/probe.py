@@ -38,6 +38,8 @@ from lqrrepro.learn.value import bootstrapped
 from lqrrepro.learn.variants import parse_variant
 from lqrrepro.recipe import Recipe, load_recipe
 
+AT_REST = 0.05
+"|obs dimension 1 - goal| below which capture_probe counts a replay row as at rest (the pendulum: rad/s)"
 RECENT = 10_000
 "rows of the most recent replay window whose exit share is reported beside the whole memory's"
 
@@ -344,7 +346,7 @@ def capture_probe(
     - ``memory``, the replay memory in five numbers each for its capture ends (the RL transition that
       entered the box and was still inside at the episode's end: absorbing, an exact target ``scale R``,
       by default), for its capture transitions that left the box, and for its one-step rows outside the
-      box at rest within the largest offset of the goal (|dim 1| < 0.05: the hold): count, the TD
+      box at rest within the largest offset of the goal (|dim 1| < AT_REST: the hold): count, the TD
       target's mean, the online Q(s, a)'s mean, the stored steps' mean, the absorbing share, the mean
       scaled (sMDP) reward; ``reward_max`` the largest stored reward (<= 0: every true Q is <= 0 then);
       the last test's return, final observation and the critic's Q there.
@@ -375,7 +377,7 @@ def capture_probe(
     y, _ = td_targets(learner, variant, task, reward, n_steps, next_obs, absorbing)
     q_sa = _q_of(learner, variant, task, obs, action, "online")
     band = max(abs(d) for d in offsets)  # the hold: near the goal, outside the box, at rest
-    at_rest = (n_steps == 1) & ~task.in_capture(obs) & (np.abs(obs[:, 1] - task.goal_obs[1]) < 0.05)
+    at_rest = (n_steps == 1) & ~task.in_capture(obs) & (np.abs(obs[:, 1] - task.goal_obs[1]) < AT_REST)
     at_rest &= np.abs(obs[:, 0] - task.goal_obs[0]) <= band
     memory: dict[str, Any] = {"learning_steps": int(ckpt["learning_steps"]), "rows": len(reward),
                               "reward_max": float(reward.max()) if len(reward) else float("nan")}  # fmt: skip

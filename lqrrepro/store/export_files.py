@@ -55,28 +55,12 @@ def read_lines(directory: Path, name: str) -> list[str]:
 def create_text(directory: Path, name: str, *, compress: bool) -> IO[str]:
     """Export file ``name`` in ``directory`` opened for writing text: ``name.gz`` where ``compress`` (and
     ``name`` is one of :data:`COMPRESSIBLE`), else ``name``. The other form is removed, so a directory
-    never holds both. Gzipped with no name and time in its header: the same rows give the same bytes, so
-    a re-export of unchanged data leaves git nothing to commit."""
+    never holds both. Gzipped with no time in its header: the same rows give the same bytes, so a
+    re-export of unchanged data leaves git nothing to commit."""
     compress = compress and name in COMPRESSIBLE
     path = directory / (f"{name}{GZIP_SUFFIX}" if compress else name)
     (directory / (name if compress else f"{name}{GZIP_SUFFIX}")).unlink(missing_ok=True)
     if not compress:
         return path.open("w", encoding="utf-8", newline="")
-    raw = gzip.GzipFile(filename="", mode="wb", fileobj=path.open("wb"), mtime=0, compresslevel=9)
-    return _OwningTextWrapper(raw)
-
-
-class _OwningTextWrapper(io.TextIOWrapper):
-    """A text wrapper over a GzipFile that also closes the file the GzipFile writes into (GzipFile
-    leaves a ``fileobj`` it was given open)."""
-
-    def __init__(self, raw: gzip.GzipFile) -> None:
-        super().__init__(raw, encoding="utf-8", newline="")
-        self._target = raw.fileobj
-
-    def close(self) -> None:
-        try:
-            super().close()
-        finally:
-            if self._target is not None:
-                self._target.close()
+    # mtime 0: the header holds no time (its name is the file's own), so equal rows give equal bytes
+    return io.TextIOWrapper(gzip.GzipFile(path, "wb", compresslevel=9, mtime=0), encoding="utf-8", newline="")
