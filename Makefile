@@ -393,7 +393,11 @@ CAMPAIGN_DQN_TARGET_INTERVAL ?= 4000
 # the pendulum still outside the capture box and the LQR never acts (docs/reproduction.md, "The capture box
 # in the last test"); session 21 queues GRL's bootstrap through the sMDP pseudo-end against the paper's
 # absorbing end, seeds 0-2; `lqrrepro sensitivity --from-export results/paper-seeds0-4 --key
-# embedding.capture_terminal_absorbing`.
+# embedding.capture_terminal_absorbing`. Part 16: that was not it (the holds stay short of the box);
+# session 22 queues the capture box's size, a 0.4 rad box (the paper gives none; 0.1 rad is GRL's
+# sarsa_pid region) that every observed hold (0.14-0.36 rad) falls inside, seeds 0-2;
+# `lqrrepro sensitivity --from-export results/paper-seeds0-4 --key pendulum.capture.half_width`.
+CAMPAIGN_CAPTURE_BOX ?= [0.4,3.141592653589793]
 CAMPAIGN_L = $(BIN)/lqrrepro --db $(CAMPAIGN_DB)
 
 .PHONY: campaign campaign-export campaign-left
@@ -409,6 +413,8 @@ campaign: setup
 	  --grid pendulum.protocol.ddpg_target_interval=$(CAMPAIGN_TARGET_INTERVAL)
 	$(CAMPAIGN_L) queue --variant DDPG-LQR --env pendulum --seeds 0-2 \
 	  --grid embedding.capture_terminal_absorbing=false
+	$(CAMPAIGN_L) queue --variant DDPG-LQR --env pendulum --seeds 0-2 \
+	  --grid 'pendulum.capture.half_width=$(CAMPAIGN_CAPTURE_BOX)'
 	# after the queue, so that its order holds: the export's runs fill the queued rows in place
 	if [ -f $(CAMPAIGN_EXPORT)/manifest.json ]; then $(CAMPAIGN_L) import $(CAMPAIGN_EXPORT); fi
 	nice -n 19 $(CAMPAIGN_L) work -j $(JOBS) --cohort $(CAMPAIGN_COHORT) --for $(HOURS)h \
