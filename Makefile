@@ -476,6 +476,24 @@ capture-hold: setup
 	$(BIN)/python bench/capture_probe.py probe $(CAPTURE_RUN)/bootstrap --campaign $(CAMPAIGN_EXPORT) \
 	  --set $(CAPTURE_BOOTSTRAP) --out $(CAPTURE_DIR)/bootstrap
 
+# The critic against the greedy policy's own return over learning: plain DDPG and DDPG-LQR pendulum seed 0
+# again (the campaign's run keys, bit for bit; a checkpoint every 20 s, which leaves the numbers as they are,
+# each version hard-linked by bench/flyer_probe.py watch; about 15 min of one core each alone), then each
+# version's rest states (lqrrepro.analysis.probe.rest_values) into results/capture-hold/drift/.
+CAPTURE_DRIFT_RUN ?= $(CAMPAIGN_DIR)/critic-drift
+CAPTURE_DRIFT := DDPG DDPG-LQR
+.PHONY: capture-drift
+capture-drift: setup
+	for v in $(CAPTURE_DRIFT); do mkdir -p $(CAPTURE_DRIFT_RUN)/$$v; done
+	$(BIN)/python bench/flyer_probe.py watch $(foreach v,$(CAPTURE_DRIFT),$(CAPTURE_DRIFT_RUN)/$(v)/ckpt) \
+	  --into $(foreach v,$(CAPTURE_DRIFT),$(CAPTURE_DRIFT_RUN)/$(v)/snaps) & watcher=$$!; \
+	for v in $(CAPTURE_DRIFT); do $(BIN)/lqrrepro run $$v pendulum --seeds 0 \
+	  --set protocol.checkpoint_interval_s=20 --checkpoint-dir $(CAPTURE_DRIFT_RUN)/$$v/ckpt \
+	  --out $(CAPTURE_DRIFT_RUN)/$$v/records.jsonl --quiet || { kill $$watcher; exit 1; }; done; \
+	sleep 6; kill $$watcher
+	$(BIN)/python bench/capture_probe.py drift $(foreach v,$(CAPTURE_DRIFT),$(CAPTURE_DRIFT_RUN)/$(v)) \
+	  --campaign $(CAMPAIGN_EXPORT) --every 3 --out $(CAPTURE_DIR)/drift
+
 capture-hold-page: setup
 	$(BIN)/python bench/fill_page.py docs/capture-hold.md capture-hold -- \
 	  $(BIN)/python bench/capture_probe.py page $(CAPTURE_DIR)

@@ -333,6 +333,68 @@ def probe_folder(
     return frame.sort_values(["seed", "learning_steps"], kind="stable").reset_index(drop=True)
 
 
+def closed_loop_return(
+    ckpt: dict[str, Any], recipe: Recipe, obs: np.ndarray, horizon: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """The greedy policy's own discounted return from each observation, what its critic estimates.
+
+    A DDPG run without the integrated action: mu(s) outside the capture box, and for a capture run (-LQR)
+    the checkpoint's LQR inside it, as the test episodes act. ``obs`` (B, n) -> ``(G (B,), final obs (B,
+    n))`` with ``G = sum_t gamma^t reward_scale r_t`` over ``horizon`` steps and no time limit: the
+    learner bootstraps through its timeouts (non-absorbing), so its Q(s, mu(s)) estimates this infinite
+    -horizon sum (the tail left out is at most gamma^horizon times the largest |value|). Terminations end
+    a row's sum (the flyer's exit; the pendulum has none).
+    """
+    variant = parse_variant(ckpt["variant"])
+    if variant.algorithm != "ddpg" or variant.embedding not in ("none", "capture"):
+        raise ValueError(f"closed_loop_return reads DDPG and DDPG capture runs, not {variant.name}")
+    task = make_task(recipe, ckpt["env"])
+    learner = ckpt["learner"]
+    actor = _nets(learner, "actor")
+    proto = task.config.protocol
+    obs = np.array(obs, dtype=np.float64)
+    state = task.state_from_obs(obs)
+    G = np.zeros(len(obs))
+    running = np.ones(len(obs), dtype=bool)
+    for t in range(horizon):
+        u = _mu(actor, task, obs)
+        if variant.embedding == "capture":
+            u = np.where(task.in_capture(obs)[:, None], _lqr(learner, task, obs), u)
+        step = task.step(state, u)
+        G += np.where(running, proto.gamma**t * proto.reward_scale * step.reward, 0.0)
+        running &= ~step.terminated
+        state = np.where(running[:, None], step.next_state, state)
+        obs = task.observe(state)
+    return G, obs
+
+
+def rest_values(
+    ckpt: dict[str, Any], recipe: Recipe, offsets: Sequence[float], horizon: int = 1000
+) -> pd.DataFrame:
+    """A DDPG run's networks at rest states beside the goal, against what its greedy policy earns there.
+
+    ``offsets``: displacements of observation dimension 0 from the goal (the pendulum's angle error, rad),
+    each at rest (the other dimensions at the goal). One row per offset: ``in_box`` (the recipe's capture
+    box, whether or not the variant uses it), mu(s), the critic's Q(s, mu(s)), the target's max Q'(s,
+    mu'(s)) (what a transition into s bootstraps on), the greedy closed loop's discounted scaled return
+    over ``horizon`` steps (:func:`closed_loop_return`), the critic's excess over it, and the closed
+    loop's final offset (where the policy leaves the system).
+    """
+    variant = parse_variant(ckpt["variant"])
+    task = make_task(recipe, ckpt["env"])
+    learner = ckpt["learner"]
+    obs = np.repeat(task.goal_obs.astype(np.float64)[None, :], len(offsets), axis=0)
+    obs[:, 0] += np.asarray(offsets, dtype=np.float64)
+    mu = _mu(_nets(learner, "actor"), task, obs)
+    q_mu = _q_ddpg(_nets(learner, "critic"), task, obs, mu[:, None])[:, 0]
+    G, final = closed_loop_return(ckpt, recipe, obs, horizon)
+    return pd.DataFrame({
+        "offset": np.asarray(offsets, dtype=np.float64), "in_box": task.in_capture(obs), "mu": mu[:, 0],
+        "q_mu": q_mu, "target_value": _value(learner, variant, task, obs, "target"), "closed_loop": G,
+        "q_excess": q_mu - G, "final_offset": final[:, 0] - task.goal_obs[0],
+    })  # fmt: skip
+
+
 def capture_probe(
     ckpt: dict[str, Any], recipe: Recipe, offsets: Sequence[float]
 ) -> tuple[pd.DataFrame, dict[str, Any]]:
@@ -341,8 +403,8 @@ def capture_probe(
     ``offsets``: displacements of observation dimension 0 from the goal (the pendulum's angle error, rad),
     each at rest (the other dimensions at the goal). -> ``(states, memory)``:
 
-    - ``states``, one row per offset: ``in_box``, mu(s), Q(s, mu(s)) and the target's max Q'(s', mu'(s'))
-      (what a transition into s bootstraps on);
+    - ``states``, one row per offset (:func:`rest_values`): ``in_box``, mu(s), Q(s, mu(s)), the target's
+      max Q'(s', mu'(s')) (what a transition into s bootstraps on) and what the greedy closed loop earns;
     - ``memory``, the replay memory in five numbers each for its capture ends (the RL transition that
       entered the box and was still inside at the episode's end: absorbing, an exact target ``scale R``,
       by default), for its capture transitions that left the box, and for its one-step rows outside the
@@ -356,17 +418,7 @@ def capture_probe(
         raise ValueError(f"capture_probe reads DDPG capture runs, not {variant.name}")
     task = make_task(recipe, ckpt["env"])
     learner = ckpt["learner"]
-    actor, crit = _nets(learner, "actor"), _nets(learner, "critic")
-    rows = []
-    for d in offsets:
-        obs = task.goal_obs.astype(np.float64).copy()[None, :]
-        obs[0, 0] += d
-        mu = _mu(actor, task, obs)
-        rows.append({
-            "offset": float(d), "in_box": bool(task.in_capture(obs)[0]), "mu": float(mu[0, 0]),
-            "q_mu": float(_q_ddpg(crit, task, obs, mu[:, None])[0, 0]),
-            "target_value": float(_value(learner, variant, task, obs, "target")[0]),
-        })  # fmt: skip
+    states = rest_values(ckpt, recipe, offsets)
     replay = ckpt["replay"]
     obs = replay["obs"].double().numpy()
     action = replay["action"].double().numpy()
@@ -399,7 +451,16 @@ def capture_probe(
         memory["last_test_final_offset"] = float(final[0, 0] - task.goal_obs[0])
         memory["last_test_final_in_box"] = bool(task.in_capture(final)[0])
         memory["last_test_final_q"] = float(_value(learner, variant, task, final, "online")[0])
-    return pd.DataFrame(rows), memory
+    return states, memory
 
 
-__all__ = ["capture_probe", "left_area", "probe_checkpoint", "probe_folder", "probe_states", "td_targets"]
+__all__ = [
+    "capture_probe",
+    "closed_loop_return",
+    "left_area",
+    "probe_checkpoint",
+    "probe_folder",
+    "probe_states",
+    "rest_values",
+    "td_targets",
+]
