@@ -129,7 +129,6 @@ def _capture_lines(source, recipe, seeds: set[int]) -> list[str]:  # noqa: ANN00
     recipe's own runs and its grids', of the campaign's seeds."""
     from lqrrepro.analysis.capture import capture_entries, cell_capture, render_cell_capture
     from lqrrepro.analysis.table import ENV_TITLES
-    from lqrrepro.envs import make_task
 
     runs = source.runs_frame(recipe=recipe.name, seeds=sorted(seeds), states=("done",))
     runs = runs[runs["variant"].str.fullmatch(r"(DQN|DDPG)-LQR(-LD)?")]
@@ -137,8 +136,7 @@ def _capture_lines(source, recipe, seeds: set[int]) -> list[str]:  # noqa: ANN00
         return []
     traces = source.traces(recipe=recipe.name, seeds=sorted(seeds), states=("done",),
                            variants=sorted(set(runs["variant"])))  # fmt: skip
-    tasks = {env: make_task(recipe, env) for env in sorted(set(runs["env"]))}
-    entries = capture_entries(traces, runs, tasks)
+    entries = capture_entries(traces, runs, recipe)
     return render_cell_capture(cell_capture(entries), ENV_TITLES) if len(entries) else []
 
 

@@ -9,7 +9,6 @@ import numpy as np
 import pandas as pd
 
 from lqrrepro.analysis.capture import capture_entries, cell_capture, render_cell_capture
-from lqrrepro.envs import make_task
 from lqrrepro.recipe import load_recipe
 from lqrrepro.store.frames import traces_long
 
@@ -23,7 +22,7 @@ def _trace(angles: list[float], rewards: list[float]) -> str:
 
 
 def test_entries_read_the_last_trace_of_each_capture_run_only() -> None:
-    task = make_task(load_recipe("paper"), "pendulum")  # box: angle pi +- 0.1, |omega| <= pi
+    recipe = load_recipe("paper")  # the pendulum's box: angle pi +- 0.1, |omega| <= pi
     rows = [
         # run 1 enters at step 2 in its last test (index 9); its earlier trace never does
         (1, "DDPG-LQR", "pendulum", 0, 3, _trace([0.0, 1.0, 2.0], [-5.0, -4.0])),
@@ -34,7 +33,7 @@ def test_entries_read_the_last_trace_of_each_capture_run_only() -> None:
         (3, "DDPG-LQR-IA", "pendulum", 0, 9, _trace([0.0, PI], [-1.0])),
     ]
     runs = pd.DataFrame({"run_id": [1, 2, 3], "grid_point": [None, None, None]})
-    entries = capture_entries(traces_long(rows), runs, {"pendulum": task})
+    entries = capture_entries(traces_long(rows), runs, recipe)
     assert list(entries["seed"]) == [0, 1] and set(entries["variant"]) == {"DDPG-LQR"}
     first, second = entries.iloc[0], entries.iloc[1]
     assert (first["test_index"], first["entered_at"], first["steps"]) == (9, 2, 3)
@@ -55,11 +54,24 @@ def test_entries_read_the_last_trace_of_each_capture_run_only() -> None:
 
 
 def test_a_grid_point_is_its_own_cell_and_a_run_without_a_row_is_left_out() -> None:
-    task = make_task(load_recipe("paper"), "pendulum")
     rows = [(1, "DQN-LQR", "pendulum", 0, 9, _trace([0.0, PI], [-1.0])),
             (2, "DQN-LQR", "pendulum", 0, 9, _trace([0.0, PI], [-1.0])),
             (4, "DQN-LQR", "pendulum", 1, 9, _trace([0.0, PI], [-1.0]))]  # fmt: skip
     runs = pd.DataFrame({"run_id": [1, 2], "grid_point": [np.nan, '{"dqn.target_interval":4000}']})
-    cells = cell_capture(capture_entries(traces_long(rows), runs, {"pendulum": task}))
+    cells = cell_capture(capture_entries(traces_long(rows), runs, load_recipe("paper")))
     assert list(cells["grid_point"]) == ["", '{"dqn.target_interval":4000}']
     assert list(cells["runs"]) == [1, 1] and list(cells["entered"]) == [1, 1]
+
+
+def test_a_grid_of_the_box_is_read_against_its_own_box() -> None:
+    # the same last test, 0.3 rad short of upright: outside the recipe's 0.1 rad box, inside a 0.4 rad one
+    trace = _trace([0.0, 2.0, PI - 0.3, PI - 0.3], [-5.0, -2.0, -2.0])
+    rows = [(1, "DDPG-LQR", "pendulum", 0, 9, trace), (2, "DDPG-LQR", "pendulum", 0, 9, trace)]
+    wide = json.dumps({"pendulum.capture.half_width": [0.4, PI]}, sort_keys=True, separators=(",", ":"))
+    runs = pd.DataFrame({"run_id": [1, 2], "grid_point": [None, wide]})
+    entries = capture_entries(traces_long(rows), runs, load_recipe("paper"))
+    assert list(entries["grid_point"]) == ["", wide]
+    assert list(entries["entered_at"]) == [-1, 2]
+    assert math.isclose(entries["last_distance"].iloc[0], 3.0) and math.isclose(
+        entries["last_distance"].iloc[1], 0.75
+    )

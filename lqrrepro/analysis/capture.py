@@ -11,6 +11,7 @@ in as frames and objects.
 
 from __future__ import annotations
 
+import json
 import math
 from collections.abc import Mapping
 from typing import Any
@@ -18,7 +19,9 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from lqrrepro.envs import Task, make_task
 from lqrrepro.learn.variants import parse_variant
+from lqrrepro.recipe import Recipe
 
 ENTRY_COLUMNS = ("grid_point", "variant", "env", "seed", "test_index", "steps", "entered_at", "share_inside",
                  "last_distance", "return")  # fmt: skip
@@ -28,14 +31,16 @@ def _grid(value: Any) -> str:
     return "" if value is None or (isinstance(value, float) and math.isnan(value)) else str(value)
 
 
-def capture_entries(traces: pd.DataFrame, runs: pd.DataFrame, tasks: Mapping[str, Any]) -> pd.DataFrame:
+def capture_entries(traces: pd.DataFrame, runs: pd.DataFrame, recipe: Recipe) -> pd.DataFrame:
     """One row per capture run with a stored trace, read from its last trace (the highest test index).
 
     ``traces``: the long form of ``store.frames.traces`` (``run_id, variant, env, seed, test_index,
-    step``, ``obs_0 ...``, ``reward``); ``runs``: rows with ``run_id`` and ``grid_point``; ``tasks``: env ->
-    a task with ``in_capture``, ``goal_obs`` and ``capture_half_width`` (``envs.make_task``).
+    step``, ``obs_0 ...``, ``reward``); ``runs``: rows with ``run_id`` and ``grid_point``; ``recipe``: the
+    runs' recipe, whose task (``envs.make_task``) gives the box, varied by each run's grid point (a grid of
+    the box itself is read against its own box).
     """
     grid_of = {int(r.run_id): _grid(r.grid_point) for r in runs.itertuples(index=False)}
+    tasks: dict[tuple[str, str], Task] = {}
     rows = []
     kinds = {v: parse_variant(v).embedding for v in traces["variant"].unique()}
     capture = traces[traces["variant"].isin([v for v, kind in kinds.items() if kind == "capture"])]
@@ -43,15 +48,17 @@ def capture_entries(traces: pd.DataFrame, runs: pd.DataFrame, tasks: Mapping[str
         if int(run_id) not in grid_of:
             continue
         last = run[run["test_index"] == run["test_index"].max()].sort_values("step")
-        env = str(last["env"].iloc[0])
-        task = tasks[env]
+        env, grid = str(last["env"].iloc[0]), grid_of[int(run_id)]
+        if (grid, env) not in tasks:
+            tasks[grid, env] = make_task(recipe.replace(json.loads(grid)) if grid else recipe, env)
+        task = tasks[grid, env]
         obs_cols = [f"obs_{j}" for j in range(len(task.goal_obs))]
         obs = last[obs_cols].to_numpy(dtype=float)
         inside = task.in_capture(obs)
         reward = pd.to_numeric(last["reward"], errors="coerce").dropna().to_numpy(dtype=float)
         distance = np.abs(obs[-1] - task.goal_obs) / task.capture_half_width
         rows.append({
-            "grid_point": grid_of[int(run_id)], "variant": str(last["variant"].iloc[0]), "env": env,
+            "grid_point": grid, "variant": str(last["variant"].iloc[0]), "env": env,
             "seed": int(last["seed"].iloc[0]), "test_index": int(last["test_index"].iloc[0]),
             "steps": int(reward.size), "entered_at": int(np.argmax(inside)) if inside.any() else -1,
             "share_inside": float(inside[1:].mean()) if len(inside) > 1 else 0.0,
