@@ -169,8 +169,8 @@ def _drift_section(drift_dir: Path) -> str:
         lines.append(f"| {offset:+.2f} | " + " | ".join(cells) + " |")
     lines += [
         "",
-        f"Over learning, at rest upright and {HOLD} rad past it (every {metas[0]['every']}th checkpoint "
-        "version and the last; the last test is the run's latest test return before the checkpoint):",
+        f"Over learning, at rest upright and {HOLD} rad past it (one in {metas[0]['every']} checkpoint "
+        "versions and the last; the last test is the run's latest test return before the checkpoint):",
         "",
         f"| run | learning time (s) | Q at 0 | G at 0 | Q at {HOLD} | G at {HOLD} | last test |",
         "|---|---:|---:|---:|---:|---:|---:|",
