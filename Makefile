@@ -398,6 +398,10 @@ CAMPAIGN_DQN_TARGET_INTERVAL ?= 4000
 # sarsa_pid region) that every observed hold (0.14-0.36 rad) falls inside, seeds 0-2;
 # `lqrrepro sensitivity --from-export results/paper-seeds0-4 --key pendulum.capture.half_width`.
 CAMPAIGN_CAPTURE_BOX ?= [0.4,3.141592653589793]
+# Issue 21 item 5, the flyer's DDPG end (-15.3 against -5.1; its flights wander far from the goal, and the
+# target interval is not it, part 16): the flyer's exit as terminal absorbing, the value that brought
+# DDPG-LQR-IA's end near the paper's (docs/flyer.md, grid-c), on plain DDPG, seeds 0-2 (session 22);
+# `lqrrepro sensitivity --from-export results/paper-seeds0-4 --key flyer.exit_absorbing`.
 CAMPAIGN_L = $(BIN)/lqrrepro --db $(CAMPAIGN_DB)
 
 .PHONY: campaign campaign-export campaign-left
@@ -415,6 +419,7 @@ campaign: setup
 	  --grid embedding.capture_terminal_absorbing=false
 	$(CAMPAIGN_L) queue --variant DDPG-LQR --env pendulum --seeds 0-2 \
 	  --grid 'pendulum.capture.half_width=$(CAMPAIGN_CAPTURE_BOX)'
+	$(CAMPAIGN_L) queue --variant DDPG --env flyer --seeds 0-2 --grid flyer.exit_absorbing=true
 	# after the queue, so that its order holds: the export's runs fill the queued rows in place
 	if [ -f $(CAMPAIGN_EXPORT)/manifest.json ]; then $(CAMPAIGN_L) import $(CAMPAIGN_EXPORT); fi
 	nice -n 19 $(CAMPAIGN_L) work -j $(JOBS) --cohort $(CAMPAIGN_COHORT) --for $(HOURS)h \
