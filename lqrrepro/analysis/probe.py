@@ -15,6 +15,11 @@ plain dictionary and evaluates, without running or changing the learner:
   others, and the online network's Q(s, a) on the same rows;
 - the share of the memory (all of it, and the most recent 10 000 rows) whose transitions end outside.
 
+Issue 21 (the pendulum's DDPG capture cells end low, docs/capture-hold.md): :func:`capture_probe` reads a
+DDPG capture run's critic at rest states beside the box and its replay targets by kind of row, and
+:func:`rest_values` sets a DDPG critic's Q(s, mu(s)) against :func:`closed_loop_return`, what the greedy
+policy itself earns from those states.
+
 Pure functions over tensors and numpy; :func:`probe_folder` is the one that reads files.
 """
 
@@ -341,8 +346,8 @@ def closed_loop_return(
     A DDPG run without the integrated action: mu(s) outside the capture box, and for a capture run (-LQR)
     the checkpoint's LQR inside it, as the test episodes act. ``obs`` (B, n) -> ``(G (B,), final obs (B,
     n))`` with ``G = sum_t gamma^t reward_scale r_t`` over ``horizon`` steps and no time limit: the
-    learner bootstraps through its timeouts (non-absorbing), so its Q(s, mu(s)) estimates this infinite
-    -horizon sum (the tail left out is at most gamma^horizon times the largest |value|). Terminations end
+    learner bootstraps through its timeouts (non-absorbing), so its Q(s, mu(s)) estimates this sum without
+    end (the tail left out is at most gamma^horizon times the largest |value|). Terminations end
     a row's sum (the flyer's exit; the pendulum has none).
     """
     variant = parse_variant(ckpt["variant"])
