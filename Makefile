@@ -395,7 +395,9 @@ CAMPAIGN_DQN_TARGET_INTERVAL ?= 4000
 # absorbing end, seeds 0-2; `lqrrepro sensitivity --from-export results/paper-seeds0-4 --key
 # embedding.capture_terminal_absorbing`. Part 16: that was not it (the holds stay short of the box);
 # session 22 queues the capture box's size, a 0.4 rad box (the paper gives none; 0.1 rad is GRL's
-# sarsa_pid region) that every observed hold (0.14-0.36 rad) falls inside, seeds 0-2;
+# sarsa_pid region) that every observed hold (0.14-0.36 rad) falls inside, seeds 0-2; part 17: there
+# DDPG-LQR's end agrees with the paper's, so the learned-model twin DDPG-LQR-LD and DQN-LQR (whose end
+# agrees at 0.1: is a wider box compatible with it?) are queued at the same box, seeds 0-2;
 # `lqrrepro sensitivity --from-export results/paper-seeds0-4 --key pendulum.capture.half_width`.
 CAMPAIGN_CAPTURE_BOX ?= [0.4,3.141592653589793]
 # Issue 21 item 5, the flyer's DDPG end (-15.3 against -5.1; its flights wander far from the goal, and the
@@ -417,8 +419,8 @@ campaign: setup
 	  --grid pendulum.protocol.ddpg_target_interval=$(CAMPAIGN_TARGET_INTERVAL)
 	$(CAMPAIGN_L) queue --variant DDPG-LQR --env pendulum --seeds 0-2 \
 	  --grid embedding.capture_terminal_absorbing=false
-	$(CAMPAIGN_L) queue --variant DDPG-LQR --env pendulum --seeds 0-2 \
-	  --grid 'pendulum.capture.half_width=$(CAMPAIGN_CAPTURE_BOX)'
+	$(CAMPAIGN_L) queue --variant DDPG-LQR --variant DDPG-LQR-LD --variant DQN-LQR --env pendulum \
+	  --seeds 0-2 --grid 'pendulum.capture.half_width=$(CAMPAIGN_CAPTURE_BOX)'
 	$(CAMPAIGN_L) queue --variant DDPG --env flyer --seeds 0-2 --grid flyer.exit_absorbing=true
 	# after the queue, so that its order holds: the export's runs fill the queued rows in place
 	if [ -f $(CAMPAIGN_EXPORT)/manifest.json ]; then $(CAMPAIGN_L) import $(CAMPAIGN_EXPORT); fi
