@@ -485,7 +485,8 @@ capture-hold: setup
 
 # The critic against the greedy policy's own return over learning: plain DDPG and DDPG-LQR pendulum seed 0
 # again (the campaign's run keys, bit for bit; a checkpoint every 20 s, which leaves the numbers as they are,
-# each version hard-linked by bench/flyer_probe.py watch; about 15 min of one core each alone), then each
+# each version hard-linked by bench/flyer_probe.py watch; 22-25 min each here, run in parallel beside
+# the campaign), then each
 # version's rest states (lqrrepro.analysis.probe.rest_values) into results/capture-hold/drift/.
 CAPTURE_DRIFT_RUN ?= $(CAMPAIGN_DIR)/critic-drift
 CAPTURE_DRIFT := DDPG DDPG-LQR

@@ -357,20 +357,17 @@ def closed_loop_return(
     learner = ckpt["learner"]
     actor = _nets(learner, "actor")
     proto = task.config.protocol
-    obs = np.array(obs, dtype=np.float64)
-    state = task.state_from_obs(obs)
-    G = np.zeros(len(obs))
-    running = np.ones(len(obs), dtype=bool)
-    for t in range(horizon):
+
+    def greedy(obs: np.ndarray) -> np.ndarray:
         u = _mu(actor, task, obs)
         if variant.embedding == "capture":
             u = np.where(task.in_capture(obs)[:, None], _lqr(learner, task, obs), u)
-        step = task.step(state, u)
-        G += np.where(running, proto.gamma**t * proto.reward_scale * step.reward, 0.0)
-        running &= ~step.terminated
-        state = np.where(running[:, None], step.next_state, state)
-        obs = task.observe(state)
-    return G, obs
+        return u
+
+    start = task.state_from_obs(np.array(obs, dtype=np.float64))
+    ep = run_episode(task, greedy, start, steps=horizon)  # rewards are 0 after a termination
+    G = ep.rewards @ (proto.gamma ** np.arange(horizon)) * proto.reward_scale
+    return G, ep.obs[:, -1]
 
 
 def rest_values(

@@ -40,10 +40,11 @@ class Episode(NamedTuple):
     "(S,) bool, the episode ended by the task's termination (not the timeout)"
 
 
-def run_episode(task: Task, policy: Policy, start_state: np.ndarray) -> Episode:
+def run_episode(task: Task, policy: Policy, start_state: np.ndarray, steps: int | None = None) -> Episode:
     """Run one episode of ``policy`` from ``start_state`` (S, ns) on every seed at once.
 
-    Each seed runs until ``task.steps_per_episode`` steps (integer timeout) or until ``task.step``
+    Each seed runs until ``task.steps_per_episode`` steps (integer timeout; ``steps`` for another
+    horizon, as the critic probes' long closed loops) or until ``task.step``
     reports ``terminated`` (the step that terminates counts, reward included); finished seeds are frozen.
     ``policy`` is called on every seed's observation at every step (a finished seed's is its last).
 
@@ -61,7 +62,7 @@ def run_episode(task: Task, policy: Policy, start_state: np.ndarray) -> Episode:
     state = np.array(start_state, dtype=float)
     if state.ndim != 2 or state.shape[1] != task.state_dim:
         raise LqrreproError(f"start state: expected (S, {task.state_dim}), found {state.shape}")
-    S, T = state.shape[0], int(task.steps_per_episode)
+    S, T = state.shape[0], int(task.steps_per_episode if steps is None else steps)
     obs_trace = np.zeros((S, T + 1, task.obs_dim))
     actions = np.zeros((S, T, task.action_dim))
     rewards = np.zeros((S, T))
