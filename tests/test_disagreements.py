@@ -3,6 +3,7 @@ hand-written entry in docs/disagreements.toml; the file's bad entries refused wi
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import numpy as np
@@ -13,6 +14,7 @@ from lqrrepro.analysis.compare import compare_cells
 from lqrrepro.analysis.reproduction import (
     NOT_EXAMINED,
     Explanation,
+    _anchor,
     cell_p_values,
     disagreements,
     end_tests,
@@ -40,7 +42,10 @@ def _inconsistent(rep) -> set[tuple[str, str, str]]:
 
 
 def test_every_inconsistent_cell_is_listed_with_its_entry_or_as_not_yet_examined(spec) -> None:
-    note = Explanation("DQN", "pendulum", "rise", "open", "the rise threshold", "#thresholds", "fit it")
+    note = Explanation(
+        "DQN", "pendulum", "rise", "open", "the rise threshold", "#thresholds",
+        "(Part 1, seeds 0-2.) Fit it. (Session 3, a grid:) it moved (Part 2 of the grid) alone.",
+    )  # fmt: skip
     rep = reproduction(
         episodes(), spec, published_at(TRUE, 0.01), range(5), resamples=20, explanations=[note]
     )
@@ -58,7 +63,18 @@ def test_every_inconsistent_cell_is_listed_with_its_entry_or_as_not_yet_examined
     row = next(
         line for line in section.splitlines() if line.startswith("| pendulum swing-up | DQN | rise time")
     )
-    assert "**open**" in row and "the rise threshold: fit it ([evidence](#thresholds))" in row
+    anchor = "pendulum-swing-up-dqn-rise-time"
+    assert "**open**" in row and f"the rise threshold ([record](#{anchor}), [evidence](#thresholds))" in row
+    # the record: the whole note under a heading whose fragment the row links, one paragraph per dated
+    # finding (a marker inside a sentence does not split it)
+    record = page.split("### The record of each disagreement")[1].split("\n## ")[0]
+    assert "#### pendulum swing-up, DQN, rise time" in record
+    entry = record.split("#### pendulum swing-up, DQN, rise time")[1].split("####")[0]
+    assert entry.strip().split("\n\n") == [
+        "**open**: the rise threshold.", "(Part 1, seeds 0-2.) Fit it.",
+        "(Session 3, a grid:) it moved (Part 2 of the grid) alone.", "Evidence: [#thresholds](#thresholds).",
+    ]  # fmt: skip
+    assert record.count("#### ") == 1  # the cells not yet examined have no note to record
     assert f"{len(bad)} of the " in page and f"0 explained, 1 open, {len(bad) - 1} {NOT_EXAMINED}." in page
 
 
@@ -211,3 +227,14 @@ def test_the_projects_disagreements_file_parses_and_names_cells_of_table_1(spec)
     assert notes
     for n in notes:
         assert n.variant in spec.variants and n.env in spec.envs, n
+
+
+def test_every_link_of_the_committed_page_resolves() -> None:
+    # the hand-written evidence fields and the generated record links: a fragment names a heading of the
+    # page (by its rendered anchor), a path a file beside it
+    page = (ROOT / "docs" / "reproduction.md").read_text()
+    anchors = {_anchor(h) for h in re.findall(r"^#+ (.*)$", page, flags=re.M)}
+    fragments = set(re.findall(r"\]\(#([^)]+)\)", page))
+    assert "the-campaigns-grids" in fragments and fragments - anchors == set()
+    paths = {link.split("#")[0] for link in re.findall(r"\]\(([^)#][^)]*)\)", page)}
+    assert paths and {p for p in paths if not (ROOT / "docs" / p).is_file()} == set()

@@ -12,7 +12,8 @@ number comes from the analysis modules the commands use, none is computed here a
 * the threshold study (``thresholds.threshold_study``);
 * the disagreements: every cell that ``compare`` finds inconsistent with the published one (or slower
   even as a bound), joined with its entry in docs/disagreements.toml (``parse_explanations``): explained,
-  open (with what would settle it), or not yet examined;
+  open (with what would settle it), or not yet examined; the table gives each one's suspect, and a record
+  under it the entry's whole note, one paragraph per dated finding;
 * the seed spread (:func:`seed_spread`): where our seeds scatter more widely than the paper's 20 did (its
   standard deviation recovered from its CI), which a consistent mean can hide;
 * the campaign's grids (:func:`render_grids`): settings the paper does not state, measured on its own runs
@@ -27,6 +28,7 @@ writes (``bench/reproduction_page.py``) and passes in by their links. All pure.
 
 from __future__ import annotations
 
+import re
 import tomllib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, fields
@@ -744,9 +746,9 @@ def render_disagreements(rep: Reproduction) -> list[str]:
         rows = []
         for r in d.itertuples(index=False):
             inferred = f"{r.at_inferred} (at {_thr(thresholds[r.env])})" if r.at_inferred else "-"
-            said = f"{r.suspect}: {r.note}" if r.note else r.suspect
-            if r.evidence:
-                said += f" ([evidence]({r.evidence}))"
+            links = [f"[record](#{_anchor(_record_heading(r.env, r.variant, r.metric))})"] if r.note else []
+            links += [f"[evidence]({r.evidence})"] if r.evidence else []
+            said = f"{r.suspect} ({', '.join(links)})" if links else r.suspect
             rows.append([
                 _title(r.env), r.variant, METRIC_TITLES[r.metric].name, str(r.n),
                 _pm(r.mean, r.ci, censored=r.n_censored), _paper_pm(r.paper_mean, r.paper_ci),
@@ -785,7 +787,7 @@ def render_disagreements(rep: Reproduction) -> list[str]:
                 f"{e.variant} on the {_title(e.env)} ({METRIC_TITLES[e.metric].name})" for e in group
             )
             out += ["", f"Explained or open before, and {title}: {listed}."]
-    return out + [
+    out += [
         "",
         "A disagreement: `compare`'s verdict no (|ours - paper| > sqrt(ci_ours² + ci_paper²)), or slower "
         "than published even as a bound (†). The explanations are written by hand in "
@@ -795,6 +797,37 @@ def render_disagreements(rep: Reproduction) -> list[str]:
         "section below); for a DQN cell that threshold was fitted to it, so agreement there is a "
         "suspect, not a proof, until the held-out DDPG cells agree too.",
     ]
+    return out + _render_records(d)
+
+
+_RECORD_PART = re.compile(r"(?<=[.:;?)]) (?=\((?:Part|Session) \d)")
+"where a note's next dated finding begins: the notes grow by appending one per campaign part or session"
+
+
+def _record_heading(env: str, variant: str, metric: str) -> str:
+    return f"{_title(env)}, {variant}, {METRIC_TITLES[metric].name}"
+
+
+def _anchor(heading: str) -> str:
+    """The fragment GitHub and most Markdown renderers give a heading."""
+    return re.sub(r"[^\w\- ]", "", heading.lower()).replace(" ", "-")
+
+
+def _render_records(d: pd.DataFrame) -> list[str]:
+    """Each listed disagreement's note in full, one paragraph per dated finding, oldest first: the table
+    keeps the suspect, the record keeps how it was reached."""
+    noted = [r for r in d.itertuples(index=False) if r.note]
+    if not noted:
+        return []
+    out = ["", "### The record of each disagreement", ""]
+    for r in noted:
+        heading = _record_heading(r.env, r.variant, r.metric)
+        out += [f"#### {heading}", "", f"**{r.status}**: {r.suspect}.", ""]
+        for paragraph in _RECORD_PART.split(r.note):
+            out += [paragraph, ""]
+        if r.evidence:
+            out += [f"Evidence: [{r.evidence}]({r.evidence}).", ""]
+    return out[:-1]
 
 
 def _p_text(p: float) -> str:
