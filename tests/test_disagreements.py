@@ -18,6 +18,7 @@ from lqrrepro.analysis.reproduction import (
     cell_p_values,
     disagreements,
     end_tests,
+    open_questions,
     parse_explanations,
     render_page,
     reproduction,
@@ -197,7 +198,10 @@ def test_end_tests_pool_each_runs_last_tenth_and_show_a_tail_the_mean_hides(spec
     )
 
 
-GOOD = 'variant = "DQN"\nenv = "cartpole"\nmetric = "rise"\nstatus = "open"\nsuspect = "s"\nevidence = "#e"\n'
+GOOD = (
+    'variant = "DQN"\nenv = "cartpole"\nmetric = "rise"\nstatus = "open"\nsuspect = "s"\nevidence = "#e"\n'
+    'question = "q"\n'
+)
 
 
 @pytest.mark.parametrize(
@@ -236,5 +240,20 @@ def test_every_link_of_the_committed_page_resolves() -> None:
     anchors = {_anchor(h) for h in re.findall(r"^#+ (.*)$", page, flags=re.M)}
     fragments = set(re.findall(r"\]\(#([^)]+)\)", page))
     assert "the-campaigns-grids" in fragments and fragments - anchors == set()
-    paths = {link.split("#")[0] for link in re.findall(r"\]\(([^)#][^)]*)\)", page)}
-    assert paths and {p for p in paths if not (ROOT / "docs" / p).is_file()} == set()
+    links = {tuple(link.partition("#")[::2]) for link in re.findall(r"\]\(([^)#][^)]*)\)", page)}
+    assert links and {p for p, _ in links if not (ROOT / "docs" / p).is_file()} == set()
+    for path, fragment in (link for link in links if link[1]):
+        text = (ROOT / "docs" / path).read_text()
+        assert fragment in {_anchor(h) for h in re.findall(r"^#+ (.*)$", text, flags=re.M)}, (path, fragment)
+    assert ("fidelity.md", "open-questions-noticed-measured-not-yet-settled") in links
+
+
+def test_every_open_entry_names_a_row_of_the_open_questions() -> None:
+    # issue 21, item 5: an open disagreement is a row in docs/fidelity.md's open questions
+    questions = open_questions((ROOT / "docs" / "fidelity.md").read_text())
+    assert len(questions) >= 5 and "DDPG's slower rise on the pendulum" in questions
+    notes = parse_explanations((ROOT / "docs" / "disagreements.toml").read_text())
+    opened = [n for n in notes if n.status == "open"]
+    assert opened and {n.question for n in opened} - set(questions) == set()
+    with pytest.raises(AnalysisError, match="cell 1: an open entry needs 'question'"):
+        parse_explanations("[[cell]]\n" + GOOD.replace('question = "q"\n', ""))

@@ -94,7 +94,21 @@ class Explanation:
     evidence: str
     "a link to the measurement (explained) or to the open question in docs/fidelity.md (open)"
     note: str = ""
-    "one or two sentences: the reading, or what would settle it"
+    "the record: each dated finding, appended as the campaign grows"
+    question: str = ""
+    "an open entry's row in docs/fidelity.md's open questions, by its first column (what is open)"
+
+
+FIDELITY_QUESTIONS = "fidelity.md#open-questions-noticed-measured-not-yet-settled"
+"where, relative to docs/, the open questions' table is"
+
+
+def open_questions(fidelity_md: str) -> list[str]:
+    """The first column of each row of docs/fidelity.md's open-questions table: the names an open entry's
+    ``question`` may take."""
+    section = fidelity_md.split("## Open questions", 1)[-1].split("\n## ", 1)[0]
+    rows = [line for line in section.splitlines() if line.startswith("| ")][1:]  # the header row
+    return [row.split("|")[1].strip() for row in rows]
 
 
 def parse_explanations(text: str, source: str = "disagreements.toml") -> list[Explanation]:
@@ -108,7 +122,7 @@ def parse_explanations(text: str, source: str = "disagreements.toml") -> list[Ex
     if unknown:
         raise AnalysisError(f"{source}: unknown table {sorted(unknown)[0]!r}; valid: [[cell]]")
     names = [f.name for f in fields(Explanation)]
-    required = [f.name for f in fields(Explanation) if f.name != "note"]
+    required = [f.name for f in fields(Explanation) if f.name not in ("note", "question")]
     out: list[Explanation] = []
     seen: set[tuple[str, str, str]] = set()
     for i, entry in enumerate(doc.get("cell", []), start=1):
@@ -123,6 +137,10 @@ def parse_explanations(text: str, source: str = "disagreements.toml") -> list[Ex
             raise AnalysisError(f"{where}: metric {entry['metric']!r}; valid: {', '.join(METRICS)}")
         if entry["status"] not in get_args(Status):
             raise AnalysisError(f"{where}: status {entry['status']!r}; valid: {', '.join(get_args(Status))}")
+        if entry["status"] == "open" and not entry.get("question"):
+            raise AnalysisError(
+                f"{where}: an open entry needs 'question', its row in docs/fidelity.md's open questions"
+            )
         key = (entry["variant"], entry["env"], entry["metric"])
         if key in seen:
             raise AnalysisError(f"{where}: a second entry for {' '.join(key)}")
@@ -232,7 +250,7 @@ def disagreements(rep: Reproduction) -> pd.DataFrame:
     Columns: variant, env, metric, n, mean, ci, n_censored, paper_mean, paper_ci, verdict, direction
     (faster/slower, better/worse than published), at_inferred (a verdict, or "" where there is no fit or
     no rise), welch_p and holm_p (:func:`cell_p_values`; NaN for a bound), status (explained, open or
-    :data:`NOT_EXAMINED`), suspect, evidence, note.
+    :data:`NOT_EXAMINED`), suspect, evidence, note, question.
     """
     cells = rep.comparison.cells
     bad = cells[cells["verdict"].isin(DISAGREES)]
@@ -254,10 +272,11 @@ def disagreements(rep: Reproduction) -> pd.DataFrame:
             "holm_p": float(pvalues["holm_p"].get(key, np.nan)),
             "status": e.status if e else NOT_EXAMINED, "suspect": e.suspect if e else "",
             "evidence": e.evidence if e else "", "note": e.note if e else "",
+            "question": e.question if e else "",
         })  # fmt: skip
     return pd.DataFrame(rows, columns=[
         "variant", "env", "metric", "n", "mean", "ci", "n_censored", "paper_mean", "paper_ci", "verdict",
-        "direction", "at_inferred", "welch_p", "holm_p", "status", "suspect", "evidence", "note",
+        "direction", "at_inferred", "welch_p", "holm_p", "status", "suspect", "evidence", "note", "question",
     ])  # fmt: skip
 
 
@@ -748,6 +767,7 @@ def render_disagreements(rep: Reproduction) -> list[str]:
             inferred = f"{r.at_inferred} (at {_thr(thresholds[r.env])})" if r.at_inferred else "-"
             links = [f"[record](#{_anchor(_record_heading(r.env, r.variant, r.metric))})"] if r.note else []
             links += [f"[evidence]({r.evidence})"] if r.evidence else []
+            links += [f"[open question]({FIDELITY_QUESTIONS})"] if r.question else []
             said = f"{r.suspect} ({', '.join(links)})" if links else r.suspect
             rows.append([
                 _title(r.env), r.variant, METRIC_TITLES[r.metric].name, str(r.n),
@@ -827,6 +847,8 @@ def _render_records(d: pd.DataFrame) -> list[str]:
             out += [paragraph, ""]
         if r.evidence:
             out += [f"Evidence: [{r.evidence}]({r.evidence}).", ""]
+        if r.question:
+            out += [f'Open question: [docs/fidelity.md]({FIDELITY_QUESTIONS}), "{r.question}".', ""]
     return out[:-1]
 
 
