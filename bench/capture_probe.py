@@ -43,7 +43,7 @@ def _records(path: Path) -> pd.DataFrame:
     """A run's test records (``run --out``), one row per test: a rerun appends its tests again."""
     import pandas as pd
 
-    records = pd.read_json(path, lines=True)
+    records = pd.read_json(path, lines=True, precise_float=True)  # the default parser is not round-trip exact
     return records.drop_duplicates("test_index", keep="last").sort_values("test_index")
 
 

@@ -59,7 +59,7 @@ def records(pairs: list[str]) -> pd.DataFrame:
     frames = []
     for pair in pairs:
         label, _, path = pair.partition("=")
-        frame = pd.read_json(path, lines=True)
+        frame = pd.read_json(path, lines=True, precise_float=True)  # the default is not round-trip exact
         frame.insert(0, "run", label)
         frames.append(frame)
     return pd.concat(frames, ignore_index=True)
