@@ -51,6 +51,14 @@ def test_entries_read_the_last_trace_of_each_capture_run_only() -> None:
     assert lines[0].count("|") == lines[1].count("|") == 10
     row = "| (the recipe's own) | pendulum swing-up | DDPG-LQR | 2 | 1 of 2 | 2 | -6.5 | -9.0 | 3.00-3.00 |"
     assert lines[2] == row
+    # every test: run 1's earlier trace (index 3) too, which never entered
+    every = capture_entries(traces_long(rows), runs, recipe, every_test=True)
+    assert list(zip(every["seed"], every["test_index"], every["entered_at"], strict=True)) == [
+        (0, 3, -1),
+        (0, 9, 2),
+        (1, 9, -1),
+    ]
+    assert every.iloc[1].to_dict() == entries.iloc[0].to_dict()
 
 
 def test_a_grid_point_is_its_own_cell_and_a_run_without_a_row_is_left_out() -> None:

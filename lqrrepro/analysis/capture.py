@@ -31,8 +31,12 @@ def _grid(value: Any) -> str:
     return "" if value is None or (isinstance(value, float) and math.isnan(value)) else str(value)
 
 
-def capture_entries(traces: pd.DataFrame, runs: pd.DataFrame, recipe: Recipe) -> pd.DataFrame:
-    """One row per capture run with a stored trace, read from its last trace (the highest test index).
+def capture_entries(
+    traces: pd.DataFrame, runs: pd.DataFrame, recipe: Recipe, *, every_test: bool = False
+) -> pd.DataFrame:
+    """One row per capture run with a stored trace, read from its last trace (the highest test index); with
+    ``every_test``, one row per stored trace of each run (a run made again with every test traced shows
+    when its tests began to enter the box).
 
     ``traces``: the long form of ``store.frames.traces`` (``run_id, variant, env, seed, test_index,
     step``, ``obs_0 ...``, ``reward``); ``runs``: rows with ``run_id`` and ``grid_point``; ``recipe``: the
@@ -47,25 +51,27 @@ def capture_entries(traces: pd.DataFrame, runs: pd.DataFrame, recipe: Recipe) ->
     for run_id, run in capture.groupby("run_id", sort=True):
         if int(run_id) not in grid_of:
             continue
-        last = run[run["test_index"] == run["test_index"].max()].sort_values("step")
-        env, grid = str(last["env"].iloc[0]), grid_of[int(run_id)]
+        env, grid = str(run["env"].iloc[0]), grid_of[int(run_id)]
         if (grid, env) not in tasks:
             tasks[grid, env] = make_task(recipe.replace(json.loads(grid)) if grid else recipe, env)
         task = tasks[grid, env]
         obs_cols = [f"obs_{j}" for j in range(len(task.goal_obs))]
-        obs = last[obs_cols].to_numpy(dtype=float)
-        inside = task.in_capture(obs)
-        reward = pd.to_numeric(last["reward"], errors="coerce").dropna().to_numpy(dtype=float)
-        distance = np.abs(obs[-1] - task.goal_obs) / task.capture_half_width
-        rows.append({
-            "grid_point": grid, "variant": str(last["variant"].iloc[0]), "env": env,
-            "seed": int(last["seed"].iloc[0]), "test_index": int(last["test_index"].iloc[0]),
-            "steps": int(reward.size), "entered_at": int(np.argmax(inside)) if inside.any() else -1,
-            "share_inside": float(inside[1:].mean()) if len(inside) > 1 else 0.0,
-            "last_distance": float(distance.max()), "return": float(reward.sum()),
-        })  # fmt: skip
+        read = run if every_test else run[run["test_index"] == run["test_index"].max()]
+        for test_index, test in read.groupby("test_index", sort=True):
+            test = test.sort_values("step")
+            obs = test[obs_cols].to_numpy(dtype=float)
+            inside = task.in_capture(obs)
+            reward = pd.to_numeric(test["reward"], errors="coerce").dropna().to_numpy(dtype=float)
+            distance = np.abs(obs[-1] - task.goal_obs) / task.capture_half_width
+            rows.append({
+                "grid_point": grid, "variant": str(test["variant"].iloc[0]), "env": env,
+                "seed": int(test["seed"].iloc[0]), "test_index": int(test_index),
+                "steps": int(reward.size), "entered_at": int(np.argmax(inside)) if inside.any() else -1,
+                "share_inside": float(inside[1:].mean()) if len(inside) > 1 else 0.0,
+                "last_distance": float(distance.max()), "return": float(reward.sum()),
+            })  # fmt: skip
     out = pd.DataFrame(rows, columns=list(ENTRY_COLUMNS))
-    return out.sort_values(["grid_point", "env", "variant", "seed"], ignore_index=True)
+    return out.sort_values(["grid_point", "env", "variant", "seed", "test_index"], ignore_index=True)
 
 
 CELL_COLUMNS = ("grid_point", "env", "variant", "runs", "entered", "entry_median", "return_entered",
