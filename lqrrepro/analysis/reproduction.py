@@ -92,7 +92,7 @@ class Explanation:
     suspect: str
     "what the difference is put down to, in a few words"
     evidence: str
-    "a link to the measurement (explained) or to the open question in docs/fidelity.md (open)"
+    "a link (relative to docs/) to the measurement the entry rests on"
     note: str = ""
     "the record: each dated finding, appended as the campaign grows"
     question: str = ""
