@@ -506,6 +506,34 @@ capture-hold-page: setup
 	$(BIN)/python bench/fill_page.py docs/capture-hold.md capture-hold -- \
 	  $(BIN)/python bench/capture_probe.py page $(CAPTURE_DIR)
 
+# ---- when the flyer's DDPG capture runs rise (issue 21, item 5; docs/flyer.md, "When the capture runs
+# rise") ---------------------------------------------------------------------------------------------------
+# The campaign's DDPG-LQR flyer seeds again, each to just past its campaign rise (seed 2: 2072 s, seeds 0
+# and 1: 3981 and 4649 s), and DDPG-LQR-LD's seeds that rose (0 and 2: 3522 and 2634 s); a run's length
+# only decides where it stops, so the tests before are the campaign's, bit for bit, which the table
+# checks; every test traced. Then per test whether it entered the capture box
+# (lqrrepro.analysis.capture.capture_entries) into results/flyer-capture-rise/.
+FLYER_RISE_RUN ?= $(CAMPAIGN_DIR)/flyer-rise
+FLYER_RISE_DIR := results/flyer-capture-rise
+.PHONY: flyer-capture-rise flyer-capture-rise-page
+flyer-capture-rise: setup
+	mkdir -p $(FLYER_RISE_RUN)
+	$(BIN)/lqrrepro run DDPG-LQR flyer --seeds 2 --steps 42000 --set protocol.trace_every=1 \
+	  --out $(FLYER_RISE_RUN)/DDPG-LQR-s2.jsonl --quiet
+	$(BIN)/lqrrepro run DDPG-LQR flyer --seeds 0-1 --steps 94000 --set protocol.trace_every=1 \
+	  --out $(FLYER_RISE_RUN)/DDPG-LQR-s01.jsonl --quiet
+	$(BIN)/lqrrepro run DDPG-LQR-LD flyer --seeds 0,2 --steps 72000 --set protocol.trace_every=1 \
+	  --out $(FLYER_RISE_RUN)/DDPG-LQR-LD-s02.jsonl --quiet
+	$(BIN)/python bench/capture_rise.py table $(FLYER_RISE_RUN)/DDPG-LQR-LD-s02.jsonl \
+	  --campaign $(CAMPAIGN_EXPORT) --out $(FLYER_RISE_DIR)
+	$(BIN)/python bench/capture_rise.py table $(FLYER_RISE_RUN)/DDPG-LQR-s2.jsonl \
+	  $(FLYER_RISE_RUN)/DDPG-LQR-s01.jsonl --campaign $(CAMPAIGN_EXPORT) --out $(FLYER_RISE_DIR)
+	$(MAKE) -s flyer-capture-rise-page
+
+flyer-capture-rise-page: setup
+	$(BIN)/python bench/fill_page.py docs/flyer.md flyer-capture-rise -- \
+	  $(BIN)/python bench/capture_rise.py page $(FLYER_RISE_DIR)
+
 # ---- the acrobot study (issue 23, item 5; docs/tasks.md) ---------------------------------------------
 # The example plug-in task: DQN against DQN-LQR-IA and DDPG against DDPG-LQR-IA, seeds 0-2, at the
 # example recipe's length (500 episodes), in its own database beside the campaign's, in parts as the

@@ -98,3 +98,10 @@ def test_capture_hold_tables_are_the_committed_probe() -> None:
     assert printed == _block("capture-hold.md", "capture-hold"), (
         "docs/capture-hold.md is not what results/capture-hold/ gives: run make capture-hold-page"
     )
+
+
+def test_flyer_capture_rise_table_is_the_committed_files() -> None:
+    printed = _run(sys.executable, "bench/capture_rise.py", "page", "results/flyer-capture-rise")
+    assert printed == _block("flyer.md", "flyer-capture-rise"), (
+        "docs/flyer.md is not what results/flyer-capture-rise/ gives: run make flyer-capture-rise-page"
+    )
