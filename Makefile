@@ -511,8 +511,9 @@ capture-hold-page: setup
 # The campaign's DDPG-LQR flyer seeds again, each to just past its campaign rise (seed 2: 2072 s, seeds 0
 # and 1: 3981 and 4649 s), and DDPG-LQR-LD's seeds that rose (0 and 2: 3522 and 2634 s); a run's length
 # only decides where it stops, so the tests before are the campaign's, bit for bit, which the table
-# checks; every test traced. Then per test whether it entered the capture box
-# (lqrrepro.analysis.capture.capture_entries) into results/flyer-capture-rise/.
+# checks; every test traced (the three runs took 6, 34 and 32 min here, in parallel beside the campaign).
+# Then per test whether it entered the capture box (lqrrepro.analysis.capture.capture_entries) into
+# results/flyer-capture-rise/.
 FLYER_RISE_RUN ?= $(CAMPAIGN_DIR)/flyer-rise
 FLYER_RISE_DIR := results/flyer-capture-rise
 .PHONY: flyer-capture-rise flyer-capture-rise-page
