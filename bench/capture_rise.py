@@ -120,6 +120,7 @@ def table(records_paths: list[Path], campaign: Path, out: Path) -> Path:
     tests[columns].to_csv(out / f"{variant}.csv", index=False)
     meta = {
         "variant": variant, "env": ENV, "recipe": "paper", "overrides": ["protocol.trace_every=1"],
+        "threshold": rule[ENV].threshold, "full_length": recipe.task(ENV).steps_per_episode,
         "git_commit": collect("cpu").git_commit,
         "campaign": str(campaign), "seeds": summary,
     }  # fmt: skip
@@ -147,6 +148,7 @@ def page(folder: Path) -> str:
                 ", ".join(str(x) for x in s["rise_tests_entry_step"]) or "-",
                 ", ".join(f"{x:.2f}" for x in s["rise_tests_return"]) or "-",
             ]) + " |")  # fmt: skip
+    lines += ["", *_every_test(folder, metas)]
     commits = sorted({m["git_commit"][:10] for m in metas})
     lines += [
         "",
@@ -157,9 +159,33 @@ def page(folder: Path) -> str:
         "campaign's export has, with the same return to the last bit (the rerun's own last test, where it "
         "stops, is not compared). In the box: the test's state entered the flyer's capture box (where the "
         "LQR acts) at some step; entry step: the first such step (-1: never); 400 steps is a full episode, "
-        "fewer a crash out of the area.",
+        "fewer a crash out of the area. The second table counts every traced test of each rerun, its own "
+        "last included, against the recipe's threshold.",
     ]
     return "\n".join(lines)
+
+
+def _every_test(folder: Path, metas: list[dict]) -> list[str]:
+    """Over every traced test of each seed: the full-length tests over the threshold and how many of them
+    reached the box; the median return of the full-length tests that did not, and of the short ones."""
+    import pandas as pd
+
+    head = ["variant", "seed", "traced tests", "full length", "full length over the threshold",
+            "of them in the box", "full length outside the box: median return",
+            "short (crashed out): median return"]  # fmt: skip
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for m in metas:
+        tests = pd.read_csv(folder / f"{m['variant']}.csv")
+        for seed, g in tests.groupby("seed", sort=True):
+            full = g["steps"] == m["full_length"]
+            over, inside = full & (g["return"] > m["threshold"]), g["entered_at"] >= 0
+            outside, short = g.loc[full & ~inside, "return"], g.loc[~full, "return"]
+            lines.append("| " + " | ".join([
+                m["variant"], str(seed), str(len(g)), str(int(full.sum())), str(int(over.sum())),
+                str(int((over & inside).sum())), f"{outside.median():.1f}" if len(outside) else "-",
+                f"{short.median():.1f}" if len(short) else "-",
+            ]) + " |")  # fmt: skip
+    return lines
 
 
 def main(argv: list[str] | None = None) -> int:
