@@ -67,7 +67,7 @@ def run_episode(task: Task, policy: Policy, start_state: np.ndarray, steps: int 
     actions = np.zeros((S, T, task.action_dim))
     rewards = np.zeros((S, T))
     return_ = np.zeros(S)
-    steps = np.zeros(S, dtype=int)
+    taken = np.zeros(S, dtype=int)  # each seed's steps until its termination or the horizon
     active = np.ones(S, dtype=bool)
     obs = task.observe(state)
     obs_trace[:, 0] = obs
@@ -78,7 +78,7 @@ def run_episode(task: Task, policy: Policy, start_state: np.ndarray, steps: int 
         rewards[active, t] = result.reward[active]
         # step by step, in time order (not numpy's pairwise sum): the learner's test returns are these bits
         return_ += np.where(active, result.reward, 0.0)
-        steps[active] += 1
+        taken[active] += 1
         state = np.where(active[:, None], result.next_state, state)
         obs = task.observe(state)
         obs_trace[:, t + 1] = obs
@@ -87,5 +87,5 @@ def run_episode(task: Task, policy: Policy, start_state: np.ndarray, steps: int 
             obs_trace[:, t + 2 :] = obs[:, None, :]
             break
     return Episode(
-        return_=return_, steps=steps, obs=obs_trace, actions=actions, rewards=rewards, terminated=~active
+        return_=return_, steps=taken, obs=obs_trace, actions=actions, rewards=rewards, terminated=~active
     )
