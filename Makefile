@@ -404,6 +404,12 @@ CAMPAIGN_CAPTURE_BOX ?= [0.4,3.141592653589793]
 # target interval is not it, part 16): the flyer's exit as terminal absorbing, the value that brought
 # DDPG-LQR-IA's end near the paper's (docs/flyer.md, grid-c), on plain DDPG, seeds 0-2 (session 22);
 # `lqrrepro sensitivity --from-export results/paper-seeds0-4 --key flyer.exit_absorbing`.
+# Issue 21 item 5, the flyer's DDPG capture rises (DDPG-LQR 3567 +- 3322 s against 8840 +- 1585 s): each is
+# the capture box reached three tests in a row (docs/flyer.md, "When the capture runs rise"), so the box's
+# size, which the paper does not give (decisions.md's |x|,|y| <= 0.1, |theta| <= 0.2, |x_dot|,|y_dot| <= 0.5,
+# |theta_dot| <= 1), may date the rise: a box of half that size in every coordinate, DDPG-LQR, seeds 0-2
+# (session 24); `lqrrepro sensitivity --from-export results/paper-seeds0-4 --key flyer.capture.half_width`.
+CAMPAIGN_FLYER_BOX ?= [0.05,0.05,0.1,0.25,0.25,0.5]
 CAMPAIGN_L = $(BIN)/lqrrepro --db $(CAMPAIGN_DB)
 
 .PHONY: campaign campaign-export campaign-left
@@ -422,6 +428,7 @@ campaign: setup
 	$(CAMPAIGN_L) queue --variant DDPG-LQR --variant DDPG-LQR-LD --variant DQN-LQR --env pendulum \
 	  --seeds 0-2 --grid 'pendulum.capture.half_width=$(CAMPAIGN_CAPTURE_BOX)'
 	$(CAMPAIGN_L) queue --variant DDPG --env flyer --seeds 0-2 --grid flyer.exit_absorbing=true
+	$(CAMPAIGN_L) queue --variant DDPG-LQR --env flyer --seeds 0-2 --grid 'flyer.capture.half_width=$(CAMPAIGN_FLYER_BOX)'
 	# after the queue, so that its order holds: the export's runs fill the queued rows in place
 	if [ -f $(CAMPAIGN_EXPORT)/manifest.json ]; then $(CAMPAIGN_L) import $(CAMPAIGN_EXPORT); fi
 	nice -n 19 $(CAMPAIGN_L) work -j $(JOBS) --cohort $(CAMPAIGN_COHORT) --for $(HOURS)h \
