@@ -37,7 +37,7 @@ from typing import Literal, get_args
 import numpy as np
 import pandas as pd
 
-from lqrrepro.analysis.compare import BOUND_UNDECIDED, INCONSISTENT, SLOWER_BOUND, Comparison, compare
+from lqrrepro.analysis.compare import INCONSISTENT, SLOWER_BOUND, Comparison, compare
 from lqrrepro.analysis.learning_episodes import run_end_readings, seed_effects
 from lqrrepro.analysis.sensitivity import GridStudy, render_sensitivity
 from lqrrepro.analysis.stats import (
@@ -524,12 +524,9 @@ def _paper_pm(mean: float, ci: float, bold: bool = False) -> str:
 
 
 def _verdict(cell: pd.Series) -> str:
-    """compare's verdict of one cell (``yes``, ``no``, ``n/a``, or a censored cell's, as a bound)."""
-    return (
-        f"{cell['verdict']}: {cell['verdict_reason']}"
-        if cell["verdict"] == BOUND_UNDECIDED
-        else str(cell["verdict"])
-    )
+    """compare's verdict of one cell (``yes``, ``no``, ``n/a``, or a censored cell's, as a bound). An
+    undecided bound's reason (``lqrrepro compare`` prints it) is the legend's, so the cell keeps the word."""
+    return str(cell["verdict"])
 
 
 def _num(x: float, digits: int = 2) -> str:
@@ -623,7 +620,9 @@ def render_side_by_side(rep: Reproduction) -> list[str]:
         "(the best mean of the family and every row inside its CI) over the cells that are in, and the "
         "paper's own bold marks in its columns. †k: k runs never rose (their rise enters at the run "
         "length, so the mean is a lower bound, compared as one: slower than published (bound), not "
-        "comparable when the runs are shorter than the published rise, else undecided)."
+        "comparable when the runs are shorter than the published rise, else undecided: the bound lies within "
+        "the combined half-width of the paper's or below it, and a run that never rose could have risen at "
+        "any later time; `lqrrepro compare` gives each cell's numbers)."
     ]
     return out
 
