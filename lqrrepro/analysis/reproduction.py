@@ -523,12 +523,6 @@ def _paper_pm(mean: float, ci: float, bold: bool = False) -> str:
     return text + (f" ± {c}" if c != "-" else "")
 
 
-def _verdict(cell: pd.Series) -> str:
-    """compare's verdict of one cell (``yes``, ``no``, ``n/a``, or a censored cell's, as a bound). An
-    undecided bound's reason (``lqrrepro compare`` prints it) is the legend's, so the cell keeps the word."""
-    return str(cell["verdict"])
-
-
 def _num(x: float, digits: int = 2) -> str:
     return "-" if x != x else f"{x:.{digits}f}"
 
@@ -608,7 +602,8 @@ def render_side_by_side(rep: Reproduction) -> list[str]:
                     row.append(_paper_pm(float(pr["mean"]), float(pr["ci"]), bool(pr["bold_paper"])))
                 else:
                     row.append("-")
-                row.append(_verdict(cmp.loc[(v, env, m)]) if (v, env, m) in cmp.index else "n/a")
+                # an undecided bound's reason (``lqrrepro compare`` prints it) is the legend's
+                row.append(str(cmp.loc[(v, env, m), "verdict"]) if (v, env, m) in cmp.index else "n/a")
             rows.append(row)
         out += _table(head, rows, "lr" + "rrl" * len(METRICS)) + [""]
     judged = rep.comparison.cells[rep.comparison.cells["consistent"].notna()]
@@ -716,7 +711,7 @@ def render_thresholds(rep: Reproduction, figures: Mapping[str, str]) -> list[str
                 else:
                     a = at.iloc[0]
                     row += [_pm(float(a["mean"]), float(a["ci"]), censored=int(a["n_censored"])),
-                            _verdict(hit.iloc[0])]  # fmt: skip
+                            str(hit.iloc[0]["verdict"])]  # fmt: skip
             rows.append(row)
         out += _table(["variant", "paper", f"ours at {_thr(fit.recipe_threshold)}", "consistent",
                        f"ours at {_thr(fit.best)}", "consistent"], rows, "lrrlrl")  # fmt: skip
